@@ -6,6 +6,7 @@
 
 pub mod airframe;
 pub mod allocation;
+pub mod check;
 pub mod wrench;
 
 pub use airframe::{Airframe, AirframeError, Rotor, Spin};

@@ -1,11 +1,11 @@
 //! Can an airframe hover with margin and control every axis? The verdict of
 //! `wrenchpilot check`.
 
-use nalgebra::{DMatrix, Vector3};
+use nalgebra::{DMatrix, DVector, Vector3};
 use serde::Serialize;
 
-use super::problem::rank;
-use super::{AllocationError, AllocationProblem, Allocator, QpExpert};
+use super::problem::{RANK_TOLERANCE, rank};
+use super::{Allocation, AllocationError, AllocationProblem, Allocator, QpExpert};
 use crate::airframe::{Airframe, GRAVITY};
 use crate::wrench::{Axis, Wrench};
 
@@ -23,8 +23,9 @@ pub struct Flyability {
     pub rank: usize,
     /// Rank of the torque rows of F (3 = authority about every axis).
     pub torque_rank: usize,
-    /// Body-frame direction of the hover thrust: body z when a level hover is
-    /// possible, else the zero-torque force direction closest to it.
+    /// Body-frame direction of the hover thrust: body z for a level hover, or
+    /// the force direction of the zero-torque thrusts closest to equal sharing,
+    /// whichever leaves the rotors more headroom.
     pub hover_direction: [f64; 3],
     /// Tilt of the hover attitude from level, rad.
     pub hover_tilt: f64,
@@ -50,10 +51,26 @@ impl Flyability {
         let full = DMatrix::from_iterator(6, n, f.iter().copied());
         let torque_rows = DMatrix::from_fn(3, n, |r, c| f[(Axis::Tx.index() + r, c)]);
         let torque_rank = rank(&torque_rows);
-        let direction = hover_direction(&torque_rows, &DMatrix::from_fn(3, n, |r, c| f[(Axis::Fx.index() + r, c)]));
-        let hover = Wrench::from_parts(direction * weight, Vector3::zeros());
-        let alloc = QpExpert::bounded(problem.clone())?.allocate(&hover)?;
-        let hover_residual = alloc.unallocated.0.norm() / weight;
+        let force_rows = DMatrix::from_fn(3, n, |r, c| f[(Axis::Fx.index() + r, c)]);
+        let mut expert = QpExpert::bounded(problem.clone())?;
+        // Of the candidate hover attitudes, keep the one with the most headroom
+        // (level first when they tie).
+        let mut best: Option<(Vector3<f64>, Allocation, f64, f64)> = None;
+        for direction in hover_directions(&torque_rows, &force_rows) {
+            let alloc = expert.allocate(&Wrench::from_parts(direction * weight, Vector3::zeros()))?;
+            let residual = alloc.unallocated.0.norm() / weight;
+            let margin = (0..n)
+                .map(|i| {
+                    let u = alloc.thrusts[i];
+                    (u - problem.thrust_min()[i]).min(problem.thrust_max()[i] - u) / problem.thrust_range(i)
+                })
+                .fold(f64::INFINITY, f64::min);
+            let score = if residual <= HOVER_RESIDUAL_TOLERANCE { margin } else { -residual };
+            if best.as_ref().is_none_or(|b| score > b.3 + 1e-9) {
+                best = Some((direction, alloc, residual, score));
+            }
+        }
+        let (direction, alloc, hover_residual, _) = best.expect("at least one candidate direction");
         let hover_margin = (0..n)
             .map(|i| {
                 let u = alloc.thrusts[i];
@@ -102,44 +119,53 @@ impl Flyability {
     }
 }
 
-/// Body z if the zero-torque thrusts can point the force there, else the
-/// achievable zero-torque force direction closest to body z.
-fn hover_direction(torque_rows: &DMatrix<f64>, force_rows: &DMatrix<f64>) -> Vector3<f64> {
+/// Candidate hover directions (body frame): body z when a level hover is
+/// possible, and the force direction of the zero-torque thrusts closest to
+/// equal sharing (the natural hover of an asymmetric or tilted design).
+fn hover_directions(torque_rows: &DMatrix<f64>, force_rows: &DMatrix<f64>) -> Vec<Vector3<f64>> {
     let n = torque_rows.ncols();
-    // Null space of the torque rows: right singular vectors of zero singular value.
-    let svd = torque_rows.clone().svd(false, true);
-    let vt = svd.v_t.expect("requested Vᵀ");
-    let max = svd.singular_values.max();
-    let nonzero = svd.singular_values.iter().filter(|s| **s > super::problem::RANK_TOLERANCE * max).count();
-    let mut null = Vec::new();
-    for k in 0..vt.nrows() {
-        if k >= nonzero {
-            null.push(vt.row(k).transpose());
-        }
-    }
-    // Also the directions missing from a thin SVD (n > 3).
-    if vt.nrows() < n {
-        let full = DMatrix::from_fn(n, n, |i, j| if i < vt.nrows() { vt[(i, j)] } else if i == j { 1.0 } else { 0.0 });
-        let q = full.transpose().qr().q();
-        for k in vt.nrows()..n {
-            null.push(q.column(k).into_owned());
-        }
-    }
-    let z = Vector3::z();
-    if null.is_empty() {
-        return z;
-    }
-    // Forces reachable with zero torque: span of force_rows · null.
-    let reach = DMatrix::from_fn(3, null.len(), |r, c| (force_rows.row(r) * &null[c])[0]);
-    let svd = reach.svd(true, false);
+    // Orthonormal basis of the null space of the torque rows.
+    let full = DMatrix::from_fn(n, n.max(3), |i, j| if j < 3 { torque_rows[(j, i)] } else { 0.0 });
+    let svd = full.svd(true, false);
     let u = svd.u.expect("requested U");
     let max = svd.singular_values.max();
+    let rank = svd.singular_values.iter().filter(|s| **s > RANK_TOLERANCE * max).count();
+    // Columns of U beyond the rank span the null space of the torque rows;
+    // complete U when the thin SVD returned fewer than n columns.
+    let mut basis = DMatrix::<f64>::zeros(n, n);
+    basis.columns_mut(0, u.ncols()).copy_from(&u);
+    let q = basis.qr().q();
+    let null: Vec<DVector<f64>> = (rank..n).map(|k| q.column(k).into_owned()).collect();
+    let z = Vector3::z();
+    if null.is_empty() {
+        return vec![z];
+    }
+    let reach = DMatrix::from_fn(3, null.len(), |r, c| (force_rows.row(r) * &null[c])[0]);
+    let mut out = Vec::new();
+    // Level: body z lies in the reachable force span.
+    let svd = reach.clone().svd(true, false);
+    let ur = svd.u.expect("requested U");
+    let rmax = svd.singular_values.max();
     let mut projected = Vector3::zeros();
     for k in 0..svd.singular_values.len() {
-        if max > 0.0 && svd.singular_values[k] > super::problem::RANK_TOLERANCE * max {
-            let uk = Vector3::new(u[(0, k)], u[(1, k)], u[(2, k)]);
+        if rmax > 0.0 && svd.singular_values[k] > RANK_TOLERANCE * rmax {
+            let uk = Vector3::new(ur[(0, k)], ur[(1, k)], ur[(2, k)]);
             projected += uk * uk.dot(&z);
         }
     }
-    if projected.norm() < 1e-12 { z } else { projected.normalize() }
+    if (projected - z).norm() < 1e-9 {
+        out.push(z);
+    }
+    // Equal sharing projected on zero torque.
+    let ones = DVector::repeat(n, 1.0);
+    let shared = null.iter().fold(DVector::zeros(n), |acc: DVector<f64>, v| acc + v * v.dot(&ones));
+    let force = Vector3::new((force_rows.row(0) * &shared)[0], (force_rows.row(1) * &shared)[0], (force_rows.row(2) * &shared)[0]);
+    if force.norm() > 1e-12 {
+        let d = if force.z < 0.0 { -force.normalize() } else { force.normalize() };
+        out.push(d);
+    }
+    if out.is_empty() {
+        out.push(if projected.norm() > 1e-12 { projected.normalize() } else { z });
+    }
+    out
 }
