@@ -30,6 +30,8 @@ pub struct AllocationProblem {
     effort_scale: f64,
     /// `A = S F D`, the scaled effectiveness.
     scaled: Matrix6xX<f64>,
+    /// `F u_min`, the wrench of all rotors at their lower bound.
+    min_wrench: Vector6<f64>,
 }
 
 impl AllocationProblem {
@@ -81,7 +83,8 @@ impl AllocationProblem {
         }
         let effort_scale = range.max();
         let scaled = Matrix6xX::from_fn(n, |k, i| row_scale[k] * effectiveness[(k, i)] * range[i]);
-        Ok(AllocationProblem { effectiveness, thrust_min, thrust_max, slack_weights, row_scale, effort_scale, scaled })
+        let min_wrench = &effectiveness * &thrust_min;
+        Ok(AllocationProblem { effectiveness, thrust_min, thrust_max, slack_weights, row_scale, effort_scale, scaled, min_wrench })
     }
 
     /// The problem of an airframe with unit slack weights.
@@ -147,8 +150,7 @@ impl AllocationProblem {
 
     /// Scaled right-hand side `b = S (w − F u_min)` of a wrench request.
     pub(crate) fn scaled_target(&self, w: &Wrench) -> Vector6<f64> {
-        let offset = self.achieved(self.thrust_min.as_slice());
-        (w.0 - offset.0).component_mul(&self.row_scale)
+        (w.0 - self.min_wrench).component_mul(&self.row_scale)
     }
 
     /// Effort term in scaled thrusts: `½‖u/σ‖² = ½ xᵀE x + eᵀx + const`, with
