@@ -68,14 +68,21 @@ impl AirframeReport {
             inertia: rows3(&airframe.inertia),
             inertia_given: airframe.inertia_given,
             inertia_point_mass: rows3(&airframe.inertia_point_mass),
-            effectiveness: Axis::ALL.iter().map(|a| f.row(a.index()).iter().copied().collect()).collect(),
+            effectiveness: Axis::ALL
+                .iter()
+                .map(|a| f.row(a.index()).iter().copied().collect())
+                .collect(),
             hover_thrust: fly.hover_thrust.clone(),
             thrust_to_weight: fly.thrust_to_weight,
             rank: fly.rank,
             torque_rank: fly.torque_rank,
             hover_margin: fly.hover_margin,
             hover_tilt: fly.hover_tilt,
-            box_volume_ratio: if hull > 0.0 { wrench_box.volume() / hull } else { f64::INFINITY },
+            box_volume_ratio: if hull > 0.0 {
+                wrench_box.volume() / hull
+            } else {
+                f64::INFINITY
+            },
             hull_vertices: set.vertices.len(),
             wrench_box,
             flyable: fly.is_flyable(),
@@ -89,25 +96,59 @@ impl AirframeReport {
         let mut s = String::new();
         let _ = writeln!(s, "airframe      {} ({} rotors)", self.name, self.rotors);
         let _ = writeln!(s, "mass          {:.4} kg", self.mass);
-        let src = if self.inertia_given { "given" } else { "point-mass model" };
+        let src = if self.inertia_given {
+            "given"
+        } else {
+            "point-mass model"
+        };
         let _ = writeln!(s, "inertia       ({src}) kg·m²");
         for r in &self.inertia {
-            let _ = writeln!(s, "              {:>11.4e} {:>11.4e} {:>11.4e}", r[0], r[1], r[2]);
+            let _ = writeln!(
+                s,
+                "              {:>11.4e} {:>11.4e} {:>11.4e}",
+                r[0], r[1], r[2]
+            );
         }
         let _ = writeln!(s, "inertia (point-mass model, low fidelity) kg·m²");
         for r in &self.inertia_point_mass {
-            let _ = writeln!(s, "              {:>11.4e} {:>11.4e} {:>11.4e}", r[0], r[1], r[2]);
+            let _ = writeln!(
+                s,
+                "              {:>11.4e} {:>11.4e} {:>11.4e}",
+                r[0], r[1], r[2]
+            );
         }
-        let _ = writeln!(s, "effectiveness F (wrench per newton of thrust; columns = rotors)");
+        let _ = writeln!(
+            s,
+            "effectiveness F (wrench per newton of thrust; columns = rotors)"
+        );
         for (axis, row) in Axis::ALL.iter().zip(&self.effectiveness) {
             let cells: Vec<String> = row.iter().map(|v| format!("{v:>9.5}")).collect();
-            let _ = writeln!(s, "  {:<3} {}  [{}/N]", axis.name(), cells.join(" "), axis.unit());
+            let _ = writeln!(
+                s,
+                "  {:<3} {}  [{}/N]",
+                axis.name(),
+                cells.join(" "),
+                axis.unit()
+            );
         }
-        let hover: Vec<String> = self.hover_thrust.iter().map(|v| format!("{v:.4}")).collect();
+        let hover: Vec<String> = self
+            .hover_thrust
+            .iter()
+            .map(|v| format!("{v:.4}"))
+            .collect();
         let _ = writeln!(s, "hover thrust  [{}] N", hover.join(", "));
-        let _ = writeln!(s, "hover margin  {:.1} % of thrust range; hover tilt {:.2}°", 100.0 * self.hover_margin, self.hover_tilt.to_degrees());
+        let _ = writeln!(
+            s,
+            "hover margin  {:.1} % of thrust range; hover tilt {:.2}°",
+            100.0 * self.hover_margin,
+            self.hover_tilt.to_degrees()
+        );
         let _ = writeln!(s, "thrust/weight {:.3}", self.thrust_to_weight);
-        let _ = writeln!(s, "rank          {} (torque rows: {})", self.rank, self.torque_rank);
+        let _ = writeln!(
+            s,
+            "rank          {} (torque rows: {})",
+            self.rank, self.torque_rank
+        );
         let _ = writeln!(
             s,
             "box           {} active axes, {} hull vertices, box/hull volume {:.3}",
@@ -115,12 +156,33 @@ impl AirframeReport {
             self.hull_vertices,
             self.box_volume_ratio
         );
-        let _ = writeln!(s, "  axis  half-width  center    direction (Fx Fy Fz Tx Ty Tz)");
+        let _ = writeln!(
+            s,
+            "  axis  half-width  center    direction (Fx Fy Fz Tx Ty Tz)"
+        );
         for k in 0..6 {
-            let dir: Vec<String> = self.wrench_box.axes[k].iter().map(|v| format!("{v:>7.3}")).collect();
-            let _ = writeln!(s, "  P{}  {:>10.5}  {:>8.5}  {}", k + 1, self.wrench_box.half_width[k], self.wrench_box.center[k], dir.join(" "));
+            let dir: Vec<String> = self.wrench_box.axes[k]
+                .iter()
+                .map(|v| format!("{v:>7.3}"))
+                .collect();
+            let _ = writeln!(
+                s,
+                "  P{}  {:>10.5}  {:>8.5}  {}",
+                k + 1,
+                self.wrench_box.half_width[k],
+                self.wrench_box.center[k],
+                dir.join(" ")
+            );
         }
-        let _ = writeln!(s, "verdict       {}", if self.flyable { "flyable".to_string() } else { self.problems.join("; ") });
+        let _ = writeln!(
+            s,
+            "verdict       {}",
+            if self.flyable {
+                "flyable".to_string()
+            } else {
+                self.problems.join("; ")
+            }
+        );
         s
     }
 }

@@ -15,7 +15,10 @@ fn load_str(text: &str) -> Result<Airframe, AirframeError> {
 fn refused(text: &str, needles: &[&str]) {
     let err = load_str(text).expect_err("should be refused").to_string();
     assert!(!err.contains('\n'), "error is not one line: {err:?}");
-    assert!(err.starts_with("bad.toml"), "error does not name the file: {err}");
+    assert!(
+        err.starts_with("bad.toml"),
+        "error does not name the file: {err}"
+    );
     for n in needles {
         assert!(err.contains(n), "error `{err}` does not mention `{n}`");
     }
@@ -24,8 +27,18 @@ fn refused(text: &str, needles: &[&str]) {
 #[test]
 fn every_shipped_airframe_loads() {
     let names = common::shipped_names();
-    for required in ["quad_x", "hex_x", "quad_x_tilt10", "hex_x_tilt10", "hex_random", "quad_random"] {
-        assert!(names.iter().any(|n| n == required), "missing params/airframes/{required}.toml");
+    for required in [
+        "quad_x",
+        "hex_x",
+        "quad_x_tilt10",
+        "hex_x_tilt10",
+        "hex_random",
+        "quad_random",
+    ] {
+        assert!(
+            names.iter().any(|n| n == required),
+            "missing params/airframes/{required}.toml"
+        );
     }
     for name in names {
         let af = common::shipped(&name);
@@ -57,9 +70,13 @@ fn point_mass_inertia_matches_hand_computation() {
     let expected = Matrix3::new(i, 0.0, 0.0, 0.0, i, 0.0, 0.0, 0.0, 2.0 * i);
     assert!((af.inertia_point_mass - expected).abs().max() < 1e-15);
     // Given inertia is used as is.
-    assert_eq!(af.inertia, Matrix3::new(1.59e-3, 0.0, 0.0, 0.0, 1.53e-3, 0.0, 0.0, 0.0, 2.53e-3));
+    assert_eq!(
+        af.inertia,
+        Matrix3::new(1.59e-3, 0.0, 0.0, 0.0, 1.53e-3, 0.0, 0.0, 0.0, 2.53e-3)
+    );
     // Omitted inertia falls back to the point-mass model.
-    let text = common::QUAD_TOML.replace("inertia = [1.59e-3, 1.53e-3, 2.53e-3, 0.0, 0.0, 0.0]\n", "");
+    let text =
+        common::QUAD_TOML.replace("inertia = [1.59e-3, 1.53e-3, 2.53e-3, 0.0, 0.0, 0.0]\n", "");
     let af = load_str(&text).unwrap();
     assert!(!af.inertia_given);
     assert_eq!(af.inertia, af.inertia_point_mass);
@@ -80,37 +97,76 @@ fn malformed_toml() {
 
 #[test]
 fn unknown_field() {
-    refused(&common::QUAD_TOML.replace("mass = 0.373", "mass = 0.373\nmas = 1.0"), &["mas"]);
+    refused(
+        &common::QUAD_TOML.replace("mass = 0.373", "mass = 0.373\nmas = 1.0"),
+        &["mas"],
+    );
 }
 
 #[test]
 fn missing_field() {
     refused(&common::QUAD_TOML.replace("mass = 0.373\n", ""), &["mass"]);
-    refused(&common::QUAD_TOML.replace("thrust_max = 2.0\n", ""), &["rotor[0].thrust_max", "missing"]);
+    refused(
+        &common::QUAD_TOML.replace("thrust_max = 2.0\n", ""),
+        &["rotor[0].thrust_max", "missing"],
+    );
 }
 
 #[test]
 fn nan_and_infinite_values() {
-    refused(&common::QUAD_TOML.replace("mass = 0.373", "mass = nan"), &["`mass`", "finite"]);
-    refused(&common::QUAD_TOML.replacen("position = [0.16, -0.16, 0.0]", "position = [0.16, inf, 0.0]", 1), &["rotor[0].position", "finite"]);
-    refused(&common::QUAD_TOML.replace("torque_coeff = 0.01", "torque_coeff = nan"), &["rotor_defaults.torque_coeff"]);
+    refused(
+        &common::QUAD_TOML.replace("mass = 0.373", "mass = nan"),
+        &["`mass`", "finite"],
+    );
+    refused(
+        &common::QUAD_TOML.replacen(
+            "position = [0.16, -0.16, 0.0]",
+            "position = [0.16, inf, 0.0]",
+            1,
+        ),
+        &["rotor[0].position", "finite"],
+    );
+    refused(
+        &common::QUAD_TOML.replace("torque_coeff = 0.01", "torque_coeff = nan"),
+        &["rotor_defaults.torque_coeff"],
+    );
 }
 
 #[test]
 fn zero_length_and_non_unit_axes() {
-    refused(&common::QUAD_TOML.replacen("axis = [0.0, 0.0, 1.0]", "axis = [0.0, 0.0, 0.0]", 1), &["rotor[0].axis", "unit length"]);
-    refused(&common::QUAD_TOML.replacen("axis = [0.0, 0.0, 1.0]", "axis = [0.0, 0.1, 1.0]", 2).replacen("axis = [0.0, 0.1, 1.0]", "axis = [0.0, 0.0, 1.0]", 1), &["rotor[1].axis"]);
+    refused(
+        &common::QUAD_TOML.replacen("axis = [0.0, 0.0, 1.0]", "axis = [0.0, 0.0, 0.0]", 1),
+        &["rotor[0].axis", "unit length"],
+    );
+    refused(
+        &common::QUAD_TOML
+            .replacen("axis = [0.0, 0.0, 1.0]", "axis = [0.0, 0.1, 1.0]", 2)
+            .replacen("axis = [0.0, 0.1, 1.0]", "axis = [0.0, 0.0, 1.0]", 1),
+        &["rotor[1].axis"],
+    );
 }
 
 #[test]
 fn non_positive_mass_and_bad_thrust_range() {
-    refused(&common::QUAD_TOML.replace("mass = 0.373", "mass = -1.0"), &["`mass`", "-1.0", "> 0"]);
-    refused(&common::QUAD_TOML.replace("thrust_min = 0.0", "thrust_min = 2.0"), &["thrust_min", "below thrust_max"]);
+    refused(
+        &common::QUAD_TOML.replace("mass = 0.373", "mass = -1.0"),
+        &["`mass`", "-1.0", "> 0"],
+    );
+    refused(
+        &common::QUAD_TOML.replace("thrust_min = 0.0", "thrust_min = 2.0"),
+        &["thrust_min", "below thrust_max"],
+    );
 }
 
 #[test]
 fn inertia_not_positive_definite() {
-    refused(&common::QUAD_TOML.replace("[1.59e-3, 1.53e-3, 2.53e-3, 0.0, 0.0, 0.0]", "[1.0e-3, 1.0e-3, 2.0e-3, 5.0e-3, 0.0, 0.0]"), &["`inertia`", "positive definite"]);
+    refused(
+        &common::QUAD_TOML.replace(
+            "[1.59e-3, 1.53e-3, 2.53e-3, 0.0, 0.0, 0.0]",
+            "[1.0e-3, 1.0e-3, 2.0e-3, 5.0e-3, 0.0, 0.0]",
+        ),
+        &["`inertia`", "positive definite"],
+    );
 }
 
 #[test]
@@ -121,6 +177,11 @@ fn too_few_rotors() {
 
 #[test]
 fn unreadable_file() {
-    let err = Airframe::load(Path::new("/nonexistent/af.toml")).unwrap_err().to_string();
-    assert!(err.contains("/nonexistent/af.toml") && err.contains("cannot read"), "{err}");
+    let err = Airframe::load(Path::new("/nonexistent/af.toml"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("/nonexistent/af.toml") && err.contains("cannot read"),
+        "{err}"
+    );
 }

@@ -3,8 +3,8 @@
 mod common;
 
 use nalgebra::{Matrix6xX, Vector3};
-use wrenchpilot::airframe::{effectiveness, rotor_column};
 use wrenchpilot::Axis;
+use wrenchpilot::airframe::{effectiveness, rotor_column};
 
 const CQ: f64 = 0.01;
 
@@ -57,9 +57,20 @@ fn tilted_rotor_column_by_hand() {
     let (l, th) = (0.2, 10f64.to_radians());
     let a = Vector3::new(th.sin(), 0.0, th.cos());
     let col = rotor_column(&Vector3::new(l, 0.0, 0.0), &a, 1.0, CQ);
-    let expected = [th.sin(), 0.0, th.cos(), -CQ * th.sin(), -l * th.cos(), -CQ * th.cos()];
+    let expected = [
+        th.sin(),
+        0.0,
+        th.cos(),
+        -CQ * th.sin(),
+        -l * th.cos(),
+        -CQ * th.cos(),
+    ];
     for k in 0..6 {
-        assert!((col[k] - expected[k]).abs() < 1e-15, "{:?} {k}", Axis::ALL[k]);
+        assert!(
+            (col[k] - expected[k]).abs() < 1e-15,
+            "{:?} {k}",
+            Axis::ALL[k]
+        );
     }
 }
 

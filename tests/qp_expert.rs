@@ -8,34 +8,55 @@ use nalgebra::{DMatrix, DVector, Vector6};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use wrenchpilot::allocation::{
-    ActiveSetExpert, AllocationError, AllocationProblem, Allocator, LabelKind, Labeler, MinNormAllocator, PinvAllocator, QpExpert, WrenchBox,
+    ActiveSetExpert, AllocationError, AllocationProblem, Allocator, LabelKind, Labeler,
+    MinNormAllocator, PinvAllocator, QpExpert, WrenchBox,
 };
 use wrenchpilot::{Axis, Wrench};
 
-const AIRFRAMES: [&str; 6] = ["quad_x", "quad_x_tilt10", "quad_random", "hex_x", "hex_x_tilt10", "hex_random"];
+const AIRFRAMES: [&str; 6] = [
+    "quad_x",
+    "quad_x_tilt10",
+    "quad_random",
+    "hex_x",
+    "hex_x_tilt10",
+    "hex_random",
+];
 
 /// The slack metric of the expert, derived here from its definition: each
 /// axis divided by its half-range `½ Σ_i |F_ki| Δu_i`.
 fn slack_scale(p: &AllocationProblem) -> Vector6<f64> {
     let f = p.effectiveness();
     Vector6::from_fn(|k, _| {
-        let half: f64 = 0.5 * (0..p.rotor_count()).map(|i| f[(k, i)].abs() * p.thrust_range(i)).sum::<f64>();
+        let half: f64 = 0.5
+            * (0..p.rotor_count())
+                .map(|i| f[(k, i)].abs() * p.thrust_range(i))
+                .sum::<f64>();
         if half > 0.0 { 1.0 / half } else { 1.0 }
     })
 }
 
 fn scaled_miss(p: &AllocationProblem, u: &[f64], w: &Wrench) -> f64 {
-    (p.achieved(u).0 - w.0).component_mul(&slack_scale(p)).norm()
+    (p.achieved(u).0 - w.0)
+        .component_mul(&slack_scale(p))
+        .norm()
 }
 
 /// Effort ½‖u/σ‖² with σ the largest thrust range.
 fn effort(p: &AllocationProblem, u: &[f64]) -> f64 {
-    let sigma = (0..p.rotor_count()).map(|i| p.thrust_range(i)).fold(0.0, f64::max);
+    let sigma = (0..p.rotor_count())
+        .map(|i| p.thrust_range(i))
+        .fold(0.0, f64::max);
     0.5 * u.iter().map(|v| (v / sigma).powi(2)).sum::<f64>()
 }
 
 /// Accelerated projected gradient (FISTA) on `½ uᵀQ u + cᵀu` over the thrust box.
-fn fista(q: &DMatrix<f64>, c: &DVector<f64>, lo: &DVector<f64>, hi: &DVector<f64>, iters: usize) -> DVector<f64> {
+fn fista(
+    q: &DMatrix<f64>,
+    c: &DVector<f64>,
+    lo: &DVector<f64>,
+    hi: &DVector<f64>,
+    iters: usize,
+) -> DVector<f64> {
     let l = q.clone().symmetric_eigen().eigenvalues.max();
     let project = |v: DVector<f64>| v.zip_zip_map(lo, hi, |x, a, b| x.clamp(a, b));
     let mut x = project((lo + hi) / 2.0);
@@ -58,7 +79,13 @@ fn reference_least_slack(p: &AllocationProblem, w: &Wrench) -> DVector<f64> {
     let s = slack_scale(p);
     let f = DMatrix::from_fn(6, n, |k, i| s[k] * p.effectiveness()[(k, i)]);
     let b = DVector::from_fn(6, |k, _| s[k] * w.0[k]);
-    fista(&(f.transpose() * &f), &(-(f.transpose() * b)), p.thrust_min(), p.thrust_max(), 40_000)
+    fista(
+        &(f.transpose() * &f),
+        &(-(f.transpose() * b)),
+        p.thrust_min(),
+        p.thrust_max(),
+        40_000,
+    )
 }
 
 /// Independent reference: least effort with the slack penalised by `m`.
@@ -69,7 +96,13 @@ fn reference_penalised(p: &AllocationProblem, w: &Wrench, m: f64) -> DVector<f64
     let f = DMatrix::from_fn(6, n, |k, i| s[k] * p.effectiveness()[(k, i)]);
     let b = DVector::from_fn(6, |k, _| s[k] * w.0[k]);
     let q = f.transpose() * &f * m + DMatrix::identity(n, n) / (sigma * sigma);
-    fista(&q, &(-(f.transpose() * b) * m), p.thrust_min(), p.thrust_max(), 60_000)
+    fista(
+        &q,
+        &(-(f.transpose() * b) * m),
+        p.thrust_min(),
+        p.thrust_max(),
+        60_000,
+    )
 }
 
 /// Random wrenches: feasible ones as F u of random thrusts, infeasible ones
@@ -79,7 +112,9 @@ fn samples(p: &AllocationProblem, rng: &mut StdRng, count: usize) -> (Vec<Wrench
     let b = WrenchBox::of(p).unwrap();
     let feasible = (0..count)
         .map(|_| {
-            let u: Vec<f64> = (0..n).map(|i| rng.random_range(p.thrust_min()[i]..p.thrust_max()[i])).collect();
+            let u: Vec<f64> = (0..n)
+                .map(|i| rng.random_range(p.thrust_min()[i]..p.thrust_max()[i]))
+                .collect();
             p.achieved(&u)
         })
         .collect();
@@ -108,10 +143,23 @@ fn feasible_wrenches_are_met_exactly_and_fast_path_agrees() {
         for w in &feasible {
             clarabel.allocate_into(w, &mut uc).unwrap();
             fast.allocate_into(w, &mut uf).unwrap();
-            assert!(scaled_miss(&p, &uc, w) <= 1e-6, "{name}: clarabel misses a feasible wrench by {:e}", scaled_miss(&p, &uc, w));
-            assert!(scaled_miss(&p, &uf, w) <= 1e-6, "{name}: active set misses a feasible wrench by {:e}", scaled_miss(&p, &uf, w));
+            assert!(
+                scaled_miss(&p, &uc, w) <= 1e-6,
+                "{name}: clarabel misses a feasible wrench by {:e}",
+                scaled_miss(&p, &uc, w)
+            );
+            assert!(
+                scaled_miss(&p, &uf, w) <= 1e-6,
+                "{name}: active set misses a feasible wrench by {:e}",
+                scaled_miss(&p, &uf, w)
+            );
             for i in 0..n {
-                assert!((uc[i] - uf[i]).abs() <= 1e-5 * p.thrust_range(i), "{name}: rotor {i}: clarabel {} vs active set {}", uc[i], uf[i]);
+                assert!(
+                    (uc[i] - uf[i]).abs() <= 1e-5 * p.thrust_range(i),
+                    "{name}: rotor {i}: clarabel {} vs active set {}",
+                    uc[i],
+                    uf[i]
+                );
                 assert!(uf[i] >= p.thrust_min()[i] && uf[i] <= p.thrust_max()[i]);
             }
             // With rank F = n the exact solution is unique (checked above).
@@ -123,7 +171,10 @@ fn feasible_wrenches_are_met_exactly_and_fast_path_agrees() {
             }
             let r = reference_penalised(&p, w, 1e5);
             let (ours, theirs) = (effort(&p, &uf), effort(&p, r.as_slice()));
-            assert!((ours - theirs).abs() <= 2e-3 * ours.max(1e-3), "{name}: effort {ours} vs reference {theirs}");
+            assert!(
+                (ours - theirs).abs() <= 2e-3 * ours.max(1e-3),
+                "{name}: effort {ours} vs reference {theirs}"
+            );
         }
     }
 }
@@ -145,14 +196,28 @@ fn infeasible_wrenches_are_missed_by_the_least_possible() {
             let best = scaled_miss(&p, reference.as_slice(), w);
             for (solver, u) in [("clarabel", &uc), ("active set", &uf)] {
                 let miss = scaled_miss(&p, u, w);
-                assert!(miss <= best + 1e-7, "{name}: {solver} misses by {miss}, the reference by {best}");
-                assert!(miss >= best - 1e-4, "{name}: reference did not converge: {best} vs {miss}");
+                assert!(
+                    miss <= best + 1e-7,
+                    "{name}: {solver} misses by {miss}, the reference by {best}"
+                );
+                assert!(
+                    miss >= best - 1e-4,
+                    "{name}: reference did not converge: {best} vs {miss}"
+                );
             }
             // Same achieved wrench (the least-slack point is unique) and thrusts.
             let (ac, af) = (p.achieved(&uc), p.achieved(&uf));
-            assert!((ac.0 - af.0).component_mul(&slack_scale(&p)).norm() <= 1e-6, "{name}: achieved {ac:?} vs {af:?}");
+            assert!(
+                (ac.0 - af.0).component_mul(&slack_scale(&p)).norm() <= 1e-6,
+                "{name}: achieved {ac:?} vs {af:?}"
+            );
             for i in 0..n {
-                assert!((uc[i] - uf[i]).abs() <= 1e-5 * p.thrust_range(i), "{name}: rotor {i}: clarabel {} vs active set {}", uc[i], uf[i]);
+                assert!(
+                    (uc[i] - uf[i]).abs() <= 1e-5 * p.thrust_range(i),
+                    "{name}: rotor {i}: clarabel {} vs active set {}",
+                    uc[i],
+                    uf[i]
+                );
             }
         }
     }
@@ -177,8 +242,18 @@ fn unbounded_variants_agree_with_the_pseudo_inverse() {
             closed.allocate_into(&w, &mut um).unwrap();
             let pinv = &f_pinv * DVector::from_column_slice(w.0.as_slice());
             for i in 0..n {
-                assert!((uc[i] - pinv[i]).abs() <= 1e-6, "{name}: clarabel {} vs pinv {}", uc[i], pinv[i]);
-                assert!((um[i] - pinv[i]).abs() <= 1e-9, "{name}: closed form {} vs pinv {}", um[i], pinv[i]);
+                assert!(
+                    (uc[i] - pinv[i]).abs() <= 1e-6,
+                    "{name}: clarabel {} vs pinv {}",
+                    uc[i],
+                    pinv[i]
+                );
+                assert!(
+                    (um[i] - pinv[i]).abs() <= 1e-9,
+                    "{name}: closed form {} vs pinv {}",
+                    um[i],
+                    pinv[i]
+                );
             }
         }
     }
@@ -197,12 +272,18 @@ fn bounded_equals_unbounded_when_bounds_do_not_bind() {
         let (feasible, _) = samples(&p, &mut rng, 200);
         for w in &feasible {
             closed.allocate_into(w, &mut um).unwrap();
-            if (0..n).any(|i| um[i] < p.thrust_min()[i] + 1e-3 || um[i] > p.thrust_max()[i] - 1e-3) {
+            if (0..n).any(|i| um[i] < p.thrust_min()[i] + 1e-3 || um[i] > p.thrust_max()[i] - 1e-3)
+            {
                 continue;
             }
             fast.allocate_into(w, &mut uf).unwrap();
             for i in 0..n {
-                assert!((uf[i] - um[i]).abs() <= 1e-6 * p.thrust_range(i), "{name}: {} vs {}", uf[i], um[i]);
+                assert!(
+                    (uf[i] - um[i]).abs() <= 1e-6 * p.thrust_range(i),
+                    "{name}: {} vs {}",
+                    uf[i],
+                    um[i]
+                );
             }
             checked += 1;
         }
@@ -230,7 +311,11 @@ fn hover_and_yaw_requests_are_not_shrunk() {
         ] {
             let a = alloc.allocate(&w).unwrap();
             for axis in Axis::ALL {
-                assert!(a.unallocated[axis].abs() <= 1e-7, "{method}: {axis} missed by {} for {w:?}", a.unallocated[axis]);
+                assert!(
+                    a.unallocated[axis].abs() <= 1e-7,
+                    "{method}: {axis} missed by {} for {w:?}",
+                    a.unallocated[axis]
+                );
             }
         }
     }
@@ -240,7 +325,9 @@ fn hover_and_yaw_requests_are_not_shrunk() {
 fn pinv_clips_to_the_bounds() {
     let p = AllocationProblem::from_airframe(&common::shipped("quad_x"));
     let mut pinv = PinvAllocator::new(p.clone());
-    let a = pinv.allocate(&Wrench::from_array([0.0, 0.0, 20.0, 0.0, 0.0, 0.0])).unwrap();
+    let a = pinv
+        .allocate(&Wrench::from_array([0.0, 0.0, 20.0, 0.0, 0.0, 0.0]))
+        .unwrap();
     assert!(a.thrusts.iter().all(|u| *u == 2.0), "{:?}", a.thrusts);
     assert!((a.unallocated[Axis::Fz] + 12.0).abs() < 1e-12);
 }
@@ -255,12 +342,22 @@ fn batch_labels_equal_single_solves_on_any_thread_count() {
     for kind in [LabelKind::Bounded, LabelKind::Unbounded] {
         let labeler = Labeler::new(p.clone(), kind).unwrap();
         let mut out1 = vec![0.0; wrenches.len() * n];
-        let pool1 = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
-        let report = pool1.install(|| labeler.label(&wrenches, &mut out1)).unwrap();
+        let pool1 = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
+        let report = pool1
+            .install(|| labeler.label(&wrenches, &mut out1))
+            .unwrap();
         assert_eq!(report.samples, wrenches.len());
         let mut out2 = vec![0.0; wrenches.len() * n];
-        let pool2 = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
-        pool2.install(|| labeler.label(&wrenches, &mut out2)).unwrap();
+        let pool2 = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        pool2
+            .install(|| labeler.label(&wrenches, &mut out2))
+            .unwrap();
         assert_eq!(out1, out2, "{kind:?}: labels depend on the thread count");
         let mut reference: Box<dyn Allocator> = match kind {
             LabelKind::Bounded => Box::new(QpExpert::bounded(p.clone()).unwrap()),
@@ -270,7 +367,10 @@ fn batch_labels_equal_single_solves_on_any_thread_count() {
         for (k, w) in wrenches.iter().enumerate().step_by(37) {
             reference.allocate_into(w, &mut u).unwrap();
             for i in 0..n {
-                assert!((out1[k * n + i] - u[i]).abs() <= 1e-5 * p.thrust_range(i), "{kind:?} sample {k} rotor {i}");
+                assert!(
+                    (out1[k * n + i] - u[i]).abs() <= 1e-5 * p.thrust_range(i),
+                    "{kind:?} sample {k} rotor {i}"
+                );
             }
         }
     }
@@ -284,9 +384,22 @@ fn bad_requests_are_typed_errors() {
     let nan = Wrench::from_array([0.0, 0.0, f64::NAN, 0.0, 0.0, 0.0]);
     let mut u = vec![0.0; 4];
     for alloc in [&mut fast as &mut dyn Allocator, &mut qp] {
-        assert!(matches!(alloc.allocate_into(&nan, &mut u), Err(AllocationError::NonFiniteWrench { axis: "Fz", .. })));
+        assert!(matches!(
+            alloc.allocate_into(&nan, &mut u),
+            Err(AllocationError::NonFiniteWrench { axis: "Fz", .. })
+        ));
         let mut short = vec![0.0; 3];
-        assert!(matches!(alloc.allocate_into(&Wrench::zeros(), &mut short), Err(AllocationError::Dimension { expected: 4, found: 3, .. })));
+        assert!(matches!(
+            alloc.allocate_into(&Wrench::zeros(), &mut short),
+            Err(AllocationError::Dimension {
+                expected: 4,
+                found: 3,
+                ..
+            })
+        ));
     }
-    assert!(u.iter().all(|v| *v == 0.0), "a refused request wrote thrusts");
+    assert!(
+        u.iter().all(|v| *v == 0.0),
+        "a refused request wrote thrusts"
+    );
 }

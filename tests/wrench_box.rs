@@ -5,15 +5,25 @@ mod common;
 use nalgebra::DMatrix;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
-use wrenchpilot::allocation::{AllocationProblem, WrenchBox, WrenchSet, zonotope_volume};
 use wrenchpilot::Wrench;
+use wrenchpilot::allocation::{AllocationProblem, WrenchBox, WrenchSet, zonotope_volume};
 
 #[test]
 fn zonotope_volume_of_a_hexagon_by_shoelace() {
     // Generators (1,0), (0,1), (1,1): vertices (0,0) (1,0) (2,1) (2,2) (1,2) (0,1).
     let g = DMatrix::from_column_slice(2, 3, &[1.0, 0.0, 0.0, 1.0, 1.0, 1.0]);
-    let v = [(0.0, 0.0), (1.0, 0.0), (2.0, 1.0), (2.0, 2.0), (1.0, 2.0), (0.0, 1.0)];
-    let shoelace: f64 = (0..6).map(|i| v[i].0 * v[(i + 1) % 6].1 - v[(i + 1) % 6].0 * v[i].1).sum::<f64>() / 2.0;
+    let v = [
+        (0.0, 0.0),
+        (1.0, 0.0),
+        (2.0, 1.0),
+        (2.0, 2.0),
+        (1.0, 2.0),
+        (0.0, 1.0),
+    ];
+    let shoelace: f64 = (0..6)
+        .map(|i| v[i].0 * v[(i + 1) % 6].1 - v[(i + 1) % 6].0 * v[i].1)
+        .sum::<f64>()
+        / 2.0;
     assert!((zonotope_volume(&g) - shoelace).abs() < 1e-15);
     assert_eq!(shoelace, 3.0);
 }
@@ -26,11 +36,18 @@ fn vertex_counts() {
         assert_eq!(set.vertices.len(), 16, "{name}");
     }
     // A fully actuated hex (rank 6, 6 generators): all 64.
-    let set = WrenchSet::of(&AllocationProblem::from_airframe(&common::shipped("hex_random"))).unwrap();
+    let set = WrenchSet::of(&AllocationProblem::from_airframe(&common::shipped(
+        "hex_random",
+    )))
+    .unwrap();
     assert_eq!(set.vertices.len(), 64);
     // The flat hex is 4-D with 6 generators: some corners map inside.
     let set = WrenchSet::of(&AllocationProblem::from_airframe(&common::shipped("hex_x"))).unwrap();
-    assert!(set.vertices.len() < 64 && set.vertices.len() >= 16, "{}", set.vertices.len());
+    assert!(
+        set.vertices.len() < 64 && set.vertices.len() >= 16,
+        "{}",
+        set.vertices.len()
+    );
 }
 
 #[test]
@@ -50,7 +67,10 @@ fn support_points_are_vertices() {
                     corner |= 1 << i;
                 }
             }
-            assert!(set.corners.contains(&corner), "{name}: support corner {corner:b} is not a vertex");
+            assert!(
+                set.corners.contains(&corner),
+                "{name}: support corner {corner:b} is not a vertex"
+            );
         }
     }
 }
@@ -63,24 +83,39 @@ fn box_contains_every_corner_image_and_round_trips() {
         let set = WrenchSet::of(&problem).unwrap();
         let b = WrenchBox::from_vertices(&set.vertices);
         for w in &set.corner_images {
-            assert!(b.contains(w, 1e-9), "{name}: corner image {w:?} outside the box");
+            assert!(
+                b.contains(w, 1e-9),
+                "{name}: corner image {w:?} outside the box"
+            );
         }
         // Box volume is at least the hull's, and reported.
         let ratio = b.volume() / b.hull_volume(&problem);
         assert!(ratio >= 1.0 - 1e-9, "{name}: box/hull volume {ratio}");
-        println!("{name}: {} active axes, box/hull volume ratio {ratio:.3}", b.dimension());
+        println!(
+            "{name}: {} active axes, box/hull volume ratio {ratio:.3}",
+            b.dimension()
+        );
         // c → w → c is exact on active axes; inactive ones come back as 0.
         for _ in 0..1000 {
             let c: [f64; 6] = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
             let back = b.to_command(&b.to_wrench(&c));
             for k in 0..6 {
                 let expected = if b.is_active(k) { c[k] } else { 0.0 };
-                assert!((back[k] - expected).abs() < 1e-12, "{name}: axis {k}: {} vs {expected}", back[k]);
+                assert!(
+                    (back[k] - expected).abs() < 1e-12,
+                    "{name}: axis {k}: {} vs {expected}",
+                    back[k]
+                );
             }
         }
         // The box's axes are orthonormal.
         let r = b.rotation();
-        assert!((r * r.transpose() - nalgebra::Matrix6::identity()).abs().max() < 1e-12);
+        assert!(
+            (r * r.transpose() - nalgebra::Matrix6::identity())
+                .abs()
+                .max()
+                < 1e-12
+        );
     }
 }
 
@@ -103,7 +138,10 @@ fn quad_box_is_four_dimensional_without_division_by_zero() {
     // Box of the quad: Fz spans [0, 8] N around the mean 4 N.
     let top = b.to_wrench(&[1.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
     let bottom = b.to_wrench(&[-1.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
-    let (hi, lo) = (top[wrenchpilot::Axis::Fz].max(bottom[wrenchpilot::Axis::Fz]), top[wrenchpilot::Axis::Fz].min(bottom[wrenchpilot::Axis::Fz]));
+    let (hi, lo) = (
+        top[wrenchpilot::Axis::Fz].max(bottom[wrenchpilot::Axis::Fz]),
+        top[wrenchpilot::Axis::Fz].min(bottom[wrenchpilot::Axis::Fz]),
+    );
     assert!((hi - 8.0).abs() < 1e-9 && lo.abs() < 1e-9, "{lo}..{hi}");
     assert!(b.to_command(&Wrench::zeros()).iter().all(|c| c.is_finite()));
 }

@@ -11,7 +11,12 @@ pub type Effectiveness = Matrix6xX<f64>;
 
 /// Column of F for one rotor: `[a ; t × a − α c_q a]`, the wrench produced by
 /// one newton of thrust.
-pub fn rotor_column(position: &Vector3<f64>, axis: &Vector3<f64>, alpha: f64, torque_coeff: f64) -> Vector6<f64> {
+pub fn rotor_column(
+    position: &Vector3<f64>,
+    axis: &Vector3<f64>,
+    alpha: f64,
+    torque_coeff: f64,
+) -> Vector6<f64> {
     let torque = position.cross(axis) - alpha * torque_coeff * axis;
     Vector6::new(axis.x, axis.y, axis.z, torque.x, torque.y, torque.z)
 }

@@ -6,7 +6,9 @@ use nalgebra::{Matrix3, Vector3};
 /// `rotor_mass` kg at its position, the rest of the mass at the centre (which
 /// adds nothing). Returns kg·m² about the centre, body frame:
 /// `J = Σ m_i (|t_i|² I − t_i t_iᵀ)`.
-pub fn point_mass_inertia<'a>(points: impl IntoIterator<Item = (f64, &'a Vector3<f64>)>) -> Matrix3<f64> {
+pub fn point_mass_inertia<'a>(
+    points: impl IntoIterator<Item = (f64, &'a Vector3<f64>)>,
+) -> Matrix3<f64> {
     points.into_iter().fold(Matrix3::zeros(), |acc, (m, t)| {
         acc + m * (Matrix3::identity() * t.norm_squared() - t * t.transpose())
     })

@@ -5,8 +5,11 @@ use std::path::Path;
 
 use nalgebra::{Matrix3, Vector3};
 
-use super::{Airframe, AirframeError, AirframeParams, Rotor, RotorOptions, Spin, SpinParam, point_mass_inertia};
 use super::inertia::is_positive_definite;
+use super::{
+    Airframe, AirframeError, AirframeParams, Rotor, RotorOptions, Spin, SpinParam,
+    point_mass_inertia,
+};
 
 /// Fewest rotors an airframe may have.
 pub const MIN_ROTORS: usize = 4;
@@ -19,7 +22,12 @@ struct Checker<'a> {
 }
 
 impl Checker<'_> {
-    fn invalid(&self, field: impl Into<String>, value: impl std::fmt::Debug, problem: impl Into<String>) -> AirframeError {
+    fn invalid(
+        &self,
+        field: impl Into<String>,
+        value: impl std::fmt::Debug,
+        problem: impl Into<String>,
+    ) -> AirframeError {
         AirframeError::Invalid {
             file: self.file.to_path_buf(),
             field: field.into(),
@@ -113,7 +121,10 @@ pub fn validate(params: &AirframeParams, file: &Path) -> Result<Airframe, Airfra
         return Err(ck.invalid(
             "rotor_mass",
             rotor_mass_total,
-            format!("the rotors' masses add up to at least the total mass {} kg", params.mass),
+            format!(
+                "the rotors' masses add up to at least the total mass {} kg",
+                params.mass
+            ),
         ));
     }
     let inertia_point_mass = point_mass_inertia(rotors.iter().map(|r| (r.rotor_mass, &r.position)));
@@ -130,7 +141,11 @@ pub fn validate(params: &AirframeParams, file: &Path) -> Result<Airframe, Airfra
             let [ixx, iyy, izz, ixy, ixz, iyz] = v;
             let j = Matrix3::new(ixx, ixy, ixz, ixy, iyy, iyz, ixz, iyz, izz);
             if !is_positive_definite(&j) {
-                return Err(ck.invalid("inertia", v, "the inertia matrix must be positive definite"));
+                return Err(ck.invalid(
+                    "inertia",
+                    v,
+                    "the inertia matrix must be positive definite",
+                ));
             }
             (j, true)
         }

@@ -52,7 +52,8 @@ impl ActiveSetExpert {
         let (e_diag, e_lin) = problem.effort_terms();
         let h = (a.transpose() * &a) * PENALTY + DMatrix::from_diagonal(&e_diag);
         let h_rows: Vec<f64> = (0..n * n).map(|k| h[(k / n, k % n)]).collect();
-        let qp = BoxQp::new(&h_rows, &vec![0.0; n], &vec![1.0; n]).map_err(|e| AllocationError::InvalidProblem(e.to_string()))?;
+        let qp = BoxQp::new(&h_rows, &vec![0.0; n], &vec![1.0; n])
+            .map_err(|e| AllocationError::InvalidProblem(e.to_string()))?;
         let mut pen_at = [[0.0; 6]; MAX_VARS];
         let mut effort_lin = [0.0; MAX_VARS];
         let mut effort_diag = [0.0; MAX_VARS];
@@ -65,11 +66,24 @@ impl ActiveSetExpert {
             effort_diag[i] = e_diag[i];
             columns[i] = a.fixed_view::<6, 1>(0, i).into_owned();
         }
-        Ok(ActiveSetExpert { problem, qp, pen_at, effort_lin, effort_diag, columns, g: [0.0; MAX_VARS], x: [0.0; MAX_VARS] })
+        Ok(ActiveSetExpert {
+            problem,
+            qp,
+            pen_at,
+            effort_lin,
+            effort_diag,
+            columns,
+            g: [0.0; MAX_VARS],
+            x: [0.0; MAX_VARS],
+        })
     }
 
     /// Solves and returns the number of active-set changes it took.
-    pub fn solve_counting(&mut self, wrench: &Wrench, thrusts: &mut [f64]) -> Result<usize, AllocationError> {
+    pub fn solve_counting(
+        &mut self,
+        wrench: &Wrench,
+        thrusts: &mut [f64],
+    ) -> Result<usize, AllocationError> {
         self.problem.check_request(wrench, thrusts)?;
         let n = self.problem.rotor_count();
         let b = self.problem.scaled_target(wrench);
@@ -77,10 +91,16 @@ impl ActiveSetExpert {
             let row = &self.pen_at[i];
             self.g[i] = self.effort_lin[i] - (0..6).map(|k| row[k] * b[k]).sum::<f64>();
         }
-        let changes = self.qp.solve(&self.g[..n], &mut self.x[..n]).map_err(|e| match e {
-            BoxQpError::NoConvergence(_) => AllocationError::SolverFailed { stage: "active set", status: e.to_string() },
-            other => AllocationError::InvalidProblem(other.to_string()),
-        })?;
+        let changes = self
+            .qp
+            .solve(&self.g[..n], &mut self.x[..n])
+            .map_err(|e| match e {
+                BoxQpError::NoConvergence(_) => AllocationError::SolverFailed {
+                    stage: "active set",
+                    status: e.to_string(),
+                },
+                other => AllocationError::InvalidProblem(other.to_string()),
+            })?;
         self.polish(&b);
         self.problem.unscale_into(&self.x[..n], thrusts);
         Ok(changes)
@@ -142,7 +162,11 @@ impl Allocator for ActiveSetExpert {
         &self.problem
     }
 
-    fn allocate_into(&mut self, wrench: &Wrench, thrusts: &mut [f64]) -> Result<(), AllocationError> {
+    fn allocate_into(
+        &mut self,
+        wrench: &Wrench,
+        thrusts: &mut [f64],
+    ) -> Result<(), AllocationError> {
         self.solve_counting(wrench, thrusts).map(|_| ())
     }
 }

@@ -22,7 +22,12 @@ pub enum Method {
 
 impl Method {
     /// All methods.
-    pub const ALL: [Method; 4] = [Method::Qp, Method::QpUnbounded, Method::QpActiveSet, Method::Pinv];
+    pub const ALL: [Method; 4] = [
+        Method::Qp,
+        Method::QpUnbounded,
+        Method::QpActiveSet,
+        Method::Pinv,
+    ];
 
     /// The CLI name.
     pub const fn name(self) -> &'static str {
@@ -44,10 +49,16 @@ impl fmt::Display for Method {
 impl FromStr for Method {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
-        Method::ALL.into_iter().find(|m| m.name() == s).ok_or_else(|| {
-            let names: Vec<_> = Method::ALL.iter().map(|m| m.name()).collect();
-            format!("unknown allocation method `{s}` (expected one of: {})", names.join(", "))
-        })
+        Method::ALL
+            .into_iter()
+            .find(|m| m.name() == s)
+            .ok_or_else(|| {
+                let names: Vec<_> = Method::ALL.iter().map(|m| m.name()).collect();
+                format!(
+                    "unknown allocation method `{s}` (expected one of: {})",
+                    names.join(", ")
+                )
+            })
     }
 }
 
@@ -73,19 +84,30 @@ pub trait Allocator {
 
     /// Writes the thrusts (N) for `wrench` into `thrusts` (length n). Does not
     /// allocate on the fast paths.
-    fn allocate_into(&mut self, wrench: &Wrench, thrusts: &mut [f64]) -> Result<(), AllocationError>;
+    fn allocate_into(
+        &mut self,
+        wrench: &Wrench,
+        thrusts: &mut [f64],
+    ) -> Result<(), AllocationError>;
 
     /// Allocates and reports the achieved and unallocated wrench.
     fn allocate(&mut self, wrench: &Wrench) -> Result<Allocation, AllocationError> {
         let mut thrusts = vec![0.0; self.problem().rotor_count()];
         self.allocate_into(wrench, &mut thrusts)?;
         let achieved = self.problem().achieved(&thrusts);
-        Ok(Allocation { unallocated: Wrench(achieved.0 - wrench.0), achieved, thrusts })
+        Ok(Allocation {
+            unallocated: Wrench(achieved.0 - wrench.0),
+            achieved,
+            thrusts,
+        })
     }
 }
 
 /// Builds the allocator of a method.
-pub fn allocator(method: Method, problem: AllocationProblem) -> Result<Box<dyn Allocator + Send>, AllocationError> {
+pub fn allocator(
+    method: Method,
+    problem: AllocationProblem,
+) -> Result<Box<dyn Allocator + Send>, AllocationError> {
     Ok(match method {
         Method::Qp => Box::new(super::QpExpert::bounded(problem)?),
         Method::QpUnbounded => Box::new(super::QpExpert::unbounded(problem)?),

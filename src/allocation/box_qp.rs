@@ -71,7 +71,8 @@ impl BoxQp {
             chol: [0.0; MAX_VARS * MAX_VARS],
         };
         for i in 0..n {
-            if !(lower[i] <= upper[i]) {
+            let is_interval = lower[i] <= upper[i];
+            if !is_interval {
                 return Err(BoxQpError::Bounds { index: i });
             }
             qp.lower[i] = lower[i];
@@ -81,7 +82,9 @@ impl BoxQp {
             }
         }
         let hmax = qp.h.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-        let width = (0..n).fold(0.0f64, |m, i| m.max(upper[i] - lower[i])).max(1.0);
+        let width = (0..n)
+            .fold(0.0f64, |m, i| m.max(upper[i] - lower[i]))
+            .max(1.0);
         // Gradients at bound variables are computed as H x + g; their rounding
         // noise is about ε·|H|·|x|, and multipliers below it carry no sign.
         qp.multiplier_tol = 64.0 * f64::EPSILON * hmax * width;
@@ -170,7 +173,11 @@ impl BoxQp {
                 self.x[i] += alpha * (y[i] - self.x[i]);
             }
             if let Some((i, b)) = block {
-                self.x[i] = if b == Bound::Lower { self.lower[i] } else { self.upper[i] };
+                self.x[i] = if b == Bound::Lower {
+                    self.lower[i]
+                } else {
+                    self.upper[i]
+                };
                 self.state[i] = b;
                 continue;
             }
@@ -204,7 +211,11 @@ impl BoxQp {
 
     fn gradient(&self, g: &[f64], i: usize) -> f64 {
         let row = &self.h[i * MAX_VARS..i * MAX_VARS + self.n];
-        g[i] + row.iter().zip(&self.x[..self.n]).map(|(h, x)| h * x).sum::<f64>()
+        g[i] + row
+            .iter()
+            .zip(&self.x[..self.n])
+            .map(|(h, x)| h * x)
+            .sum::<f64>()
     }
 
     /// Minimiser over the free variables with the bound ones held at `x`:
@@ -276,7 +287,8 @@ impl BoxQp {
                     s -= self.chol[a * MAX_VARS + k] * self.chol[b * MAX_VARS + k];
                 }
                 if a == b {
-                    if !(s > 0.0) {
+                    let positive = s > 0.0; // false for NaN too
+                    if !positive {
                         return false;
                     }
                     self.chol[a * MAX_VARS + a] = s.sqrt();
@@ -318,9 +330,15 @@ mod tests {
             }
             let free: Vec<usize> = (0..n).filter(|&i| !fixed[i]).collect();
             if !free.is_empty() {
-                let hff = nalgebra::DMatrix::from_fn(free.len(), free.len(), |a, b| h[free[a] * n + free[b]]);
+                let hff = nalgebra::DMatrix::from_fn(free.len(), free.len(), |a, b| {
+                    h[free[a] * n + free[b]]
+                });
                 let rhs = nalgebra::DVector::from_fn(free.len(), |a, _| {
-                    -g[free[a]] - (0..n).filter(|&j| fixed[j]).map(|j| h[free[a] * n + j] * x[j]).sum::<f64>()
+                    -g[free[a]]
+                        - (0..n)
+                            .filter(|&j| fixed[j])
+                            .map(|j| h[free[a] * n + j] * x[j])
+                            .sum::<f64>()
                 });
                 let y = hff.lu().solve(&rhs).unwrap();
                 for (a, &i) in free.iter().enumerate() {
@@ -331,7 +349,9 @@ mod tests {
                 continue;
             }
             let f: f64 = (0..n)
-                .map(|i| 0.5 * x[i] * (0..n).map(|j| h[i * n + j] * x[j]).sum::<f64>() + g[i] * x[i])
+                .map(|i| {
+                    0.5 * x[i] * (0..n).map(|j| h[i * n + j] * x[j]).sum::<f64>() + g[i] * x[i]
+                })
                 .sum();
             if best.as_ref().is_none_or(|(bf, _)| f < *bf) {
                 best = Some((f, x));
@@ -345,7 +365,9 @@ mod tests {
         // Seeded LCG so the test needs no dependency and never changes.
         let mut s: u64 = 0x9E37_79B9_7F4A_7C15;
         let mut rnd = || {
-            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             ((s >> 11) as f64) / ((1u64 << 53) as f64) * 2.0 - 1.0
         };
         for trial in 0..200 {
@@ -355,7 +377,8 @@ mod tests {
             let mut h = vec![0.0; n * n];
             for i in 0..n {
                 for j in 0..n {
-                    h[i * n + j] = (0..n).map(|k| b[k * n + i] * b[k * n + j]).sum::<f64>() + if i == j { 0.1 } else { 0.0 };
+                    h[i * n + j] = (0..n).map(|k| b[k * n + i] * b[k * n + j]).sum::<f64>()
+                        + if i == j { 0.1 } else { 0.0 };
                 }
             }
             let g: Vec<f64> = (0..n).map(|_| 3.0 * rnd()).collect();
@@ -366,7 +389,10 @@ mod tests {
             qp.solve(&g, &mut x).unwrap();
             let reference = brute_force(&h, &g, &l, &u);
             for i in 0..n {
-                assert!((x[i] - reference[i]).abs() < 1e-9, "trial {trial}: x = {x:?}, reference {reference:?}");
+                assert!(
+                    (x[i] - reference[i]).abs() < 1e-9,
+                    "trial {trial}: x = {x:?}, reference {reference:?}"
+                );
             }
             // A warm-started second solve of the same problem gives the same answer.
             let mut x2 = vec![0.0; n];
@@ -377,8 +403,17 @@ mod tests {
 
     #[test]
     fn refuses_indefinite_hessian_and_bad_sizes() {
-        assert_eq!(BoxQp::new(&[1.0, 2.0, 2.0, 1.0], &[0.0, 0.0], &[1.0, 1.0]).unwrap_err(), BoxQpError::NotPositiveDefinite);
-        assert_eq!(BoxQp::new(&[1.0], &[0.0, 0.0], &[1.0, 1.0]).unwrap_err(), BoxQpError::Size(2));
-        assert_eq!(BoxQp::new(&[1.0], &[1.0], &[0.0]).unwrap_err(), BoxQpError::Bounds { index: 0 });
+        assert_eq!(
+            BoxQp::new(&[1.0, 2.0, 2.0, 1.0], &[0.0, 0.0], &[1.0, 1.0]).unwrap_err(),
+            BoxQpError::NotPositiveDefinite
+        );
+        assert_eq!(
+            BoxQp::new(&[1.0], &[0.0, 0.0], &[1.0, 1.0]).unwrap_err(),
+            BoxQpError::Size(2)
+        );
+        assert_eq!(
+            BoxQp::new(&[1.0], &[1.0], &[0.0]).unwrap_err(),
+            BoxQpError::Bounds { index: 0 }
+        );
     }
 }

@@ -57,15 +57,21 @@ impl Flyability {
         // (level first when they tie).
         let mut best: Option<(Vector3<f64>, Allocation, f64, f64)> = None;
         for direction in hover_directions(&torque_rows, &force_rows) {
-            let alloc = expert.allocate(&Wrench::from_parts(direction * weight, Vector3::zeros()))?;
+            let alloc =
+                expert.allocate(&Wrench::from_parts(direction * weight, Vector3::zeros()))?;
             let residual = alloc.unallocated.0.norm() / weight;
             let margin = (0..n)
                 .map(|i| {
                     let u = alloc.thrusts[i];
-                    (u - problem.thrust_min()[i]).min(problem.thrust_max()[i] - u) / problem.thrust_range(i)
+                    (u - problem.thrust_min()[i]).min(problem.thrust_max()[i] - u)
+                        / problem.thrust_range(i)
                 })
                 .fold(f64::INFINITY, f64::min);
-            let score = if residual <= HOVER_RESIDUAL_TOLERANCE { margin } else { -residual };
+            let score = if residual <= HOVER_RESIDUAL_TOLERANCE {
+                margin
+            } else {
+                -residual
+            };
             if best.as_ref().is_none_or(|b| score > b.3 + 1e-9) {
                 best = Some((direction, alloc, residual, score));
             }
@@ -74,7 +80,8 @@ impl Flyability {
         let hover_margin = (0..n)
             .map(|i| {
                 let u = alloc.thrusts[i];
-                (u - problem.thrust_min()[i]).min(problem.thrust_max()[i] - u) / problem.thrust_range(i)
+                (u - problem.thrust_min()[i]).min(problem.thrust_max()[i] - u)
+                    / problem.thrust_range(i)
             })
             .fold(f64::INFINITY, f64::min);
         let thrust_to_weight = (0..n)
@@ -125,11 +132,19 @@ impl Flyability {
 fn hover_directions(torque_rows: &DMatrix<f64>, force_rows: &DMatrix<f64>) -> Vec<Vector3<f64>> {
     let n = torque_rows.ncols();
     // Orthonormal basis of the null space of the torque rows.
-    let full = DMatrix::from_fn(n, n.max(3), |i, j| if j < 3 { torque_rows[(j, i)] } else { 0.0 });
+    let full = DMatrix::from_fn(
+        n,
+        n.max(3),
+        |i, j| if j < 3 { torque_rows[(j, i)] } else { 0.0 },
+    );
     let svd = full.svd(true, false);
     let u = svd.u.expect("requested U");
     let max = svd.singular_values.max();
-    let rank = svd.singular_values.iter().filter(|s| **s > RANK_TOLERANCE * max).count();
+    let rank = svd
+        .singular_values
+        .iter()
+        .filter(|s| **s > RANK_TOLERANCE * max)
+        .count();
     // Columns of U beyond the rank span the null space of the torque rows;
     // complete U when the thin SVD returned fewer than n columns.
     let mut basis = DMatrix::<f64>::zeros(n, n);
@@ -158,14 +173,28 @@ fn hover_directions(torque_rows: &DMatrix<f64>, force_rows: &DMatrix<f64>) -> Ve
     }
     // Equal sharing projected on zero torque.
     let ones = DVector::repeat(n, 1.0);
-    let shared = null.iter().fold(DVector::zeros(n), |acc: DVector<f64>, v| acc + v * v.dot(&ones));
-    let force = Vector3::new((force_rows.row(0) * &shared)[0], (force_rows.row(1) * &shared)[0], (force_rows.row(2) * &shared)[0]);
+    let shared = null.iter().fold(DVector::zeros(n), |acc: DVector<f64>, v| {
+        acc + v * v.dot(&ones)
+    });
+    let force = Vector3::new(
+        (force_rows.row(0) * &shared)[0],
+        (force_rows.row(1) * &shared)[0],
+        (force_rows.row(2) * &shared)[0],
+    );
     if force.norm() > 1e-12 {
-        let d = if force.z < 0.0 { -force.normalize() } else { force.normalize() };
+        let d = if force.z < 0.0 {
+            -force.normalize()
+        } else {
+            force.normalize()
+        };
         out.push(d);
     }
     if out.is_empty() {
-        out.push(if projected.norm() > 1e-12 { projected.normalize() } else { z });
+        out.push(if projected.norm() > 1e-12 {
+            projected.normalize()
+        } else {
+            z
+        });
     }
     out
 }

@@ -3,7 +3,9 @@
 
 use rayon::prelude::*;
 
-use super::{ActiveSetExpert, AllocationError, AllocationProblem, Allocator, MinNormAllocator, QpExpert};
+use super::{
+    ActiveSetExpert, AllocationError, AllocationProblem, Allocator, MinNormAllocator, QpExpert,
+};
 use crate::wrench::Wrench;
 
 /// Wrenches per parallel work item; each item clones one solver.
@@ -46,7 +48,12 @@ impl Labeler {
             LabelKind::Unbounded => None,
         };
         let unbounded = MinNormAllocator::new(problem.clone());
-        Ok(Labeler { problem, kind, bounded, unbounded })
+        Ok(Labeler {
+            problem,
+            kind,
+            bounded,
+            unbounded,
+        })
     }
 
     /// The expert kind.
@@ -56,26 +63,43 @@ impl Labeler {
 
     /// Writes the thrusts (N) of each wrench into `thrusts` (row-major,
     /// `wrenches.len() × n`), using rayon's current thread pool.
-    pub fn label(&self, wrenches: &[Wrench], thrusts: &mut [f64]) -> Result<LabelReport, AllocationError> {
+    pub fn label(
+        &self,
+        wrenches: &[Wrench],
+        thrusts: &mut [f64],
+    ) -> Result<LabelReport, AllocationError> {
         let n = self.problem.rotor_count();
         if thrusts.len() != wrenches.len() * n {
-            return Err(AllocationError::Dimension { what: "label output", expected: wrenches.len() * n, found: thrusts.len() });
+            return Err(AllocationError::Dimension {
+                what: "label output",
+                expected: wrenches.len() * n,
+                found: thrusts.len(),
+            });
         }
         let reports: Result<Vec<LabelReport>, AllocationError> = thrusts
             .par_chunks_mut(LABEL_CHUNK * n)
             .zip(wrenches.par_chunks(LABEL_CHUNK))
             .map(|(out, ws)| self.label_chunk(ws, out))
             .collect();
-        Ok(reports?.into_iter().fold(LabelReport::default(), |acc, r| LabelReport {
-            samples: acc.samples + r.samples,
-            fallbacks: acc.fallbacks + r.fallbacks,
-            active_set_changes: acc.active_set_changes + r.active_set_changes,
-        }))
+        Ok(reports?
+            .into_iter()
+            .fold(LabelReport::default(), |acc, r| LabelReport {
+                samples: acc.samples + r.samples,
+                fallbacks: acc.fallbacks + r.fallbacks,
+                active_set_changes: acc.active_set_changes + r.active_set_changes,
+            }))
     }
 
-    fn label_chunk(&self, wrenches: &[Wrench], out: &mut [f64]) -> Result<LabelReport, AllocationError> {
+    fn label_chunk(
+        &self,
+        wrenches: &[Wrench],
+        out: &mut [f64],
+    ) -> Result<LabelReport, AllocationError> {
         let n = self.problem.rotor_count();
-        let mut report = LabelReport { samples: wrenches.len(), ..LabelReport::default() };
+        let mut report = LabelReport {
+            samples: wrenches.len(),
+            ..LabelReport::default()
+        };
         match &self.bounded {
             None => {
                 let mut alloc = self.unbounded.clone();

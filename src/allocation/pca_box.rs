@@ -71,7 +71,12 @@ impl WrenchBox {
                 center[k] = 0.0;
             }
         }
-        WrenchBox { mean: m.into(), axes, center: center.into(), half_width: half.into() }
+        WrenchBox {
+            mean: m.into(),
+            axes,
+            center: center.into(),
+            half_width: half.into(),
+        }
     }
 
     /// R_PS as a matrix.
@@ -115,20 +120,29 @@ impl WrenchBox {
     /// Distance of `w` from the box's affine subspace, in the wrench units.
     pub fn off_subspace(&self, wrench: &Wrench) -> f64 {
         let y = self.rotation() * (wrench.0 - Vector6::from(self.mean));
-        (0..6).filter(|&k| !self.is_active(k)).map(|k| y[k] * y[k]).sum::<f64>().sqrt()
+        (0..6)
+            .filter(|&k| !self.is_active(k))
+            .map(|k| y[k] * y[k])
+            .sum::<f64>()
+            .sqrt()
     }
 
     /// True if `w` lies in the box (box coordinates within `1 + tol`, and
     /// within `tol` times the widest half-width of its subspace).
     pub fn contains(&self, wrench: &Wrench, tol: f64) -> bool {
         let widest = self.half_width.iter().copied().fold(0.0, f64::max);
-        self.to_command(wrench).iter().all(|c| c.abs() <= 1.0 + tol) && self.off_subspace(wrench) <= tol * widest
+        self.to_command(wrench).iter().all(|c| c.abs() <= 1.0 + tol)
+            && self.off_subspace(wrench) <= tol * widest
     }
 
     /// Volume of the box in its active dimensions (units: product of N and
     /// N·m over the active axes).
     pub fn volume(&self) -> f64 {
-        self.half_width.iter().filter(|h| **h > 0.0).map(|h| 2.0 * h).product()
+        self.half_width
+            .iter()
+            .filter(|h| **h > 0.0)
+            .map(|h| 2.0 * h)
+            .product()
     }
 
     /// Volume of the admissible set measured in the box's active subspace

@@ -19,9 +19,15 @@ pub struct PinvAllocator {
 impl PinvAllocator {
     /// Precomputes F⁺.
     pub fn new(problem: AllocationProblem) -> Self {
-        let f = DMatrix::from_iterator(6, problem.rotor_count(), problem.effectiveness().iter().copied());
+        let f = DMatrix::from_iterator(
+            6,
+            problem.rotor_count(),
+            problem.effectiveness().iter().copied(),
+        );
         let max = f.clone().svd(false, false).singular_values.max();
-        let pinv = f.pseudo_inverse(RANK_TOLERANCE * max).expect("SVD of a finite matrix");
+        let pinv = f
+            .pseudo_inverse(RANK_TOLERANCE * max)
+            .expect("SVD of a finite matrix");
         PinvAllocator { problem, pinv }
     }
 }
@@ -35,7 +41,11 @@ impl Allocator for PinvAllocator {
         &self.problem
     }
 
-    fn allocate_into(&mut self, wrench: &Wrench, thrusts: &mut [f64]) -> Result<(), AllocationError> {
+    fn allocate_into(
+        &mut self,
+        wrench: &Wrench,
+        thrusts: &mut [f64],
+    ) -> Result<(), AllocationError> {
         self.problem.check_request(wrench, thrusts)?;
         for (i, t) in thrusts.iter_mut().enumerate() {
             let u = self.pinv.row(i).transpose().dot(&wrench.0);
@@ -66,17 +76,27 @@ impl MinNormAllocator {
         let (e_diag, e_lin) = problem.effort_terms();
         let e_inv = DMatrix::from_diagonal(&e_diag.map(|v| 1.0 / v));
         let g = &ar * &e_inv * ar.transpose();
-        let g_inv = g.try_inverse().expect("A_r has full row rank by construction");
+        let g_inv = g
+            .try_inverse()
+            .expect("A_r has full row rank by construction");
         let x_c = &e_inv * ar.transpose() * &g_inv; // n×r
         let x0 = &e_inv * (ar.transpose() * &g_inv * &ar * &e_inv * &e_lin - &e_lin);
         // b(w) = S (w − F u_min): compose with the row scaling and unscale to N.
-        let s = DMatrix::from_diagonal(&DVector::from_iterator(6, problem.row_scale().iter().copied()));
+        let s = DMatrix::from_diagonal(&DVector::from_iterator(
+            6,
+            problem.row_scale().iter().copied(),
+        ));
         let b0 = problem.scaled_target(&Wrench::zeros());
         let range = DVector::from_fn(n, |i, _| problem.thrust_range(i));
         let d = DMatrix::from_diagonal(&range);
         let gain = &d * &x_c * &basis * &s;
-        let offset = problem.thrust_min() + &d * (&x_c * (&basis * DVector::from_iterator(6, b0.iter().copied())) + x0);
-        MinNormAllocator { problem, gain, offset }
+        let offset = problem.thrust_min()
+            + &d * (&x_c * (&basis * DVector::from_iterator(6, b0.iter().copied())) + x0);
+        MinNormAllocator {
+            problem,
+            gain,
+            offset,
+        }
     }
 }
 
@@ -89,7 +109,11 @@ impl Allocator for MinNormAllocator {
         &self.problem
     }
 
-    fn allocate_into(&mut self, wrench: &Wrench, thrusts: &mut [f64]) -> Result<(), AllocationError> {
+    fn allocate_into(
+        &mut self,
+        wrench: &Wrench,
+        thrusts: &mut [f64],
+    ) -> Result<(), AllocationError> {
         self.problem.check_request(wrench, thrusts)?;
         for (i, t) in thrusts.iter_mut().enumerate() {
             *t = self.offset[i] + self.gain.row(i).transpose().dot(&wrench.0);

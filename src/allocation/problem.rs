@@ -36,7 +36,11 @@ pub struct AllocationProblem {
 
 impl AllocationProblem {
     /// Builds the problem from F (6×n) and the thrust bounds (N).
-    pub fn new(effectiveness: Effectiveness, thrust_min: DVector<f64>, thrust_max: DVector<f64>) -> Result<Self, AllocationError> {
+    pub fn new(
+        effectiveness: Effectiveness,
+        thrust_min: DVector<f64>,
+        thrust_max: DVector<f64>,
+    ) -> Result<Self, AllocationError> {
         Self::with_slack_weights(effectiveness, thrust_min, thrust_max, Vector6::repeat(1.0))
     }
 
@@ -50,17 +54,26 @@ impl AllocationProblem {
         let n = effectiveness.ncols();
         for (what, v) in [("thrust_min", &thrust_min), ("thrust_max", &thrust_max)] {
             if v.len() != n {
-                return Err(AllocationError::Dimension { what, expected: n, found: v.len() });
+                return Err(AllocationError::Dimension {
+                    what,
+                    expected: n,
+                    found: v.len(),
+                });
             }
         }
         if n == 0 {
             return Err(AllocationError::InvalidProblem("no rotors".into()));
         }
         if !effectiveness.iter().all(|v| v.is_finite()) {
-            return Err(AllocationError::InvalidProblem("effectiveness matrix is not finite".into()));
+            return Err(AllocationError::InvalidProblem(
+                "effectiveness matrix is not finite".into(),
+            ));
         }
         for i in 0..n {
-            if !(thrust_min[i].is_finite() && thrust_max[i].is_finite() && thrust_min[i] < thrust_max[i]) {
+            if !(thrust_min[i].is_finite()
+                && thrust_max[i].is_finite()
+                && thrust_min[i] < thrust_max[i])
+            {
                 return Err(AllocationError::InvalidProblem(format!(
                     "rotor {i}: thrust bounds [{}, {}] are not an interval",
                     thrust_min[i], thrust_max[i]
@@ -77,21 +90,37 @@ impl AllocationProblem {
         let mut row_scale = Vector6::zeros();
         for axis in Axis::ALL {
             let k = axis.index();
-            let half: f64 = 0.5 * (0..n).map(|i| effectiveness[(k, i)].abs() * range[i]).sum::<f64>();
+            let half: f64 = 0.5
+                * (0..n)
+                    .map(|i| effectiveness[(k, i)].abs() * range[i])
+                    .sum::<f64>();
             let s = if half > 0.0 { half } else { 1.0 };
             row_scale[k] = slack_weights[k].sqrt() / s;
         }
         let effort_scale = range.max();
         let scaled = Matrix6xX::from_fn(n, |k, i| row_scale[k] * effectiveness[(k, i)] * range[i]);
         let min_wrench = &effectiveness * &thrust_min;
-        Ok(AllocationProblem { effectiveness, thrust_min, thrust_max, slack_weights, row_scale, effort_scale, scaled, min_wrench })
+        Ok(AllocationProblem {
+            effectiveness,
+            thrust_min,
+            thrust_max,
+            slack_weights,
+            row_scale,
+            effort_scale,
+            scaled,
+            min_wrench,
+        })
     }
 
     /// The problem of an airframe with unit slack weights.
     pub fn from_airframe(airframe: &Airframe) -> Self {
         // A validated airframe always gives a well-formed problem.
-        Self::new(airframe.effectiveness(), airframe.thrust_min(), airframe.thrust_max())
-            .expect("a validated airframe has finite F and proper thrust bounds")
+        Self::new(
+            airframe.effectiveness(),
+            airframe.thrust_min(),
+            airframe.thrust_max(),
+        )
+        .expect("a validated airframe has finite F and proper thrust bounds")
     }
 
     /// Number of rotors n.
@@ -135,7 +164,11 @@ impl AllocationProblem {
 
     /// Rank of F.
     pub fn rank(&self) -> usize {
-        rank(&DMatrix::from_iterator(6, self.rotor_count(), self.scaled.iter().copied()))
+        rank(&DMatrix::from_iterator(
+            6,
+            self.rotor_count(),
+            self.scaled.iter().copied(),
+        ))
     }
 
     /// The scaled effectiveness `A = S F D` (6×n, dimensionless).
@@ -181,7 +214,10 @@ impl AllocationProblem {
         }
         for axis in Axis::ALL {
             if !w[axis].is_finite() {
-                return Err(AllocationError::NonFiniteWrench { axis: axis.name(), value: w[axis] });
+                return Err(AllocationError::NonFiniteWrench {
+                    axis: axis.name(),
+                    value: w[axis],
+                });
             }
         }
         Ok(())

@@ -94,7 +94,10 @@ fn unit_box(n: usize) -> (DMatrix<f64>, Vec<f64>) {
 fn check_status(stage: &'static str, status: SolverStatus) -> Result<(), AllocationError> {
     match status {
         SolverStatus::Solved | SolverStatus::AlmostSolved => Ok(()),
-        other => Err(AllocationError::SolverFailed { stage, status: format!("{other:?}") }),
+        other => Err(AllocationError::SolverFailed {
+            stage,
+            status: format!("{other:?}"),
+        }),
     }
 }
 
@@ -114,14 +117,29 @@ impl QpExpert {
         let a = DMatrix::from_iterator(6, n, problem.scaled().iter().copied());
         let basis = range_basis(problem.scaled());
         let r = basis.nrows();
-        let new_solver = |stage, p: &DMatrix<f64>, q: &[f64], ac: &DMatrix<f64>, bc: &[f64], cones: &[SupportedConeT<f64>]| {
+        let new_solver = |stage,
+                          p: &DMatrix<f64>,
+                          q: &[f64],
+                          ac: &DMatrix<f64>,
+                          bc: &[f64],
+                          cones: &[SupportedConeT<f64>]| {
             DefaultSolver::new(&upper_triangle(p), q, &dense_csc(ac), bc, cones, settings())
-                .map_err(|e| AllocationError::SolverFailed { stage, status: e.to_string() })
+                .map_err(|e| AllocationError::SolverFailed {
+                    stage,
+                    status: e.to_string(),
+                })
         };
         let (box_a, box_b) = unit_box(n);
         let slack_stage = if bounded {
             let p = a.transpose() * &a;
-            Some(new_solver("least slack", &p, &vec![0.0; n], &box_a, &box_b, &[SupportedConeT::NonnegativeConeT(2 * n)])?)
+            Some(new_solver(
+                "least slack",
+                &p,
+                &vec![0.0; n],
+                &box_a,
+                &box_b,
+                &[SupportedConeT::NonnegativeConeT(2 * n)],
+            )?)
         } else {
             None
         };
@@ -134,7 +152,14 @@ impl QpExpert {
             ac.rows_mut(r, 2 * n).copy_from(&box_a);
             let mut bc = vec![0.0; r];
             bc.extend_from_slice(&box_b);
-            (ac, bc, vec![SupportedConeT::ZeroConeT(r), SupportedConeT::NonnegativeConeT(2 * n)])
+            (
+                ac,
+                bc,
+                vec![
+                    SupportedConeT::ZeroConeT(r),
+                    SupportedConeT::NonnegativeConeT(2 * n),
+                ],
+            )
         } else {
             (ar, vec![0.0; r], vec![SupportedConeT::ZeroConeT(r)])
         };
@@ -164,12 +189,16 @@ impl QpExpert {
                 }
                 solver
                     .update_q(&self.q_buf)
-                    .map_err(|e| AllocationError::SolverFailed { stage: "least slack", status: e.to_string() })?;
+                    .map_err(|e| AllocationError::SolverFailed {
+                        stage: "least slack",
+                        status: e.to_string(),
+                    })?;
                 solver.solve();
                 check_status("least slack", solver.solution.status)?;
                 // Clamp the interior-point iterate onto the box so the achieved
                 // wrench is exactly reachable in the second stage.
-                let x1 = DVector::from_iterator(n, solver.solution.x.iter().map(|v| v.clamp(0.0, 1.0)));
+                let x1 =
+                    DVector::from_iterator(n, solver.solution.x.iter().map(|v| v.clamp(0.0, 1.0)));
                 &self.basis * (a * x1)
             }
             None => &self.basis * b,
@@ -178,12 +207,19 @@ impl QpExpert {
         self.b_buf[..r].copy_from_slice(target.as_slice());
         self.effort_stage
             .update_b(&self.b_buf)
-            .map_err(|e| AllocationError::SolverFailed { stage: "least effort", status: e.to_string() })?;
+            .map_err(|e| AllocationError::SolverFailed {
+                stage: "least effort",
+                status: e.to_string(),
+            })?;
         self.effort_stage.solve();
         check_status("least effort", self.effort_stage.solution.status)?;
         let x = &self.effort_stage.solution.x;
         for i in 0..n {
-            self.x_buf[i] = if self.bounded { x[i].clamp(0.0, 1.0) } else { x[i] };
+            self.x_buf[i] = if self.bounded {
+                x[i].clamp(0.0, 1.0)
+            } else {
+                x[i]
+            };
         }
         Ok(())
     }
@@ -191,14 +227,22 @@ impl QpExpert {
 
 impl Allocator for QpExpert {
     fn method(&self) -> Method {
-        if self.bounded { Method::Qp } else { Method::QpUnbounded }
+        if self.bounded {
+            Method::Qp
+        } else {
+            Method::QpUnbounded
+        }
     }
 
     fn problem(&self) -> &AllocationProblem {
         &self.problem
     }
 
-    fn allocate_into(&mut self, wrench: &Wrench, thrusts: &mut [f64]) -> Result<(), AllocationError> {
+    fn allocate_into(
+        &mut self,
+        wrench: &Wrench,
+        thrusts: &mut [f64],
+    ) -> Result<(), AllocationError> {
         self.problem.check_request(wrench, thrusts)?;
         self.solve_scaled(wrench)?;
         self.problem.unscale_into(&self.x_buf, thrusts);

@@ -42,7 +42,11 @@ impl WrenchSet {
         let mut u = vec![0.0; n];
         for corner in 0..(1u32 << n) {
             for (i, ui) in u.iter_mut().enumerate() {
-                *ui = if corner >> i & 1 == 1 { problem.thrust_max()[i] } else { problem.thrust_min()[i] };
+                *ui = if corner >> i & 1 == 1 {
+                    problem.thrust_max()[i]
+                } else {
+                    problem.thrust_min()[i]
+                };
             }
             let image = problem.achieved(&u);
             corner_images.push(image);
@@ -51,7 +55,11 @@ impl WrenchSet {
                 corners.push(corner);
             }
         }
-        Ok(WrenchSet { vertices, corners, corner_images })
+        Ok(WrenchSet {
+            vertices,
+            corners,
+            corner_images,
+        })
     }
 }
 
@@ -79,14 +87,30 @@ fn is_vertex(a: &nalgebra::Matrix6xX<f64>, corner: u32) -> Result<bool, Allocati
     }
     let a_csc = CscMatrix::new(n, 6, colptr, rowval, nzval);
     let p = CscMatrix::zeros((6, 6));
-    let settings = DefaultSettings { verbose: false, ..DefaultSettings::default() };
-    let mut solver = DefaultSolver::new(&p, &[0.0; 6], &a_csc, &vec![-1.0; n], &[SupportedConeT::NonnegativeConeT(n)], settings)
-        .map_err(|e| AllocationError::SolverFailed { stage: "vertex test", status: e.to_string() })?;
+    let settings = DefaultSettings {
+        verbose: false,
+        ..DefaultSettings::default()
+    };
+    let mut solver = DefaultSolver::new(
+        &p,
+        &[0.0; 6],
+        &a_csc,
+        &vec![-1.0; n],
+        &[SupportedConeT::NonnegativeConeT(n)],
+        settings,
+    )
+    .map_err(|e| AllocationError::SolverFailed {
+        stage: "vertex test",
+        status: e.to_string(),
+    })?;
     solver.solve();
     match solver.solution.status {
         SolverStatus::Solved | SolverStatus::AlmostSolved => Ok(true),
         SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => Ok(false),
-        other => Err(AllocationError::SolverFailed { stage: "vertex test", status: format!("{other:?}") }),
+        other => Err(AllocationError::SolverFailed {
+            stage: "vertex test",
+            status: format!("{other:?}"),
+        }),
     }
 }
 

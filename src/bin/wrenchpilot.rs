@@ -11,7 +11,11 @@ use wrenchpilot::check::AirframeReport;
 use wrenchpilot::wrench::Wrench;
 
 #[derive(Parser)]
-#[command(name = "wrenchpilot", version, about = "Physics-aware neural flight control for multirotors of any rotor layout")]
+#[command(
+    name = "wrenchpilot",
+    version,
+    about = "Physics-aware neural flight control for multirotors of any rotor layout"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -63,14 +67,18 @@ fn main() -> ExitCode {
 
 /// The error and its causes on one line.
 fn one_line(e: &anyhow::Error) -> String {
-    e.chain().map(|c| c.to_string()).collect::<Vec<_>>().join(": ")
+    e.chain()
+        .map(|c| c.to_string())
+        .collect::<Vec<_>>()
+        .join(": ")
 }
 
 fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
         Command::Check { airframe, json } => {
             let af = Airframe::load(&airframe)?;
-            let report = AirframeReport::of(&af).with_context(|| format!("{}: analysing the airframe", airframe.display()))?;
+            let report = AirframeReport::of(&af)
+                .with_context(|| format!("{}: analysing the airframe", airframe.display()))?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&report)?);
             } else {
@@ -79,11 +87,20 @@ fn run(cli: Cli) -> Result<ExitCode> {
             if report.flyable {
                 Ok(ExitCode::SUCCESS)
             } else {
-                eprintln!("error: {}: airframe cannot fly: {}", airframe.display(), report.problems.join("; "));
+                eprintln!(
+                    "error: {}: airframe cannot fly: {}",
+                    airframe.display(),
+                    report.problems.join("; ")
+                );
                 Ok(ExitCode::FAILURE)
             }
         }
-        Command::Allocate { airframe, wrench, method, json } => {
+        Command::Allocate {
+            airframe,
+            wrench,
+            method,
+            json,
+        } => {
             let af = Airframe::load(&airframe)?;
             let w = parse_wrench(&wrench)?;
             let mut alloc = allocator(method, AllocationProblem::from_airframe(&af))?;
@@ -110,11 +127,16 @@ fn run(cli: Cli) -> Result<ExitCode> {
 fn parse_wrench(text: &str) -> Result<Wrench> {
     let parts: Vec<&str> = text.split(',').map(str::trim).collect();
     if parts.len() != 6 {
-        bail!("--wrench needs 6 comma-separated values FX,FY,FZ,TX,TY,TZ, got {} in `{text}`", parts.len());
+        bail!(
+            "--wrench needs 6 comma-separated values FX,FY,FZ,TX,TY,TZ, got {} in `{text}`",
+            parts.len()
+        );
     }
     let mut values = [0.0; 6];
     for (k, p) in parts.iter().enumerate() {
-        let v: f64 = p.parse().with_context(|| format!("--wrench component {} (`{p}`) is not a number", k + 1))?;
+        let v: f64 = p
+            .parse()
+            .with_context(|| format!("--wrench component {} (`{p}`) is not a number", k + 1))?;
         if !v.is_finite() {
             bail!("--wrench component {} is not finite ({v})", k + 1);
         }
