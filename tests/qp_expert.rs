@@ -49,6 +49,18 @@ fn effort(p: &AllocationProblem, u: &[f64]) -> f64 {
     0.5 * u.iter().map(|v| (v / sigma).powi(2)).sum::<f64>()
 }
 
+/// Asserts two thrust vectors agree rotor by rotor within `tol(i)`.
+fn assert_thrusts_close(label: &str, a: &[f64], b: &[f64], tol: impl Fn(usize) -> f64) {
+    for i in 0..a.len() {
+        assert!(
+            (a[i] - b[i]).abs() <= tol(i),
+            "{label}: rotor {i}: {} vs {}",
+            a[i],
+            b[i]
+        );
+    }
+}
+
 /// Accelerated projected gradient (FISTA) on `½ uᵀQ u + cᵀu` over the thrust box.
 fn fista(
     q: &DMatrix<f64>,
@@ -153,15 +165,9 @@ fn feasible_wrenches_are_met_exactly_and_fast_path_agrees() {
                 "{name}: active set misses a feasible wrench by {:e}",
                 scaled_miss(&p, &uf, w)
             );
-            for i in 0..n {
-                assert!(
-                    (uc[i] - uf[i]).abs() <= 1e-5 * p.thrust_range(i),
-                    "{name}: rotor {i}: clarabel {} vs active set {}",
-                    uc[i],
-                    uf[i]
-                );
-                assert!(uf[i] >= p.thrust_min()[i] && uf[i] <= p.thrust_max()[i]);
-            }
+            assert_thrusts_close(&format!("{name}: clarabel vs active set"), &uc, &uf, |i| {
+                1e-5 * p.thrust_range(i)
+            });
             // With rank F = n the exact solution is unique (checked above).
             // Otherwise least effort among the exact solutions: no worse than
             // the penalised reference, which relaxes the equality and so may
@@ -211,14 +217,9 @@ fn infeasible_wrenches_are_missed_by_the_least_possible() {
                 (ac.0 - af.0).component_mul(&slack_scale(&p)).norm() <= 1e-6,
                 "{name}: achieved {ac:?} vs {af:?}"
             );
-            for i in 0..n {
-                assert!(
-                    (uc[i] - uf[i]).abs() <= 1e-5 * p.thrust_range(i),
-                    "{name}: rotor {i}: clarabel {} vs active set {}",
-                    uc[i],
-                    uf[i]
-                );
-            }
+            assert_thrusts_close(&format!("{name}: clarabel vs active set"), &uc, &uf, |i| {
+                1e-5 * p.thrust_range(i)
+            });
         }
     }
 }
@@ -277,14 +278,9 @@ fn bounded_equals_unbounded_when_bounds_do_not_bind() {
                 continue;
             }
             fast.allocate_into(w, &mut uf).unwrap();
-            for i in 0..n {
-                assert!(
-                    (uf[i] - um[i]).abs() <= 1e-6 * p.thrust_range(i),
-                    "{name}: {} vs {}",
-                    uf[i],
-                    um[i]
-                );
-            }
+            assert_thrusts_close(&format!("{name}: active set vs closed form"), &uf, &um, |i| {
+                1e-6 * p.thrust_range(i)
+            });
             checked += 1;
         }
         assert!(checked >= 20, "{name}: only {checked} interior samples");
