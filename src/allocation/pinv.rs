@@ -48,7 +48,7 @@ impl Allocator for PinvAllocator {
     ) -> Result<(), AllocationError> {
         self.problem.check_request(wrench, thrusts)?;
         for (i, t) in thrusts.iter_mut().enumerate() {
-            let u = self.pinv.row(i).transpose().dot(&wrench.0);
+            let u: f64 = (0..6).map(|k| self.pinv[(i, k)] * wrench.0[k]).sum();
             *t = u.clamp(self.problem.thrust_min()[i], self.problem.thrust_max()[i]);
         }
         Ok(())
@@ -116,7 +116,7 @@ impl Allocator for MinNormAllocator {
     ) -> Result<(), AllocationError> {
         self.problem.check_request(wrench, thrusts)?;
         for (i, t) in thrusts.iter_mut().enumerate() {
-            *t = self.offset[i] + self.gain.row(i).transpose().dot(&wrench.0);
+            *t = self.offset[i] + (0..6).map(|k| self.gain[(i, k)] * wrench.0[k]).sum::<f64>();
         }
         Ok(())
     }

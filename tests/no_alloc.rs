@@ -1,0 +1,73 @@
+//! The allocation fast paths allocate nothing per call once built: a
+//! counting global allocator watches this test binary.
+
+mod common;
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+use wrenchpilot::Wrench;
+use wrenchpilot::allocation::{
+    ActiveSetExpert, AllocationProblem, Allocator, MinNormAllocator, PinvAllocator, WrenchBox,
+};
+
+struct Counting;
+
+thread_local! {
+    /// Allocations made by this thread (the test harness's own threads
+    /// allocate at any time and must not count).
+    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
+}
+
+fn allocations() -> usize {
+    ALLOCATIONS.with(Cell::get)
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+#[test]
+fn allocators_do_not_allocate_per_call() {
+    for name in ["quad_x", "hex_x_tilt10", "hex_random"] {
+        let p = AllocationProblem::from_airframe(&common::shipped(name));
+        let b = WrenchBox::of(&p).unwrap();
+        let wrenches: Vec<Wrench> = (0..500)
+            .map(|k| {
+                let c: [f64; 6] =
+                    std::array::from_fn(|j| ((k * 7 + j * 13) % 41) as f64 / 20.0 - 1.0);
+                b.to_wrench(&c)
+            })
+            .collect();
+        let mut allocators: Vec<Box<dyn Allocator>> = vec![
+            Box::new(ActiveSetExpert::new(p.clone()).unwrap()),
+            Box::new(MinNormAllocator::new(p.clone())),
+            Box::new(PinvAllocator::new(p.clone())),
+        ];
+        let mut u = vec![0.0; p.rotor_count()];
+        for alloc in allocators.iter_mut() {
+            alloc.allocate_into(&wrenches[0], &mut u).unwrap();
+            let before = allocations();
+            for w in &wrenches {
+                alloc.allocate_into(w, &mut u).unwrap();
+            }
+            let after = allocations();
+            assert_eq!(
+                after,
+                before,
+                "{name}: {} allocated {} times in 500 calls",
+                alloc.method(),
+                after - before
+            );
+        }
+    }
+}
