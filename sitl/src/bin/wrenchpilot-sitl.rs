@@ -1,1 +1,305 @@
-fn main(){}
+//! `wrenchpilot-sitl`: the simulator's command line.
+//!
+//! - `simulate`: fly an airframe open loop through a CSV of per-rotor thrusts.
+//! - `bench`: print the benchmark table (DESIGN.md §9).
+
+use std::fmt::Write as _;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{Context, Result, anyhow, bail};
+use clap::{Parser, Subcommand};
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use serde_json::Value;
+use tracing_subscriber::EnvFilter;
+use wrenchpilot::Airframe;
+use wrenchpilot_sitl::bench::{PlantBenchOptions, format_table, plant_rows};
+use wrenchpilot_sitl::plant::{Fidelity, Plant, PlantConfig, VehicleState};
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "wrenchpilot-sitl",
+    version,
+    about = "wrenchpilot's simulator: plant, benchmarks"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Fly an airframe open loop: each CSV row is one control period of
+    /// per-rotor thrust commands (N, rotor order of the airframe file).
+    ///
+    /// Prints the TRUE state after each row (time s, position m ENU, velocity
+    /// m/s ENU, quaternion w x y z body→world, body rates rad/s FLU); sensor
+    /// noise never enters the printed state. The CSV may start with a
+    /// non-numeric header line; `#` starts a comment. The motors start at the
+    /// first row's command (clamped) unless `--initial` gives
+    /// `rotor_thrusts`.
+    Simulate(SimulateArgs),
+    /// Print the benchmark table: plant vehicle-steps/s (single vehicle,
+    /// batch on 1 and 2 threads), quad_x, RK4, high fidelity with motor lag,
+    /// dt 0.01, medians over repeats. Build with --release.
+    Bench {
+        /// Short run (fewer steps, 5 repeats).
+        #[arg(long)]
+        quick: bool,
+        /// Airframe file (default: the shipped quad_x).
+        #[arg(long)]
+        airframe: Option<PathBuf>,
+    },
+}
+
+#[derive(clap::Args, Debug)]
+struct SimulateArgs {
+    /// Airframe file (params/airframes/NAME.toml).
+    #[arg(long)]
+    airframe: PathBuf,
+    /// CSV of thrust commands, N: one row per control period, one column per rotor.
+    #[arg(long)]
+    thrusts_csv: PathBuf,
+    /// Control period = integration step, s.
+    #[arg(long, default_value_t = 0.01)]
+    dt: f64,
+    /// `low` (point-mass inertia, no motor lag) or `high` (given inertia,
+    /// motor lag; its sensor noise does not affect the printed true state).
+    #[arg(long, default_value = "high")]
+    fidelity: Fidelity,
+    /// Seed of the sensor noise.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Initial state as a JSON object, inline or a file path. Keys (any
+    /// subset): `t` (start time, s), `position` [3] m, `velocity` [3] m/s,
+    /// `quaternion` [w,x,y,z], `body_rates` [3] rad/s, `rotor_thrusts` [n] N.
+    /// Default: at rest at the origin, level, t = 0.
+    #[arg(long)]
+    initial: Option<String>,
+    /// Print JSON lines (keys t, position, velocity, quaternion, body_rates)
+    /// instead of CSV.
+    #[arg(long)]
+    json: bool,
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(EnvFilter::from_default_env())
+        .with_writer(std::io::stderr)
+        .init();
+    match run(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {}", format!("{e:#}").replace('\n', " "));
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Simulate(args) => simulate(&args),
+        Command::Bench { quick, airframe } => bench(quick, airframe),
+    }
+}
+
+fn simulate(args: &SimulateArgs) -> Result<()> {
+    let airframe = Airframe::load(&args.airframe)?;
+    let n = airframe.rotor_count();
+    let rows = read_thrusts_csv(&args.thrusts_csv, n, &airframe.name)?;
+    let initial = match &args.initial {
+        Some(spec) => parse_initial(spec, n)?,
+        None => Initial::default(),
+    };
+    let config = PlantConfig::new(args.fidelity, args.dt).with_seed(args.seed);
+    let mut plant = Plant::new(&airframe, config)?;
+    let thrusts = initial
+        .rotor_thrusts
+        .clone()
+        .unwrap_or_else(|| rows[0].clone());
+    plant.reset_with_thrusts(initial.state, &thrusts)?;
+    tracing::info!(airframe = %airframe.name, rows = rows.len(), fidelity = %args.fidelity, "simulating");
+
+    let stdout = std::io::stdout();
+    let mut out = BufWriter::new(stdout.lock());
+    if !args.json {
+        writeln!(out, "t,px,py,pz,vx,vy,vz,qw,qx,qy,qz,wx,wy,wz")?;
+    }
+    for row in &rows {
+        plant.step(row)?;
+        let s = plant.state();
+        let t = initial.t + plant.time();
+        let q = s.quaternion_wxyz();
+        if args.json {
+            let line = serde_json::json!({
+                "t": t,
+                "position": s.position.as_slice(),
+                "velocity": s.velocity.as_slice(),
+                "quaternion": q,
+                "body_rates": s.body_rates.as_slice(),
+            });
+            writeln!(out, "{line}")?;
+        } else {
+            let mut line = format!("{t}");
+            for v in s
+                .position
+                .iter()
+                .chain(s.velocity.iter())
+                .chain(q.iter())
+                .chain(s.body_rates.iter())
+            {
+                let _ = write!(line, ",{v}");
+            }
+            writeln!(out, "{line}")?;
+        }
+    }
+    out.flush()?;
+    Ok(())
+}
+
+/// Reads the thrust rows: `n` finite numbers per row. A first data line
+/// with no numeric cell is a header; `#` starts a comment; blank lines are
+/// skipped.
+fn read_thrusts_csv(path: &Path, n: usize, airframe: &str) -> Result<Vec<Vec<f64>>> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read thrusts CSV {}", path.display()))?;
+    let file = path.display();
+    let mut rows = Vec::new();
+    let mut first = true;
+    for (k, raw) in text.lines().enumerate() {
+        let line_no = k + 1;
+        let line = raw.split('#').next().unwrap_or("").trim();
+        if line.is_empty() {
+            continue;
+        }
+        let cells: Vec<&str> = line.split(',').map(str::trim).collect();
+        if first {
+            first = false;
+            if cells.iter().all(|c| c.parse::<f64>().is_err()) {
+                continue; // header
+            }
+        }
+        if cells.len() != n {
+            bail!(
+                "{file}: line {line_no}: expected {n} columns (one per rotor of {airframe}), found {}",
+                cells.len()
+            );
+        }
+        let mut row = Vec::with_capacity(n);
+        for (c, cell) in cells.iter().enumerate() {
+            let value: f64 = cell.parse().map_err(|_| {
+                anyhow!(
+                    "{file}: line {line_no}, column {}: `{cell}` is not a number",
+                    c + 1
+                )
+            })?;
+            if !value.is_finite() {
+                bail!(
+                    "{file}: line {line_no}, column {}: `{cell}` is not a finite number",
+                    c + 1
+                );
+            }
+            row.push(value);
+        }
+        rows.push(row);
+    }
+    if rows.is_empty() {
+        bail!("{file}: no thrust rows");
+    }
+    Ok(rows)
+}
+
+#[derive(Debug, Default)]
+struct Initial {
+    t: f64,
+    state: VehicleState,
+    rotor_thrusts: Option<Vec<f64>>,
+}
+
+const INITIAL_KEYS: &str = "t, position, velocity, quaternion, body_rates, rotor_thrusts";
+
+/// Parses `--initial`: inline JSON when it starts with `{`, else a file path.
+fn parse_initial(spec: &str, rotors: usize) -> Result<Initial> {
+    let text = if spec.trim_start().starts_with('{') {
+        spec.to_string()
+    } else {
+        std::fs::read_to_string(spec).with_context(|| format!("--initial: cannot read {spec}"))?
+    };
+    let value: Value =
+        serde_json::from_str(&text).map_err(|e| anyhow!("--initial: invalid JSON: {e}"))?;
+    let object = value
+        .as_object()
+        .ok_or_else(|| anyhow!("--initial: expected a JSON object with keys {INITIAL_KEYS}"))?;
+    let mut init = Initial::default();
+    for (key, v) in object {
+        match key.as_str() {
+            "t" => init.t = numbers(key, v, 1)?[0],
+            "position" => init.state.position = Vector3::from_column_slice(&numbers(key, v, 3)?),
+            "velocity" => init.state.velocity = Vector3::from_column_slice(&numbers(key, v, 3)?),
+            "body_rates" => {
+                init.state.body_rates = Vector3::from_column_slice(&numbers(key, v, 3)?)
+            }
+            "quaternion" => {
+                let q = numbers(key, v, 4)?;
+                let q = Quaternion::new(q[0], q[1], q[2], q[3]);
+                if (q.norm() - 1.0).abs() > 1e-3 {
+                    bail!(
+                        "--initial: key `quaternion`: norm {} is not 1 (w, x, y, z, unit)",
+                        q.norm()
+                    );
+                }
+                init.state.attitude = UnitQuaternion::from_quaternion(q);
+            }
+            "rotor_thrusts" => init.rotor_thrusts = Some(numbers(key, v, rotors)?),
+            other => bail!("--initial: unknown key `{other}` (expected {INITIAL_KEYS})"),
+        }
+    }
+    Ok(init)
+}
+
+/// `len` finite numbers from a JSON number (len 1) or array.
+fn numbers(key: &str, v: &Value, len: usize) -> Result<Vec<f64>> {
+    let what = if len == 1 {
+        "a finite number".to_string()
+    } else {
+        format!("an array of {len} finite numbers")
+    };
+    let bad = || anyhow!("--initial: key `{key}`: expected {what}, found {v}");
+    let items: Vec<&Value> = match v {
+        Value::Array(a) if len > 1 || a.len() == 1 => a.iter().collect(),
+        Value::Number(_) if len == 1 => vec![v],
+        _ => return Err(bad()),
+    };
+    if items.len() != len {
+        return Err(bad());
+    }
+    items
+        .iter()
+        .map(|x| x.as_f64().filter(|f| f.is_finite()).ok_or_else(bad))
+        .collect()
+}
+
+fn bench(quick: bool, airframe: Option<PathBuf>) -> Result<()> {
+    let path = airframe.unwrap_or_else(|| {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../params/airframes/quad_x.toml")
+    });
+    let airframe = Airframe::load(&path)?;
+    let opts = if quick {
+        PlantBenchOptions::quick()
+    } else {
+        PlantBenchOptions::full()
+    };
+    if cfg!(debug_assertions) {
+        eprintln!(
+            "warning: debug build; measure with `cargo run --release -p wrenchpilot-sitl -- bench`"
+        );
+    }
+    let rows = plant_rows(&airframe, &opts)?;
+    println!(
+        "# {} repeats (median); high fidelity: given inertia, motor lag; sensor noise not drawn in step",
+        opts.repeats
+    );
+    print!("{}", format_table(&rows));
+    Ok(())
+}
