@@ -6,7 +6,13 @@ use std::fmt::Write as _;
 use std::hint::black_box;
 use std::time::Instant;
 
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
 use wrenchpilot::Airframe;
+use wrenchpilot::allocation::{
+    AllocationError, AllocationProblem, Allocator, LabelKind, Labeler, QpExpert, WrenchBox,
+};
+use wrenchpilot::wrench::Wrench;
 
 use crate::plant::{BatchPlant, Fidelity, Plant, PlantConfig, PlantError, VehicleState};
 
@@ -204,6 +210,102 @@ pub fn plant_rows(
             Some(target),
         ));
     }
+    Ok(rows)
+}
+
+/// Sizes of the QP labelling benchmark.
+#[derive(Clone, Copy, Debug)]
+pub struct QpBenchOptions {
+    /// Wrenches labelled per repeat.
+    pub samples: usize,
+    /// Solves of the clarabel reference per repeat.
+    pub reference_samples: usize,
+    /// Timed repeats (the median is reported).
+    pub repeats: usize,
+}
+
+impl QpBenchOptions {
+    /// The full run.
+    pub fn full() -> Self {
+        QpBenchOptions {
+            samples: 200_000,
+            reference_samples: 2_000,
+            repeats: 5,
+        }
+    }
+
+    /// A short run.
+    pub fn quick() -> Self {
+        QpBenchOptions {
+            samples: 20_000,
+            reference_samples: 300,
+            repeats: 5,
+        }
+    }
+}
+
+/// QP labelling rows for one airframe: bounded-expert labels per second
+/// (thousands) on 1 and 2 threads through [`Labeler`] (the exact active-set
+/// path), and the clarabel two-stage reference on one thread, for wrenches
+/// drawn uniformly in the PCA box (the allocation training distribution,
+/// paper §III-B-1). `target` applies to the 2-thread row.
+pub fn qp_rows(
+    airframe: &Airframe,
+    opts: &QpBenchOptions,
+    target: Option<f64>,
+) -> Result<Vec<BenchRow>, AllocationError> {
+    let problem = AllocationProblem::from_airframe(airframe);
+    let wrench_box = WrenchBox::of(&problem)?;
+    let mut rng = StdRng::seed_from_u64(1);
+    let wrenches: Vec<Wrench> = (0..opts.samples)
+        .map(|_| wrench_box.to_wrench(&std::array::from_fn(|_| rng.random_range(-1.0..=1.0))))
+        .collect();
+    let n = problem.rotor_count();
+    let labeler = Labeler::new(problem.clone(), LabelKind::Bounded)?;
+    let mut out = vec![0.0; wrenches.len() * n];
+    let mut rows = Vec::new();
+    for (threads, target) in [(1usize, None), (2, target)] {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .map_err(|e| AllocationError::InvalidProblem(format!("rayon pool: {e}")))?;
+        let mut rates = Vec::with_capacity(opts.repeats);
+        for _ in 0..opts.repeats {
+            let start = Instant::now();
+            let report = pool.install(|| labeler.label(black_box(&wrenches), &mut out))?;
+            rates.push(report.samples as f64 / start.elapsed().as_secs_f64() / 1e3);
+        }
+        rows.push(BenchRow::new(
+            format!(
+                "QP labels, bounded, active set, {threads} thread(s) ({}, PCA-box samples)",
+                airframe.name
+            ),
+            median(&mut rates),
+            "k labels/s",
+            target,
+        ));
+    }
+    let mut reference = QpExpert::bounded(problem)?;
+    let mut u = vec![0.0; n];
+    let mut rates = Vec::with_capacity(opts.repeats);
+    for _ in 0..opts.repeats {
+        let start = Instant::now();
+        for w in wrenches.iter().take(opts.reference_samples) {
+            reference.allocate_into(w, &mut u)?;
+        }
+        rates.push(
+            opts.reference_samples.min(wrenches.len()) as f64 / start.elapsed().as_secs_f64() / 1e3,
+        );
+    }
+    rows.push(BenchRow::new(
+        format!(
+            "QP solves, bounded, clarabel two-stage reference, 1 thread ({})",
+            airframe.name
+        ),
+        median(&mut rates),
+        "k labels/s",
+        None,
+    ));
     Ok(rows)
 }
 

@@ -14,7 +14,9 @@ use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use serde_json::Value;
 use tracing_subscriber::EnvFilter;
 use wrenchpilot::Airframe;
-use wrenchpilot_sitl::bench::{PlantBenchOptions, format_table, plant_rows};
+use wrenchpilot_sitl::bench::{
+    PlantBenchOptions, QpBenchOptions, format_table, plant_rows, qp_rows,
+};
 use wrenchpilot_sitl::plant::{Fidelity, Plant, PlantConfig, VehicleState};
 
 #[derive(Parser, Debug)]
@@ -42,7 +44,9 @@ enum Command {
     Simulate(SimulateArgs),
     /// Print the benchmark table: plant vehicle-steps/s (single vehicle,
     /// batch on 1 and 2 threads), quad_x, RK4, high fidelity with motor lag,
-    /// dt 0.01, medians over repeats. Build with --release.
+    /// dt 0.01; QP labels/s for quad_x and hex_x (active set on 1 and 2
+    /// threads, clarabel reference); medians over repeats. Build with
+    /// --release.
     Bench {
         /// Short run (fewer steps, 5 repeats).
         #[arg(long)]
@@ -295,9 +299,19 @@ fn bench(quick: bool, airframe: Option<PathBuf>) -> Result<()> {
             "warning: debug build; measure with `cargo run --release -p wrenchpilot-sitl -- bench`"
         );
     }
-    let rows = plant_rows(&airframe, &opts)?;
+    let mut rows = plant_rows(&airframe, &opts)?;
+    let qp_opts = if quick {
+        QpBenchOptions::quick()
+    } else {
+        QpBenchOptions::full()
+    };
+    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("../params/airframes");
+    for (name, target) in [("quad_x", None), ("hex_x", Some(100.0))] {
+        let af = Airframe::load(&shipped.join(format!("{name}.toml")))?;
+        rows.extend(qp_rows(&af, &qp_opts, target)?);
+    }
     println!(
-        "# {} repeats (median); high fidelity: given inertia, motor lag; sensor noise not drawn in step",
+        "# medians over {} repeats; plant: high fidelity (given inertia, motor lag), sensor noise not drawn in step",
         opts.repeats
     );
     print!("{}", format_table(&rows));
