@@ -55,7 +55,8 @@ impl Flyability {
         let mut expert = QpExpert::bounded(problem.clone())?;
         // Of the candidate hover attitudes, keep the one with the most headroom
         // (level first when they tie).
-        let mut best: Option<(Vector3<f64>, Allocation, f64, f64)> = None;
+        // (direction, allocation, relative residual, headroom, score)
+        let mut best: Option<(Vector3<f64>, Allocation, f64, f64, f64)> = None;
         for direction in hover_directions(&torque_rows, &force_rows) {
             let alloc =
                 expert.allocate(&Wrench::from_parts(direction * weight, Vector3::zeros()))?;
@@ -72,18 +73,12 @@ impl Flyability {
             } else {
                 -residual
             };
-            if best.as_ref().is_none_or(|b| score > b.3 + 1e-9) {
-                best = Some((direction, alloc, residual, score));
+            if best.as_ref().is_none_or(|b| score > b.4 + 1e-9) {
+                best = Some((direction, alloc, residual, margin, score));
             }
         }
-        let (direction, alloc, hover_residual, _) = best.expect("at least one candidate direction");
-        let hover_margin = (0..n)
-            .map(|i| {
-                let u = alloc.thrusts[i];
-                (u - problem.thrust_min()[i]).min(problem.thrust_max()[i] - u)
-                    / problem.thrust_range(i)
-            })
-            .fold(f64::INFINITY, f64::min);
+        let (direction, alloc, hover_residual, hover_margin, _) =
+            best.expect("at least one candidate direction");
         let thrust_to_weight = (0..n)
             .map(|i| {
                 let az = f[(Axis::Fz.index(), i)];
