@@ -278,9 +278,12 @@ fn bounded_equals_unbounded_when_bounds_do_not_bind() {
                 continue;
             }
             fast.allocate_into(w, &mut uf).unwrap();
-            assert_thrusts_close(&format!("{name}: active set vs closed form"), &uf, &um, |i| {
-                1e-6 * p.thrust_range(i)
-            });
+            assert_thrusts_close(
+                &format!("{name}: active set vs closed form"),
+                &uf,
+                &um,
+                |i| 1e-6 * p.thrust_range(i),
+            );
             checked += 1;
         }
         assert!(checked >= 20, "{name}: only {checked} interior samples");
