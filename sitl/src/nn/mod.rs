@@ -1,0 +1,43 @@
+//! Small neural networks of our own: dense layers, batched forward and
+//! backward passes, Adam with exportable state, checkpoints, ONNX export.
+//!
+//! - [`Mlp<T>`](Mlp) over [`Scalar`] `f32` (training, inference) or `f64`
+//!   (gradient checks): parameters in one flat vector, weight row-major
+//!   `[outputs × inputs]` then bias per layer (PyTorch `nn.Linear`).
+//! - [`Mlp::forward`] / [`Mlp::backward`] on row-major batches through a
+//!   reusable [`Workspace`], with `matrixmultiply` GEMMs. Our code allocates
+//!   nothing per pass once the workspace has grown to the batch; note that
+//!   `matrixmultiply` itself allocates (and frees) one packing buffer per
+//!   GEMM call — one per layer in the forward pass, two per layer (one for
+//!   the first layer without input gradient) in the backward pass.
+//! - [`Adam`] with its moments and step as plain data ([`AdamState`]),
+//!   [`clip_global_norm`], [`mse`].
+//! - [`ChunkedGrads`]: minibatch gradients on rayon, bit-identical for any
+//!   thread count.
+//! - [`checkpoint`]: safetensors + TOML.
+//! - Training is deterministic for a seed: initialisation from
+//!   [`Mlp::new`]'s seed, and every reduction in a fixed order.
+
+mod activation;
+mod adam;
+mod bench;
+pub mod checkpoint;
+mod error;
+mod loss;
+mod mlp;
+mod parallel;
+mod scalar;
+mod shape;
+#[cfg(test)]
+mod tests;
+
+pub use activation::Activation;
+pub use adam::{Adam, AdamConfig, AdamState, clip_global_norm, global_norm};
+pub use bench::bench_rows;
+pub use checkpoint::{CheckpointError, CheckpointMeta};
+pub use error::NnError;
+pub use loss::{mse, mse_scaled};
+pub use mlp::{LayerView, Mlp, Workspace};
+pub use parallel::{ChunkSlot, ChunkedGrads};
+pub use scalar::Scalar;
+pub use shape::{LayerSpec, MlpShape};

@@ -1,0 +1,253 @@
+//! The floating-point element type of the networks (`f32` for training and
+//! inference, `f64` for gradient checks) and its GEMM dispatch to
+//! `matrixmultiply`.
+
+use std::fmt::{Debug, Display};
+use std::ops::{Add, AddAssign, Div, Mul, MulAssign, Neg, Sub, SubAssign};
+
+use safetensors::Dtype;
+
+/// An element type of [`Mlp`](super::Mlp): `f32` or `f64`.
+pub trait Scalar:
+    Copy
+    + Send
+    + Sync
+    + Debug
+    + Display
+    + Default
+    + PartialEq
+    + PartialOrd
+    + Add<Output = Self>
+    + Sub<Output = Self>
+    + Mul<Output = Self>
+    + Div<Output = Self>
+    + Neg<Output = Self>
+    + AddAssign
+    + SubAssign
+    + MulAssign
+    + 'static
+{
+    /// `0`.
+    const ZERO: Self;
+    /// `1`.
+    const ONE: Self;
+    /// The type's name (`f32`, `f64`), as written in checkpoint metadata.
+    const NAME: &'static str;
+    /// The safetensors dtype of the type.
+    const DTYPE: Dtype;
+    /// Size in bytes.
+    const BYTES: usize;
+
+    /// Conversion from `f64` (rounding to nearest for `f32`).
+    fn from_f64(x: f64) -> Self;
+    /// Exact widening to `f64`.
+    fn to_f64(self) -> f64;
+    /// Square root.
+    fn sqrt(self) -> Self;
+    /// Hyperbolic tangent.
+    fn tanh(self) -> Self;
+    /// Appends the little-endian bytes of `values` to `out`.
+    fn extend_le_bytes(values: &[Self], out: &mut Vec<u8>);
+    /// Decodes little-endian bytes (`bytes.len()` a multiple of
+    /// [`Scalar::BYTES`]) into `out` (cleared first).
+    fn from_le_bytes_into(bytes: &[u8], out: &mut Vec<Self>);
+
+    /// `C ← α A B + β C` with general strides (`matrixmultiply::sgemm` /
+    /// `dgemm`); `A` is `m × k`, `B` is `k × n`, `C` is `m × n`.
+    ///
+    /// # Safety
+    /// The pointers with their strides must address valid elements for the
+    /// given dimensions, and `C` must not alias `A` or `B`.
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn gemm_raw(
+        m: usize,
+        k: usize,
+        n: usize,
+        alpha: Self,
+        a: *const Self,
+        rsa: isize,
+        csa: isize,
+        b: *const Self,
+        rsb: isize,
+        csb: isize,
+        beta: Self,
+        c: *mut Self,
+        rsc: isize,
+        csc: isize,
+    );
+}
+
+macro_rules! impl_scalar {
+    ($t:ty, $name:literal, $dtype:expr, $gemm:path) => {
+        impl Scalar for $t {
+            const ZERO: Self = 0.0;
+            const ONE: Self = 1.0;
+            const NAME: &'static str = $name;
+            const DTYPE: Dtype = $dtype;
+            const BYTES: usize = std::mem::size_of::<$t>();
+
+            #[inline]
+            fn from_f64(x: f64) -> Self {
+                x as $t
+            }
+            #[inline]
+            fn to_f64(self) -> f64 {
+                self as f64
+            }
+            #[inline]
+            fn sqrt(self) -> Self {
+                <$t>::sqrt(self)
+            }
+            #[inline]
+            fn tanh(self) -> Self {
+                <$t>::tanh(self)
+            }
+            fn extend_le_bytes(values: &[Self], out: &mut Vec<u8>) {
+                out.reserve(values.len() * Self::BYTES);
+                for v in values {
+                    out.extend_from_slice(&v.to_le_bytes());
+                }
+            }
+            fn from_le_bytes_into(bytes: &[u8], out: &mut Vec<Self>) {
+                out.clear();
+                out.extend(
+                    bytes
+                        .chunks_exact(Self::BYTES)
+                        .map(|c| <$t>::from_le_bytes(c.try_into().expect("chunk size"))),
+                );
+            }
+            #[inline]
+            unsafe fn gemm_raw(
+                m: usize,
+                k: usize,
+                n: usize,
+                alpha: Self,
+                a: *const Self,
+                rsa: isize,
+                csa: isize,
+                b: *const Self,
+                rsb: isize,
+                csb: isize,
+                beta: Self,
+                c: *mut Self,
+                rsc: isize,
+                csc: isize,
+            ) {
+                // SAFETY: forwarded contract of `gemm_raw`.
+                unsafe { $gemm(m, k, n, alpha, a, rsa, csa, b, rsb, csb, beta, c, rsc, csc) }
+            }
+        }
+    };
+}
+
+impl_scalar!(f32, "f32", Dtype::F32, matrixmultiply::sgemm);
+impl_scalar!(f64, "f64", Dtype::F64, matrixmultiply::dgemm);
+
+/// A strided matrix operand: `rows × cols`, element `(i, j)` at
+/// `data[i·rs + j·cs]`.
+#[derive(Clone, Copy)]
+pub(crate) struct Mat<'a, T> {
+    pub data: &'a [T],
+    pub rows: usize,
+    pub cols: usize,
+    pub rs: usize,
+    pub cs: usize,
+}
+
+impl<'a, T> Mat<'a, T> {
+    /// A row-major `rows × cols` matrix.
+    pub fn rows(data: &'a [T], rows: usize, cols: usize) -> Self {
+        Mat {
+            data,
+            rows,
+            cols,
+            rs: cols,
+            cs: 1,
+        }
+    }
+    /// The transpose of a row-major `cols × rows` matrix stored in `data`,
+    /// seen as `rows × cols`.
+    pub fn transposed(data: &'a [T], rows: usize, cols: usize) -> Self {
+        Mat {
+            data,
+            rows,
+            cols,
+            rs: 1,
+            cs: rows,
+        }
+    }
+}
+
+/// Largest linear index + 1 of a strided matrix (0 when empty).
+fn extent(rows: usize, cols: usize, rs: usize, cs: usize) -> usize {
+    if rows == 0 || cols == 0 {
+        0
+    } else {
+        (rows - 1) * rs + (cols - 1) * cs + 1
+    }
+}
+
+/// `C ← α A B + β C` for a row-major `C` (`a.rows × b.cols`, row stride
+/// `b.cols`), bounds-checked. With `β = 0`, `C` need not be initialised.
+///
+/// # Panics
+/// If the inner dimensions disagree or an operand is too short.
+pub(crate) fn gemm<T: Scalar>(alpha: T, a: Mat<'_, T>, b: Mat<'_, T>, beta: T, c: &mut [T]) {
+    let (m, k, n) = (a.rows, a.cols, b.cols);
+    assert_eq!(k, b.rows, "gemm: inner dimensions differ");
+    assert!(
+        a.data.len() >= extent(m, k, a.rs, a.cs),
+        "gemm: A too short"
+    );
+    assert!(
+        b.data.len() >= extent(k, n, b.rs, b.cs),
+        "gemm: B too short"
+    );
+    assert!(c.len() >= m * n, "gemm: C too short");
+    // SAFETY: the extents were checked above; `c` is a unique borrow so it
+    // cannot alias `a` or `b`.
+    unsafe {
+        T::gemm_raw(
+            m,
+            k,
+            n,
+            alpha,
+            a.data.as_ptr(),
+            a.rs as isize,
+            a.cs as isize,
+            b.data.as_ptr(),
+            b.rs as isize,
+            b.cs as isize,
+            beta,
+            c.as_mut_ptr(),
+            n as isize,
+            1,
+        );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gemm_matches_naive_product_with_transposes() {
+        // A: 2×3 row-major; Bᵀ stored as 4×3 row-major (so B is 3×4).
+        let a = [1.0, 2.0, 3.0, -1.0, 0.5, 2.0];
+        let bt: Vec<f64> = (0..12).map(|i| i as f64 * 0.25 - 1.0).collect();
+        let mut c = vec![1.0; 8];
+        gemm(
+            2.0,
+            Mat::rows(&a, 2, 3),
+            Mat::transposed(&bt, 3, 4),
+            1.0,
+            &mut c,
+        );
+        for i in 0..2 {
+            for j in 0..4 {
+                let dot: f64 = (0..3).map(|l| a[i * 3 + l] * bt[j * 3 + l]).sum();
+                assert!((c[i * 4 + j] - (1.0 + 2.0 * dot)).abs() < 1e-12);
+            }
+        }
+    }
+}
