@@ -2,11 +2,12 @@
 //! rotor layout.
 //!
 //! Modules follow the data flow of DESIGN.md §1; each depends only on those
-//! before it: [`airframe`] → [`allocation`].
+//! before it: [`airframe`] → [`allocation`] → [`policy`].
 
 pub mod airframe;
 pub mod allocation;
 pub mod check;
+pub mod policy;
 pub mod wrench;
 
 pub use airframe::{Airframe, AirframeError, Rotor, Spin};

@@ -18,15 +18,19 @@ pub enum Method {
     QpActiveSet,
     /// `pinv`: Moore–Penrose pseudo-inverse, then clipped to the bounds.
     Pinv,
+    /// `net`: a trained allocation net from a model directory
+    /// (`wrenchpilot::policy::NetAllocator`).
+    Net,
 }
 
 impl Method {
     /// All methods.
-    pub const ALL: [Method; 4] = [
+    pub const ALL: [Method; 5] = [
         Method::Qp,
         Method::QpUnbounded,
         Method::QpActiveSet,
         Method::Pinv,
+        Method::Net,
     ];
 
     /// The CLI name.
@@ -36,6 +40,7 @@ impl Method {
             Method::QpUnbounded => "qp-unbounded",
             Method::QpActiveSet => "qp-active-set",
             Method::Pinv => "pinv",
+            Method::Net => "net",
         }
     }
 }
@@ -103,7 +108,8 @@ pub trait Allocator {
     }
 }
 
-/// Builds the allocator of a method.
+/// Builds the allocator of a method that needs nothing but the problem
+/// (`net` needs a model directory: see `wrenchpilot::policy::NetAllocator`).
 pub fn allocator(
     method: Method,
     problem: AllocationProblem,
@@ -113,5 +119,10 @@ pub fn allocator(
         Method::QpUnbounded => Box::new(super::QpExpert::unbounded(problem)?),
         Method::QpActiveSet => Box::new(super::ActiveSetExpert::new(problem)?),
         Method::Pinv => Box::new(super::PinvAllocator::new(problem)),
+        Method::Net => {
+            return Err(AllocationError::InvalidProblem(
+                "the `net` method needs a trained allocation net (give --models DIR)".into(),
+            ));
+        }
     })
 }

@@ -1,0 +1,298 @@
+//! Allocation nets as shipped in `models/<airframe>/`: the ONNX file, its
+//! metadata (`allocation.toml` / `allocation_constrained.toml`), and the
+//! [`NetAllocator`] that runs it behind the common [`Allocator`] interface.
+//!
+//! The net maps box coordinates `c ∈ [−1, 1]⁶` of a wrench (DESIGN.md §5) to
+//! thrusts normalized to the thrust range (DESIGN.md §7). Loading checks the
+//! airframe's SHA-256 and name, the ONNX file's SHA-256, names and widths.
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+use super::{NetSpec, OnnxNet, PolicyError};
+use crate::airframe::Airframe;
+use crate::allocation::{AllocationError, AllocationProblem, Allocator, Method, WrenchBox};
+use crate::wrench::Wrench;
+
+/// Version of the metadata layout.
+pub const ALLOCATION_META_VERSION: u32 = 1;
+/// Name of the allocation nets' ONNX input.
+pub const ALLOCATION_INPUT: &str = "box_command";
+/// Name of the allocation nets' ONNX output.
+pub const ALLOCATION_OUTPUT: &str = "thrust_normalized";
+
+/// Which expert a net imitates.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AllocationKind {
+    /// The unbounded expert (a linear map).
+    Unconstrained,
+    /// The bounded expert.
+    Constrained,
+}
+
+impl AllocationKind {
+    /// File stem in a model directory: `allocation` or `allocation_constrained`.
+    pub fn stem(self) -> &'static str {
+        match self {
+            AllocationKind::Unconstrained => "allocation",
+            AllocationKind::Constrained => "allocation_constrained",
+        }
+    }
+
+    /// `unconstrained` or `constrained`.
+    pub fn name(self) -> &'static str {
+        match self {
+            AllocationKind::Unconstrained => "unconstrained",
+            AllocationKind::Constrained => "constrained",
+        }
+    }
+}
+
+impl fmt::Display for AllocationKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// Accuracy against the QP expert (normalized thrust units, paper Table II).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MeasuredAccuracy {
+    /// Largest absolute error.
+    pub max_abs: f64,
+    /// Mean absolute error.
+    pub mean_abs: f64,
+    /// Fresh samples it was measured on.
+    pub samples: usize,
+}
+
+/// How the net was made.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct AllocationTraining {
+    /// `least-squares` (exact fit of the linear net) or `adam`.
+    pub method: String,
+    /// Labelled training samples.
+    pub samples: usize,
+    /// Epochs (0 for least squares).
+    pub epochs: usize,
+    /// Seed of sampling and training.
+    pub seed: u64,
+    /// Wall time of labelling and training, s.
+    pub wall_s: f64,
+    /// Program that made it.
+    pub created_by: String,
+}
+
+/// The metadata file next to an allocation net.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AllocationMeta {
+    /// [`ALLOCATION_META_VERSION`].
+    pub format_version: u32,
+    /// Which expert.
+    pub kind: AllocationKind,
+    /// Airframe name.
+    pub airframe: String,
+    /// SHA-256 (hex) of the airframe file the net was trained for.
+    pub airframe_sha256: String,
+    /// ONNX file name, relative to the metadata file.
+    pub onnx: String,
+    /// SHA-256 (hex) of the ONNX file.
+    pub onnx_sha256: String,
+    /// Number of rotors (output width).
+    pub rotors: usize,
+    /// The PCA box the inputs are coordinates of.
+    #[serde(rename = "box")]
+    pub wrench_box: WrenchBox,
+    /// Accuracy measured against the expert after training.
+    pub accuracy: MeasuredAccuracy,
+    /// Provenance.
+    pub training: AllocationTraining,
+}
+
+/// Why a model directory's allocation net was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum BundleError {
+    /// The metadata is malformed or does not match the airframe or the files.
+    #[error("{}: {message}", path.display())]
+    Invalid {
+        /// The metadata file.
+        path: PathBuf,
+        /// What does not match.
+        message: String,
+    },
+    /// The ONNX file was refused by the runtime.
+    #[error(transparent)]
+    Net(#[from] PolicyError),
+}
+
+/// SHA-256 of bytes, lower-case hex.
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}
+
+/// SHA-256 of a file, lower-case hex.
+pub fn sha256_file(path: &Path) -> Result<String, BundleError> {
+    let bytes = std::fs::read(path).map_err(|source| PolicyError::Io {
+        path: path.into(),
+        source,
+    })?;
+    Ok(sha256_hex(&bytes))
+}
+
+impl AllocationMeta {
+    /// Path of the metadata file of `kind` in a model directory.
+    pub fn path(dir: &Path, kind: AllocationKind) -> PathBuf {
+        dir.join(format!("{}.toml", kind.stem()))
+    }
+
+    /// Reads a metadata file.
+    pub fn load(path: &Path) -> Result<Self, BundleError> {
+        let text = std::fs::read_to_string(path).map_err(|source| PolicyError::Io {
+            path: path.into(),
+            source,
+        })?;
+        toml::from_str(&text).map_err(|e| BundleError::Invalid {
+            path: path.into(),
+            message: e.to_string().lines().next().unwrap_or_default().to_string(),
+        })
+    }
+
+    /// Writes it as TOML.
+    pub fn save(&self, path: &Path) -> Result<(), BundleError> {
+        let text = toml::to_string(self).map_err(|e| BundleError::Invalid {
+            path: path.into(),
+            message: e.to_string(),
+        })?;
+        std::fs::write(path, text).map_err(|source| {
+            BundleError::Net(PolicyError::Io {
+                path: path.into(),
+                source,
+            })
+        })
+    }
+}
+
+/// An allocation net loaded and checked against its airframe.
+pub struct NetAllocator {
+    problem: AllocationProblem,
+    meta: AllocationMeta,
+    net: OnnxNet,
+    input: [f32; 6],
+    output: Vec<f32>,
+}
+
+impl NetAllocator {
+    /// Loads the net of `kind` from `dir` for `airframe` (whose file must be
+    /// the one the net was trained for: same name and SHA-256).
+    pub fn load(
+        dir: &Path,
+        kind: AllocationKind,
+        airframe: &Airframe,
+    ) -> Result<Self, BundleError> {
+        let meta_path = AllocationMeta::path(dir, kind);
+        let meta = AllocationMeta::load(&meta_path)?;
+        let mismatch = |message: String| BundleError::Invalid {
+            path: meta_path.clone(),
+            message,
+        };
+        if meta.format_version != ALLOCATION_META_VERSION {
+            return Err(mismatch(format!(
+                "format_version {} is not {ALLOCATION_META_VERSION}",
+                meta.format_version
+            )));
+        }
+        if meta.kind != kind {
+            return Err(mismatch(format!("kind is {}, expected {kind}", meta.kind)));
+        }
+        if meta.airframe != airframe.name {
+            return Err(mismatch(format!(
+                "trained for airframe `{}`, not `{}`",
+                meta.airframe, airframe.name
+            )));
+        }
+        if let Some(src) = &airframe.source {
+            let sha = sha256_file(src)?;
+            if sha != meta.airframe_sha256 {
+                return Err(mismatch(format!(
+                    "airframe file {} has SHA-256 {sha}, the net was trained for {}",
+                    src.display(),
+                    meta.airframe_sha256
+                )));
+            }
+        }
+        if meta.rotors != airframe.rotor_count() {
+            return Err(mismatch(format!(
+                "has {} rotors, the airframe {}",
+                meta.rotors,
+                airframe.rotor_count()
+            )));
+        }
+        let onnx_path = dir.join(&meta.onnx);
+        let bytes = std::fs::read(&onnx_path).map_err(|source| PolicyError::Io {
+            path: onnx_path.clone(),
+            source,
+        })?;
+        let sha = sha256_hex(&bytes);
+        if sha != meta.onnx_sha256 {
+            return Err(mismatch(format!(
+                "{} has SHA-256 {sha}, expected {}",
+                meta.onnx, meta.onnx_sha256
+            )));
+        }
+        let spec = NetSpec::named(ALLOCATION_INPUT, ALLOCATION_OUTPUT, 6, meta.rotors);
+        let net = OnnxNet::from_bytes(&onnx_path, &bytes, &spec, 1)?;
+        let n = meta.rotors;
+        Ok(NetAllocator {
+            problem: AllocationProblem::from_airframe(airframe),
+            meta,
+            net,
+            input: [0.0; 6],
+            output: vec![0.0; n],
+        })
+    }
+
+    /// The metadata.
+    pub fn meta(&self) -> &AllocationMeta {
+        &self.meta
+    }
+}
+
+impl Allocator for NetAllocator {
+    fn method(&self) -> Method {
+        Method::Net
+    }
+
+    fn problem(&self) -> &AllocationProblem {
+        &self.problem
+    }
+
+    fn allocate_into(
+        &mut self,
+        wrench: &Wrench,
+        thrusts: &mut [f64],
+    ) -> Result<(), AllocationError> {
+        self.problem.check_request(wrench, thrusts)?;
+        let c = self.meta.wrench_box.to_command(wrench);
+        for k in 0..6 {
+            self.input[k] = c[k] as f32;
+        }
+        self.net
+            .run(&self.input, &mut self.output)
+            .map_err(|e| AllocationError::SolverFailed {
+                stage: "allocation net",
+                status: e.to_string(),
+            })?;
+        for (i, t) in thrusts.iter_mut().enumerate() {
+            *t =
+                self.problem.thrust_min()[i] + self.problem.thrust_range(i) * self.output[i] as f64;
+        }
+        Ok(())
+    }
+}
