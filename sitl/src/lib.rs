@@ -1,5 +1,11 @@
 //! wrenchpilot-sitl: the simulator and training side of wrenchpilot
-//! (DESIGN.md §2). So far: the SITL [`plant`] and the [`mod@bench`] table.
+//! (DESIGN.md §2): the SITL [`plant`], the networks ([`nn`], [`onnx`]
+//! export), allocation-net [`train`]ing, result files ([`report`]) and the
+//! [`mod@bench`] table.
 
 pub mod bench;
+pub mod nn;
+pub mod onnx;
 pub mod plant;
+pub mod report;
+pub mod train;

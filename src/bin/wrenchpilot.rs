@@ -6,8 +6,9 @@ use std::process::ExitCode;
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use wrenchpilot::Airframe;
-use wrenchpilot::allocation::{AllocationProblem, Method, allocator};
+use wrenchpilot::allocation::{AllocationProblem, Allocator, Method, allocator};
 use wrenchpilot::check::AirframeReport;
+use wrenchpilot::policy::{AllocationKind, NetAllocator};
 use wrenchpilot::wrench::Wrench;
 
 #[derive(Parser)]
@@ -42,9 +43,17 @@ enum Command {
         /// Body-frame wrench FX,FY,FZ,TX,TY,TZ in N and N·m (FLU).
         #[arg(long, allow_hyphen_values = true)]
         wrench: String,
-        /// qp (clarabel, bounded), qp-unbounded, qp-active-set (fast path), pinv.
+        /// qp (clarabel, bounded), qp-unbounded, qp-active-set (fast path),
+        /// pinv, net (a trained allocation net; needs --models).
         #[arg(long, default_value = "qp")]
         method: Method,
+        /// Model directory with allocation.{onnx,toml} (and the
+        /// `_constrained` pair), for `--method net`.
+        #[arg(long)]
+        models: Option<PathBuf>,
+        /// With `--method net`: the constrained net.
+        #[arg(long)]
+        constrained: bool,
         /// Print JSON: {"method", "thrusts", "achieved", "residual"}.
         #[arg(long)]
         json: bool,
@@ -99,11 +108,25 @@ fn run(cli: Cli) -> Result<ExitCode> {
             airframe,
             wrench,
             method,
+            models,
+            constrained,
             json,
         } => {
             let af = Airframe::load(&airframe)?;
             let w = parse_wrench(&wrench)?;
-            let mut alloc = allocator(method, AllocationProblem::from_airframe(&af))?;
+            let mut alloc: Box<dyn Allocator> = match (method, models) {
+                (Method::Net, Some(dir)) => {
+                    let kind = if constrained {
+                        AllocationKind::Constrained
+                    } else {
+                        AllocationKind::Unconstrained
+                    };
+                    Box::new(NetAllocator::load(&dir, kind, &af)?)
+                }
+                (Method::Net, None) => bail!("--method net needs --models DIR"),
+                (other, Some(_)) => bail!("--models is only used with --method net, not {other}"),
+                (other, None) => allocator(other, AllocationProblem::from_airframe(&af))?,
+            };
             let a = alloc.allocate(&w)?;
             if json {
                 let out = serde_json::json!({

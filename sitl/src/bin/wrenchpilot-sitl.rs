@@ -2,6 +2,8 @@
 //!
 //! - `simulate`: fly an airframe open loop through a CSV of per-rotor thrusts.
 //! - `bench`: print the benchmark table (DESIGN.md §9).
+//! - `train-alloc`: train an allocation net from QP-expert labels.
+//! - `alloc-table`: the paper's Table II for the shipped airframes.
 
 use std::fmt::Write as _;
 use std::io::{BufWriter, Write};
@@ -10,6 +12,7 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result, anyhow, bail};
 use clap::{Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use serde_json::Value;
 use tracing_subscriber::EnvFilter;
@@ -18,6 +21,10 @@ use wrenchpilot_sitl::bench::{
     PlantBenchOptions, QpBenchOptions, format_table, plant_rows, qp_rows,
 };
 use wrenchpilot_sitl::plant::{Fidelity, Plant, PlantConfig, VehicleState};
+use wrenchpilot_sitl::train::alloc::{
+    LinearFit, PAPER_TABLE_II, TABLE_II_AIRFRAMES, TrainAllocOptions, TrainAllocOutcome,
+    train_allocation,
+};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -42,6 +49,15 @@ enum Command {
     /// first row's command (clamped) unless `--initial` gives
     /// `rotor_thrusts`.
     Simulate(SimulateArgs),
+    /// Train an allocation net on QP-expert labels (paper §III-B-1) and
+    /// write OUT/allocation[_constrained].{onnx,toml}, its accuracy report,
+    /// checkpoint and learning curve (CSV + PNG).
+    TrainAlloc(TrainAllocArgs),
+    /// Table II of the paper: train both nets for each shipped airframe
+    /// (quad_x, quad_x_tilt10, quad_random, hex_x, hex_x_tilt10,
+    /// hex_random) into OUT/<airframe>/ and print measured errors next to
+    /// the paper's.
+    AllocTable(AllocTableArgs),
     /// Print the benchmark table: plant vehicle-steps/s (single vehicle,
     /// batch on 1 and 2 threads), quad_x, RK4, high fidelity with motor lag,
     /// dt 0.01; QP labels/s for quad_x and hex_x (active set on 1 and 2
@@ -55,6 +71,58 @@ enum Command {
         #[arg(long)]
         airframe: Option<PathBuf>,
     },
+}
+
+#[derive(clap::Args, Debug)]
+struct TrainAllocArgs {
+    /// Airframe file.
+    #[arg(long)]
+    airframe: PathBuf,
+    /// Imitate the bounded expert with the 3×100 LeakyReLU net (default: the
+    /// unbounded expert with the linear 6 → 32 → n net).
+    #[arg(long)]
+    constrained: bool,
+    /// Labelled training samples (default 20 000 unconstrained, 1 000 000 constrained).
+    #[arg(long)]
+    samples: Option<usize>,
+    /// Fresh samples for the final accuracy.
+    #[arg(long, default_value_t = 100_000)]
+    eval_samples: usize,
+    /// Epochs of Adam (default 40 constrained, 30 for `--fit adam`).
+    #[arg(long)]
+    epochs: Option<usize>,
+    /// Seed of sampling, initialisation and shuffling.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Unconstrained net: `least-squares` (exact fit, default) or `adam`
+    /// (gradient descent, as the paper).
+    #[arg(long, default_value = "least-squares")]
+    fit: String,
+    /// Output directory (e.g. models/quad_x).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+#[derive(clap::Args, Debug)]
+struct AllocTableArgs {
+    /// Output directory; each airframe's nets go to OUT/<airframe>/.
+    #[arg(long, default_value = "models")]
+    out: PathBuf,
+    /// Directory of the airframe files.
+    #[arg(long, default_value = "params/airframes")]
+    airframes: PathBuf,
+    /// Training samples of the constrained nets.
+    #[arg(long, default_value_t = 1_000_000)]
+    constrained_samples: usize,
+    /// Epochs of the constrained nets.
+    #[arg(long, default_value_t = 40)]
+    epochs: usize,
+    /// Fresh evaluation samples per net.
+    #[arg(long, default_value_t = 100_000)]
+    eval_samples: usize,
+    /// Only the unconstrained nets (seconds instead of minutes).
+    #[arg(long)]
+    unconstrained_only: bool,
 }
 
 #[derive(clap::Args, Debug)]
@@ -105,6 +173,8 @@ fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Simulate(args) => simulate(&args),
         Command::Bench { quick, airframe } => bench(quick, airframe),
+        Command::TrainAlloc(args) => train_alloc(&args),
+        Command::AllocTable(args) => alloc_table(&args),
     }
 }
 
@@ -315,5 +385,130 @@ fn bench(quick: bool, airframe: Option<PathBuf>) -> Result<()> {
         opts.repeats
     );
     print!("{}", format_table(&rows));
+    Ok(())
+}
+
+fn train_alloc_options(args: &TrainAllocArgs) -> Result<TrainAllocOptions> {
+    let mut opts =
+        TrainAllocOptions::defaults(args.airframe.clone(), args.constrained, args.out.clone());
+    if let Some(s) = args.samples {
+        opts.samples = s;
+    }
+    if let Some(e) = args.epochs {
+        opts.supervised.epochs = e;
+    }
+    opts.eval_samples = args.eval_samples;
+    opts.seed = args.seed;
+    opts.linear_fit = match args.fit.as_str() {
+        "least-squares" => LinearFit::LeastSquares,
+        "adam" => LinearFit::Adam,
+        other => bail!("--fit must be least-squares or adam, got `{other}`"),
+    };
+    if opts.samples < 7 {
+        bail!("--samples must be at least 7, got {}", opts.samples);
+    }
+    if opts.eval_samples == 0 {
+        bail!("--eval-samples must be at least 1");
+    }
+    Ok(opts)
+}
+
+/// Runs one training with an epoch progress bar; returns the outcome.
+fn run_training(opts: &TrainAllocOptions) -> Result<TrainAllocOutcome> {
+    let epochs = opts.supervised.epochs as u64;
+    let bar = ProgressBar::new(epochs);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{prefix} [{elapsed_precise}] {bar:30} {pos}/{len} epochs {msg}",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    bar.set_prefix(format!(
+        "{} {}",
+        opts.airframe
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default(),
+        if opts.constrained {
+            "constrained"
+        } else {
+            "unconstrained"
+        }
+    ));
+    let outcome = train_allocation(
+        opts,
+        |line| bar.println(line),
+        |r| {
+            bar.set_position(r.epoch as u64);
+            bar.set_message(format!(
+                "mse {:.2e} val mean {:.2e} max {:.2e}",
+                r.train_mse, r.validation.mean_abs, r.validation.max_abs
+            ));
+        },
+    )
+    .map_err(|e| anyhow!("{}: {e}", opts.airframe.display()))?;
+    bar.finish_and_clear();
+    Ok(outcome)
+}
+
+fn train_alloc(args: &TrainAllocArgs) -> Result<()> {
+    let opts = train_alloc_options(args)?;
+    let o = run_training(&opts)?;
+    println!(
+        "{} allocation net: max |e| {:.3e}, mean |e| {:.3e} over {} fresh samples (labelling {:.1} s, training {:.1} s) -> {}",
+        o.kind,
+        o.accuracy.max_abs,
+        o.accuracy.mean_abs,
+        o.accuracy.samples,
+        o.label_s,
+        o.train_s,
+        o.onnx.display()
+    );
+    Ok(())
+}
+
+fn alloc_table(args: &AllocTableArgs) -> Result<()> {
+    let mut lines = vec![
+        "| airframe | paper constrained (max, mean) | ours constrained | paper unconstrained (max, mean) | ours unconstrained | train s (c / u) |".to_string(),
+        "|---|---|---|---|---|---|".to_string(),
+    ];
+    for (row, name) in TABLE_II_AIRFRAMES.iter().enumerate() {
+        let (label, paper_c, paper_u) = PAPER_TABLE_II[row];
+        let airframe = args.airframes.join(format!("{name}.toml"));
+        let out = args.out.join(name);
+        let mut unc = TrainAllocOptions::defaults(airframe.clone(), false, out.clone());
+        unc.eval_samples = args.eval_samples;
+        let u = run_training(&unc)?;
+        let (c_text, c_time) = if args.unconstrained_only {
+            ("—".to_string(), "—".to_string())
+        } else {
+            let mut con = TrainAllocOptions::defaults(airframe, true, out);
+            con.samples = args.constrained_samples;
+            con.supervised.epochs = args.epochs;
+            con.eval_samples = args.eval_samples;
+            let c = run_training(&con)?;
+            (
+                format!("{:.1e}, {:.1e}", c.accuracy.max_abs, c.accuracy.mean_abs),
+                format!("{:.0}", c.label_s + c.train_s),
+            )
+        };
+        lines.push(format!(
+            "| {label} ({name}) | {:.1e}, {:.1e} | {c_text} | {:.1e}, {:.1e} | {:.1e}, {:.1e} | {c_time} / {:.1} |",
+            paper_c.0,
+            paper_c.1,
+            paper_u.0,
+            paper_u.1,
+            u.accuracy.max_abs,
+            u.accuracy.mean_abs,
+            u.label_s + u.train_s
+        ));
+        println!("{}", lines.last().expect("just pushed"));
+    }
+    let table = lines.join("\n") + "\n";
+    let path = args.out.join("alloc_table.md");
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    std::fs::write(&path, &table).with_context(|| format!("writing {}", path.display()))?;
+    println!("\n{table}\nwritten to {}", path.display());
     Ok(())
 }

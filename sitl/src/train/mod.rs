@@ -1,0 +1,3 @@
+//! Training: supervised allocation nets from the QP expert.
+
+pub mod alloc;
