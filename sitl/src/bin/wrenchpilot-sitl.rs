@@ -61,7 +61,8 @@ enum Command {
     /// Print the benchmark table: plant vehicle-steps/s (single vehicle,
     /// batch on 1 and 2 threads), quad_x, RK4, high fidelity with motor lag,
     /// dt 0.01; QP labels/s for quad_x and hex_x (active set on 1 and 2
-    /// threads, clarabel reference); medians over repeats. Build with
+    /// threads, clarabel reference); MLP forward+backward ns/sample (f32,
+    /// batch 1024, 1 thread); medians over repeats. Build with
     /// --release.
     Bench {
         /// Short run (fewer steps, 5 repeats).
@@ -380,6 +381,7 @@ fn bench(quick: bool, airframe: Option<PathBuf>) -> Result<()> {
         let af = Airframe::load(&shipped.join(format!("{name}.toml")))?;
         rows.extend(qp_rows(&af, &qp_opts, target)?);
     }
+    rows.extend(wrenchpilot_sitl::nn::bench_rows());
     println!(
         "# medians over {} repeats; plant: high fidelity (given inertia, motor lag), sensor noise not drawn in step",
         opts.repeats
