@@ -3,38 +3,14 @@
 
 mod common;
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
 use wrenchpilot::Wrench;
 use wrenchpilot::allocation::{
     ActiveSetExpert, AllocationProblem, Allocator, MinNormAllocator, PinvAllocator, WrenchBox,
 };
-
-struct Counting;
-
-thread_local! {
-    /// Allocations made by this thread (the test harness's own threads
-    /// allocate at any time and must not count).
-    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
-}
-
-fn allocations() -> usize {
-    ALLOCATIONS.with(Cell::get)
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
+use wrenchpilot_testutil::{CountingAllocator, allocations};
 
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: CountingAllocator = CountingAllocator;
 
 #[test]
 fn allocators_do_not_allocate_per_call() {

@@ -4,40 +4,13 @@
 //! (about two per ONNX operator, the same on every call once warm, nothing
 //! that grows) so a regression shows.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
 use wrenchpilot::policy::{NetSpec, OnnxNet};
 use wrenchpilot_sitl::nn::Activation;
 use wrenchpilot_sitl::onnx::{self, DenseLayer, ExportSpec};
-
-struct Counting;
-
-thread_local! {
-    /// Allocations made by this thread (the harness's threads do not count).
-    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
-}
-
-fn allocations() -> usize {
-    ALLOCATIONS.with(Cell::get)
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
+use wrenchpilot_testutil::{CountingAllocator, allocations};
 
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: CountingAllocator = CountingAllocator;
 
 fn spec(widths: &[usize], hidden: Activation, last: Activation) -> ExportSpec {
     let layers = widths
