@@ -101,11 +101,21 @@ pub struct TrainAllocOutcome {
     pub meta: PathBuf,
 }
 
-/// Everything that can go wrong, as one message naming the step.
-pub type PipelineError = String;
+/// Why a run failed: the step and the underlying error's message.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{step}: {message}")]
+pub struct PipelineError {
+    /// The step that failed (`labelling`, `ONNX export`, …).
+    pub step: &'static str,
+    /// What went wrong.
+    pub message: String,
+}
 
-fn step<T, E: std::fmt::Display>(what: &str, r: Result<T, E>) -> Result<T, PipelineError> {
-    r.map_err(|e| format!("{what}: {e}"))
+fn step<T, E: std::fmt::Display>(what: &'static str, r: Result<T, E>) -> Result<T, PipelineError> {
+    r.map_err(|e| PipelineError {
+        step: what,
+        message: e.to_string(),
+    })
 }
 
 /// The layers of an [`Mlp`] for export.
