@@ -1,0 +1,58 @@
+//! Every shipped allocation net loads for its airframe (names, widths and
+//! both checksums match) and reproduces its expert on fresh samples to the
+//! accuracy its metadata claims.
+
+mod common;
+
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use wrenchpilot::allocation::{ActiveSetExpert, AllocationProblem, Allocator, MinNormAllocator};
+use wrenchpilot::policy::{AllocationKind, NetAllocator};
+
+#[test]
+fn shipped_nets_load_and_match_their_expert() {
+    let models = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
+    let mut rng = StdRng::seed_from_u64(9);
+    for name in common::shipped_names() {
+        let af = common::shipped(&name);
+        let problem = AllocationProblem::from_airframe(&af);
+        for kind in [AllocationKind::Unconstrained, AllocationKind::Constrained] {
+            let mut net = NetAllocator::load(&models.join(&name), kind, &af)
+                .unwrap_or_else(|e| panic!("{e}"));
+            let claimed = net.meta().accuracy;
+            let mut expert: Box<dyn Allocator> = match kind {
+                AllocationKind::Unconstrained => Box::new(MinNormAllocator::new(problem.clone())),
+                AllocationKind::Constrained => {
+                    Box::new(ActiveSetExpert::new(problem.clone()).unwrap())
+                }
+            };
+            let b = net.meta().wrench_box.clone();
+            let n = problem.rotor_count();
+            let (mut sum, mut count, mut max) = (0.0, 0, 0.0f64);
+            for _ in 0..500 {
+                let c: [f64; 6] = std::array::from_fn(|_| rng.random_range(-1.0..=1.0));
+                let w = b.to_wrench(&c);
+                let (a, e) = (net.allocate(&w).unwrap(), expert.allocate(&w).unwrap());
+                for i in 0..n {
+                    let err = (a.thrusts[i] - e.thrusts[i]).abs() / problem.thrust_range(i);
+                    sum += err;
+                    max = max.max(err);
+                    count += 1;
+                }
+            }
+            let mean = sum / count as f64;
+            // 500 samples: the mean within a factor 2 of the claimed one (plus
+            // float noise), the max no worse than the claimed max over 1e5.
+            assert!(
+                mean <= 2.0 * claimed.mean_abs + 1e-7,
+                "{name} {kind}: mean {mean:e}, claimed {:e}",
+                claimed.mean_abs
+            );
+            assert!(
+                max <= claimed.max_abs + 1e-6,
+                "{name} {kind}: max {max:e}, claimed {:e}",
+                claimed.max_abs
+            );
+        }
+    }
+}
