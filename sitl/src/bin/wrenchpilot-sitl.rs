@@ -30,7 +30,7 @@ use wrenchpilot_sitl::train::alloc::{
 #[command(
     name = "wrenchpilot-sitl",
     version,
-    about = "wrenchpilot's simulator: plant, benchmarks"
+    about = "wrenchpilot's simulator and training: plant, allocation nets, benchmarks"
 )]
 struct Cli {
     #[command(subcommand)]
