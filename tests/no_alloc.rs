@@ -7,6 +7,7 @@ use wrenchpilot::Wrench;
 use wrenchpilot::allocation::{
     ActiveSetExpert, AllocationProblem, Allocator, MinNormAllocator, PinvAllocator, WrenchBox,
 };
+use wrenchpilot::policy::{AllocationKind, NetAllocator};
 use wrenchpilot_testutil::{CountingAllocator, allocations};
 
 #[global_allocator]
@@ -29,6 +30,13 @@ fn allocators_do_not_allocate_per_call() {
             Box::new(MinNormAllocator::new(p.clone())),
             Box::new(PinvAllocator::new(p.clone())),
         ];
+        let models = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("models")
+            .join(name);
+        for kind in [AllocationKind::Unconstrained, AllocationKind::Constrained] {
+            let net = NetAllocator::load(&models, kind, &common::shipped(name)).unwrap();
+            allocators.push(Box::new(net));
+        }
         let mut u = vec![0.0; p.rotor_count()];
         for alloc in allocators.iter_mut() {
             alloc.allocate_into(&wrenches[0], &mut u).unwrap();

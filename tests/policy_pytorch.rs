@@ -9,7 +9,7 @@
 use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
-use wrenchpilot::policy::{NetSpec, OnnxNet, PolicyError, Role};
+use wrenchpilot::policy::{Engine, NetSpec, OnnxNet, PolicyError, Role};
 
 #[derive(Deserialize)]
 struct Vectors {
@@ -42,20 +42,25 @@ fn pytorch_export_matches_pytorch_outputs() {
     );
     assert_eq!(v.inputs.len(), v.outputs.len());
     assert!(!v.inputs.is_empty());
-    let mut net = OnnxNet::load(
-        &fixture("pytorch_mlp.onnx"),
-        &NetSpec::named("wrench_command", "thrust", 6, 4),
-    )
-    .unwrap();
-    assert_eq!(net.producer(), "pytorch");
-    let mut out = [0.0f32; 4];
-    for (x, expected) in v.inputs.iter().zip(&v.outputs) {
-        net.run(x, &mut out).unwrap();
-        for (a, b) in out.iter().zip(expected) {
-            assert!(
-                (a - b).abs() <= 1e-5,
-                "input {x:?}: tract {out:?}, PyTorch {expected:?}"
-            );
+    for file in FILES {
+        let mut net = OnnxNet::load(
+            &fixture(file),
+            &NetSpec::named("wrench_command", "thrust", 6, 4),
+        )
+        .unwrap();
+        assert_eq!(net.producer(), "pytorch", "{file}");
+        // MatMul + Add with the Unsqueeze/Squeeze glue, and Gemm, read as a
+        // dense chain that runs without allocating.
+        assert_eq!(net.engine(), Engine::Dense, "{file}");
+        let mut out = [0.0f32; 4];
+        for (x, expected) in v.inputs.iter().zip(&v.outputs) {
+            net.run(x, &mut out).unwrap();
+            for (a, b) in out.iter().zip(expected) {
+                assert!(
+                    (a - b).abs() <= 1e-5,
+                    "{file}, input {x:?}: runtime {out:?}, PyTorch {expected:?}"
+                );
+            }
         }
     }
 }

@@ -7,7 +7,7 @@ mod common;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use wrenchpilot::allocation::{ActiveSetExpert, AllocationProblem, Allocator, MinNormAllocator};
-use wrenchpilot::policy::{AllocationKind, NetAllocator};
+use wrenchpilot::policy::{AllocationKind, Engine, NetAllocator};
 
 #[test]
 fn shipped_nets_load_and_match_their_expert() {
@@ -19,6 +19,8 @@ fn shipped_nets_load_and_match_their_expert() {
         for kind in [AllocationKind::Unconstrained, AllocationKind::Constrained] {
             let mut net = NetAllocator::load(&models.join(&name), kind, &af)
                 .unwrap_or_else(|e| panic!("{e}"));
+            // Shipped nets run on the allocation-free dense engine.
+            assert_eq!(net.net().engine(), Engine::Dense, "{name} {kind:?}");
             let claimed = net.meta().accuracy;
             let mut expert: Box<dyn Allocator> = match kind {
                 AllocationKind::Unconstrained => Box::new(MinNormAllocator::new(problem.clone())),

@@ -309,6 +309,49 @@ pub fn qp_rows(
     Ok(rows)
 }
 
+/// Cost of one single-sample run of the shipped allocation nets of `models`
+/// (`models/<airframe>/`) through the runtime's [`OnnxNet`] (the engine it
+/// picked is in the label), in ns per call: the figure the control tick pays.
+pub fn runtime_rows(
+    airframe: &Airframe,
+    models: &std::path::Path,
+) -> Result<Vec<BenchRow>, Box<dyn std::error::Error + Send + Sync>> {
+    use wrenchpilot::policy::{AllocationKind, NetAllocator};
+    let problem = AllocationProblem::from_airframe(airframe);
+    let wrench_box = WrenchBox::of(&problem)?;
+    let mut rng = StdRng::seed_from_u64(2);
+    let wrenches: Vec<Wrench> = (0..1000)
+        .map(|_| wrench_box.to_wrench(&std::array::from_fn(|_| rng.random_range(-1.0..=1.0))))
+        .collect();
+    let mut u = vec![0.0; problem.rotor_count()];
+    let mut rows = Vec::new();
+    for kind in [AllocationKind::Unconstrained, AllocationKind::Constrained] {
+        let mut net = NetAllocator::load(models, kind, airframe)?;
+        let engine = net.net().engine();
+        let mut times = Vec::with_capacity(11);
+        for _ in 0..11 {
+            let start = Instant::now();
+            for w in &wrenches {
+                // Residual-free inputs from the box; errors cannot occur on
+                // finite inputs, and would only shorten the timing.
+                let _ = net.allocate_into(black_box(w), &mut u);
+            }
+            times.push(start.elapsed().as_nanos() as f64 / wrenches.len() as f64);
+        }
+        rows.push(BenchRow::new(
+            format!(
+                "allocation net {} ({}), runtime engine {engine}, batch 1, incl. box mapping",
+                kind.name(),
+                airframe.name
+            ),
+            median(&mut times),
+            "ns/call",
+            None,
+        ));
+    }
+    Ok(rows)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

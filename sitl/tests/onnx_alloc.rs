@@ -1,10 +1,10 @@
 //! Heap allocations per `OnnxNet::run` call, watched by a counting global
-//! allocator. tract 0.23 allocates the output tensor of every operator it
-//! evaluates, so a run is not allocation-free; this test pins the count
-//! (about two per ONNX operator, the same on every call once warm, nothing
-//! that grows) so a regression shows.
+//! allocator. Every net we export is a dense chain, so it must run on the
+//! allocation-free engine (tract 0.23 itself allocates about two buffers per
+//! ONNX operator per run) and allocate nothing per call, single-sample and
+//! batched.
 
-use wrenchpilot::policy::{NetSpec, OnnxNet};
+use wrenchpilot::policy::{Engine, NetSpec, OnnxNet};
 use wrenchpilot_sitl::nn::Activation;
 use wrenchpilot_sitl::onnx::{self, DenseLayer, ExportSpec};
 use wrenchpilot_testutil::{CountingAllocator, allocations};
@@ -30,7 +30,7 @@ fn spec(widths: &[usize], hidden: Activation, last: Activation) -> ExportSpec {
 }
 
 #[test]
-fn allocations_per_run_are_few_and_constant() {
+fn exported_nets_run_without_allocating() {
     let dir = std::env::temp_dir().join(format!("wrenchpilot-onnx-alloc-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let nets = [
@@ -54,52 +54,40 @@ fn allocations_per_run_are_few_and_constant() {
     for (k, (name, spec)) in nets.iter().enumerate() {
         let path = dir.join(format!("net{k}.onnx"));
         onnx::write(spec, &path).unwrap();
-        let mut net = OnnxNet::load(
-            &path,
-            &NetSpec::widths(spec.input_width(), spec.output_width()),
-        )
-        .unwrap();
-        let mut out = vec![0.0; spec.output_width()];
-        let inputs: Vec<Vec<f32>> = (0..100)
-            .map(|i| {
-                (0..spec.input_width())
-                    .map(|j| ((i * 13 + j * 7) % 23) as f32 / 11.5 - 1.0)
-                    .collect()
-            })
-            .collect();
-        // Warm-up: the first runs set up lazily (tract caches scratch space
-        // and kernel choices).
-        for x in &inputs[..10] {
-            net.run(x, &mut out).unwrap();
-        }
-        let mut counts = Vec::with_capacity(inputs.len());
-        for x in &inputs {
+        for batch in [1, 64] {
+            let mut net = OnnxNet::load_batched(
+                &path,
+                &NetSpec::widths(spec.input_width(), spec.output_width()),
+                batch,
+            )
+            .unwrap();
+            assert_eq!(net.engine(), Engine::Dense, "{name}");
+            let mut out = vec![0.0; batch * spec.output_width()];
+            let inputs: Vec<Vec<f32>> = (0..50)
+                .map(|i| {
+                    (0..batch * spec.input_width())
+                        .map(|j| ((i * 13 + j * 7) % 23) as f32 / 11.5 - 1.0)
+                        .collect()
+                })
+                .collect();
+            net.run(&inputs[0], &mut out).unwrap();
             let before = allocations();
+            for x in &inputs {
+                net.run(x, &mut out).unwrap();
+            }
+            let used = allocations() - before;
+            assert_eq!(
+                used, 0,
+                "{name}, batch {batch}: {used} allocations in 50 runs"
+            );
+            // And the numbers are the reference forward pass's.
+            let x = &inputs[7];
             net.run(x, &mut out).unwrap();
-            counts.push(allocations() - before);
+            let expect = onnx::forward_reference(spec, x).unwrap();
+            for (a, b) in out.iter().zip(&expect) {
+                assert!((a - b).abs() <= 1e-5, "{name}, batch {batch}: {a} vs {b}");
+            }
         }
-        let per_call = counts[0];
-        println!(
-            "{name}: {per_call} allocations per run ({} layers)",
-            spec.layers.len()
-        );
-        assert!(
-            counts.iter().all(|&c| c == per_call),
-            "{name}: varying counts {counts:?}"
-        );
-        // Measured with tract 0.23.10: 5, 10 and 17, i.e. about two per ONNX
-        // operator (each op's output tensor and the Arc of its value) plus
-        // a few for the run itself. Bound: two per operator plus three.
-        let operators = spec.layers.len()
-            + spec
-                .layers
-                .iter()
-                .filter(|l| l.activation != Activation::Identity)
-                .count();
-        let bound = 2 * operators + 3;
-        assert!(
-            per_call <= bound,
-            "{name}: {per_call} allocations per run, more than {bound}"
-        );
     }
+    std::fs::remove_dir_all(&dir).ok();
 }

@@ -262,6 +262,11 @@ impl NetAllocator {
     pub fn meta(&self) -> &AllocationMeta {
         &self.meta
     }
+
+    /// The loaded net.
+    pub fn net(&self) -> &OnnxNet {
+        &self.net
+    }
 }
 
 impl Allocator for NetAllocator {

@@ -15,11 +15,14 @@
 //! returned as an error (a net whose run panicked is poisoned and refuses
 //! further runs).
 //!
-//! Allocation per call: the input tensor is allocated once and rewritten in
-//! place, the tract state is reused, but tract 0.23 allocates a fresh output
-//! tensor for each operator it evaluates, so a run still allocates a few
-//! small buffers per layer (`tests/policy_alloc.rs` measures and bounds the
-//! count).
+//! Allocation per call: none for dense chains. tract 0.23 allocates a fresh
+//! output tensor for each operator it evaluates, so when the graph is a chain
+//! of dense layers (every net we export, and PyTorch's exports of an MLP) the
+//! weights are read out of the file into a [`DenseChain`] that runs into
+//! preallocated scratch; it is used only after it reproduced tract on seeded
+//! probes at load ([`Engine::Dense`]). Other graphs run through tract
+//! ([`Engine::Tract`]) and allocate a few small buffers per operator.
+//! `sitl/tests/onnx_alloc.rs` checks that exported nets allocate nothing.
 
 use std::collections::HashSet;
 use std::fmt;
@@ -308,6 +311,65 @@ fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
     }
 }
 
+/// What evaluates a loaded net on each run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Engine {
+    /// The dense chain read from the file, checked against tract at load;
+    /// allocation-free.
+    Dense,
+    /// tract's optimized plan.
+    Tract,
+}
+
+impl fmt::Display for Engine {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Engine::Dense => "dense",
+            Engine::Tract => "tract",
+        })
+    }
+}
+
+/// Number of seeded probe batches the dense chain must reproduce tract on.
+const PARITY_PROBES: usize = 4;
+
+/// The symbolic batch dimension of a declared `[batch, width]` input.
+fn batch_symbol(value: &pb::ValueInfoProto) -> Option<String> {
+    match tensor_type(value)?
+        .shape
+        .as_ref()?
+        .dim
+        .first()?
+        .value
+        .as_ref()?
+    {
+        dimension::Value::DimParam(name) if !name.is_empty() => Some(name.clone()),
+        _ => None,
+    }
+}
+
+/// Replaces the dimension `symbol` by `value` in every declared type of the
+/// graph (inputs, outputs, intermediate value infos).
+fn pin_symbol(graph: &mut pb::GraphProto, symbol: &str, value: usize) {
+    let infos = graph
+        .input
+        .iter_mut()
+        .chain(graph.output.iter_mut())
+        .chain(graph.value_info.iter_mut());
+    for info in infos {
+        let Some(pb::type_proto::Value::TensorType(t)) =
+            info.r#type.as_mut().and_then(|t| t.value.as_mut())
+        else {
+            continue;
+        };
+        for dim in t.shape.iter_mut().flat_map(|s| s.dim.iter_mut()) {
+            if matches!(&dim.value, Some(dimension::Value::DimParam(p)) if p == symbol) {
+                dim.value = Some(dimension::Value::DimValue(value as i64));
+            }
+        }
+    }
+}
+
 /// A loaded, optimized ONNX net with a fixed batch, ready to run.
 #[derive(Debug)]
 pub struct OnnxNet {
@@ -323,6 +385,9 @@ pub struct OnnxNet {
     /// The input tensor, rewritten in place each run (the state drops its
     /// reference at the end of a run, so it is unique again).
     input: Arc<Tensor>,
+    /// The allocation-free path, when the graph is a dense chain that
+    /// matched tract at load.
+    dense: Option<DenseChain>,
     poisoned: bool,
 }
 
@@ -463,7 +528,7 @@ impl OnnxNet {
         batch: usize,
     ) -> Result<OnnxNet, PolicyError> {
         let onnx = tract_onnx::onnx();
-        let proto =
+        let mut proto =
             onnx.proto_model_for_read(&mut &bytes[..])
                 .map_err(|e| PolicyError::Decode {
                     path: path.into(),
@@ -523,6 +588,17 @@ impl OnnxNet {
         let output = &graph.output[output_index];
         check_declared(path, Role::Output, output, expect.outputs, batch)?;
 
+        // Pin the batch symbol everywhere it is declared: exporters that
+        // annotate intermediate values with `[batch, …]` (PyTorch's
+        // torch.export-based one) would otherwise contradict the pinned input.
+        let symbol = batch_symbol(input);
+        let input_name = input.name.clone();
+        let output_name = output.name.clone();
+        let graph = proto.graph.as_mut().expect("checked above");
+        if let Some(symbol) = symbol {
+            pin_symbol(graph, &symbol, batch);
+        }
+        let graph = proto.graph.as_ref().expect("checked above");
         let tract_err = |stage: &'static str| {
             move |e: anyhow::Error| PolicyError::Tract {
                 path: path.into(),
@@ -539,7 +615,7 @@ impl OnnxNet {
             .get(output_index)
             .ok_or_else(|| PolicyError::NoSuchOutput {
                 path: path.into(),
-                name: output.name.clone(),
+                name: output_name.clone(),
                 found: output_names.clone(),
             })?;
         model
@@ -557,14 +633,14 @@ impl OnnxNet {
             return Err(PolicyError::ElementType {
                 path: path.into(),
                 role: Role::Output,
-                name: output.name.clone(),
+                name: output_name.clone(),
                 elem_type: format!("{:?}", fact.datum_type),
             });
         }
         if fact.shape.as_concrete() != Some(&[batch, expect.outputs][..]) {
             return Err(PolicyError::OutputShape {
                 path: path.into(),
-                name: output.name.clone(),
+                name: output_name.clone(),
                 batch,
                 outputs: expect.outputs,
                 found: format!("{:?}", fact.shape),
@@ -574,10 +650,11 @@ impl OnnxNet {
         let state = plan.spawn().map_err(tract_err("plan"))?;
         let input_tensor =
             Tensor::zero::<f32>(&[batch, expect.inputs]).map_err(tract_err("plan"))?;
-        Ok(OnnxNet {
+        let dense = DenseChain::from_graph(graph, &input_name, &output_name, batch);
+        let mut net = OnnxNet {
             path: path.into(),
-            input_name: input.name.clone(),
-            output_name: output.name.clone(),
+            input_name,
+            output_name,
             inputs: expect.inputs,
             outputs: expect.outputs,
             batch,
@@ -589,8 +666,74 @@ impl OnnxNet {
             producer: proto.producer_name.clone(),
             state,
             input: Arc::new(input_tensor),
+            dense: None,
             poisoned: false,
-        })
+        };
+        if let Some(chain) = dense {
+            net.adopt_if_parity(chain).map_err(|e| PolicyError::Tract {
+                path: path.into(),
+                stage: "run",
+                message: format!("{e:#}"),
+            })?;
+        }
+        Ok(net)
+    }
+
+    /// Runs `chain` and tract on seeded probes and keeps the chain when they
+    /// agree to [`PARITY_TOLERANCE`]; otherwise tract stays the engine.
+    fn adopt_if_parity(&mut self, mut chain: DenseChain) -> TractResult<()> {
+        if chain.inputs() != self.inputs || chain.outputs() != self.outputs {
+            tracing::debug!(path = %self.path.display(), "dense chain widths differ from the spec; running on tract");
+            return Ok(());
+        }
+        let n_in = self.batch * self.inputs;
+        let n_out = self.batch * self.outputs;
+        let mut x = vec![0.0f32; n_in];
+        let (mut reference, mut candidate) = (vec![0.0f32; n_out], vec![0.0f32; n_out]);
+        let mut seed: u64 = 0x9E37_79B9_7F4A_7C15;
+        for probe in 0..=PARITY_PROBES {
+            for v in x.iter_mut() {
+                // splitmix64 → uniform in [−2, 2); probe 0 is all zeros.
+                seed = seed.wrapping_add(0x9E37_79B9_7F4A_7C15);
+                let mut z = seed;
+                z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+                z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+                z ^= z >> 31;
+                *v = if probe == 0 {
+                    0.0
+                } else {
+                    (z >> 40) as f32 / (1u64 << 24) as f32 * 4.0 - 2.0
+                };
+            }
+            self.run_unchecked(&x, &mut reference)?;
+            chain.run(&x, &mut candidate);
+            let agree = reference.iter().zip(&candidate).all(|(r, c)| {
+                (r - c).abs() <= PARITY_TOLERANCE * r.abs().max(1.0) || (r.is_nan() && c.is_nan())
+            });
+            if !agree {
+                tracing::warn!(
+                    path = %self.path.display(),
+                    "the dense reading of the graph differs from tract on a probe; running on tract (allocates per call)"
+                );
+                return Ok(());
+            }
+        }
+        self.dense = Some(chain);
+        Ok(())
+    }
+
+    /// What evaluates this net on each run.
+    pub fn engine(&self) -> Engine {
+        if self.dense.is_some() {
+            Engine::Dense
+        } else {
+            Engine::Tract
+        }
+    }
+
+    /// The dense layers, when the net runs on [`Engine::Dense`].
+    pub fn dense_layers(&self) -> Option<&[DenseLayerWeights]> {
+        self.dense.as_ref().map(DenseChain::layers)
     }
 
     /// Runs the net on `input` (`batch × inputs` values, row-major) into
@@ -621,18 +764,10 @@ impl OnnxNet {
                 value: input[index],
             });
         }
-        match catch_unwind(AssertUnwindSafe(|| self.run_unchecked(input, output))) {
-            Ok(result) => result.map_err(|e| PolicyError::Run {
-                path: self.path.clone(),
-                message: format!("{e:#}"),
-            })?,
-            Err(payload) => {
-                self.poisoned = true;
-                return Err(PolicyError::Run {
-                    path: self.path.clone(),
-                    message: panic_message(&*payload),
-                });
-            }
+        if let Some(chain) = self.dense.as_mut() {
+            chain.run(input, output);
+        } else {
+            self.run_tract(input, output)?;
         }
         if let Some(index) = output.iter().position(|v| !v.is_finite()) {
             return Err(PolicyError::NonFiniteOutput {
@@ -642,6 +777,23 @@ impl OnnxNet {
             });
         }
         Ok(())
+    }
+
+    /// One run on tract, panics caught (a panic poisons the net).
+    fn run_tract(&mut self, input: &[f32], output: &mut [f32]) -> Result<(), PolicyError> {
+        match catch_unwind(AssertUnwindSafe(|| self.run_unchecked(input, output))) {
+            Ok(result) => result.map_err(|e| PolicyError::Run {
+                path: self.path.clone(),
+                message: format!("{e:#}"),
+            }),
+            Err(payload) => {
+                self.poisoned = true;
+                Err(PolicyError::Run {
+                    path: self.path.clone(),
+                    message: panic_message(&*payload),
+                })
+            }
+        }
     }
 
     fn run_unchecked(&mut self, input: &[f32], output: &mut [f32]) -> TractResult<()> {
@@ -712,6 +864,9 @@ impl OnnxNet {
 }
 
 mod allocation_net;
+mod dense;
+
+pub use dense::{DenseActivation, DenseChain, DenseLayerWeights, PARITY_TOLERANCE};
 
 pub use allocation_net::{
     ALLOCATION_INPUT, ALLOCATION_META_VERSION, ALLOCATION_OUTPUT, AllocationKind, AllocationMeta,

@@ -382,6 +382,11 @@ fn bench(quick: bool, airframe: Option<PathBuf>) -> Result<()> {
         rows.extend(qp_rows(&af, &qp_opts, target)?);
     }
     rows.extend(wrenchpilot_sitl::nn::bench_rows());
+    let quad = Airframe::load(&shipped.join("quad_x.toml"))?;
+    let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/quad_x");
+    rows.extend(
+        wrenchpilot_sitl::bench::runtime_rows(&quad, &models).map_err(|e| anyhow::anyhow!(e))?,
+    );
     println!(
         "# medians over {} repeats; plant: high fidelity (given inertia, motor lag), sensor noise not drawn in step",
         opts.repeats
