@@ -196,7 +196,18 @@ impl NetAllocator {
         kind: AllocationKind,
         airframe: &Airframe,
     ) -> Result<Self, BundleError> {
-        let meta_path = AllocationMeta::path(dir, kind);
+        NetAllocator::load_meta(&AllocationMeta::path(dir, kind), kind, airframe)
+    }
+
+    /// Loads the net described by the metadata file `meta_path` (its ONNX
+    /// file relative to it), which must be of `kind` and for `airframe`.
+    pub fn load_meta(
+        meta_path: &Path,
+        kind: AllocationKind,
+        airframe: &Airframe,
+    ) -> Result<Self, BundleError> {
+        let meta_path = meta_path.to_path_buf();
+        let dir = meta_path.parent().unwrap_or(Path::new("."));
         let meta = AllocationMeta::load(&meta_path)?;
         let mismatch = |message: String| BundleError::Invalid {
             path: meta_path.clone(),

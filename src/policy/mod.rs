@@ -864,7 +864,17 @@ impl OnnxNet {
 }
 
 mod allocation_net;
+mod bundle;
 mod dense;
+mod observation;
+
+pub use bundle::{
+    BUNDLE_FILE, BUNDLE_FORMAT_VERSION, Bundle, BundleMeta, CONTROLLER_FILE, ControllerTraining,
+};
+pub use observation::{
+    CONTROLLER_INPUT, CONTROLLER_OUTPUT, OBSERVATION_LAYOUT, OBSERVATION_WIDTH, observe,
+    observe_wxyz,
+};
 
 pub use dense::{DenseActivation, DenseChain, DenseLayerWeights, PARITY_TOLERANCE};
 

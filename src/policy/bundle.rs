@@ -1,0 +1,214 @@
+//! The model bundle the daemon flies (DESIGN.md §8): a directory with
+//! `controller.onnx`, the allocation net and its metadata, and `bundle.toml`
+//! ([`BundleMeta`]: format version, airframe name and SHA-256, observation
+//! layout, PCA box, allocation kind, guard residual bound, SHA-256 of both
+//! ONNX files, training provenance).
+//!
+//! [`Bundle::load`] checks all of it against the airframe and the files and
+//! says which check failed.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use super::observation::{
+    CONTROLLER_INPUT, CONTROLLER_OUTPUT, OBSERVATION_LAYOUT, OBSERVATION_WIDTH,
+};
+use super::{
+    AllocationKind, AllocationMeta, BundleError, NetAllocator, NetSpec, OnnxNet, PolicyError,
+    sha256_file, sha256_hex,
+};
+use crate::airframe::Airframe;
+use crate::allocation::WrenchBox;
+
+/// Version of the `bundle.toml` layout.
+pub const BUNDLE_FORMAT_VERSION: u32 = 1;
+
+/// Name of the bundle metadata file in a bundle directory.
+pub const BUNDLE_FILE: &str = "bundle.toml";
+
+/// Name of the controller net in a bundle directory.
+pub const CONTROLLER_FILE: &str = "controller.onnx";
+
+/// How the controller was trained.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ControllerTraining {
+    /// `ppo`.
+    pub method: String,
+    /// `low` or `high`.
+    pub fidelity: String,
+    /// `paper` or `position-only`.
+    pub reward: String,
+    /// Environment interactions used.
+    pub env_steps: u64,
+    /// Seed.
+    pub seed: u64,
+    /// Wall time of training, s.
+    pub wall_s: f64,
+    /// Success rate of the last evaluation during training (0–1).
+    pub success_rate: f64,
+    /// Checkpoint the run was initialized from, if any.
+    pub init_from: Option<String>,
+    /// Program that made it.
+    pub created_by: String,
+}
+
+/// `bundle.toml`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BundleMeta {
+    /// [`BUNDLE_FORMAT_VERSION`].
+    pub format_version: u32,
+    /// Airframe name.
+    pub airframe: String,
+    /// SHA-256 (hex) of the airframe file.
+    pub airframe_sha256: String,
+    /// Names of the controller's inputs, in order
+    /// ([`OBSERVATION_LAYOUT`]).
+    pub observation: Vec<String>,
+    /// Controller file, relative to the bundle directory.
+    pub controller_onnx: String,
+    /// SHA-256 (hex) of the controller file.
+    pub controller_sha256: String,
+    /// Allocation kind.
+    pub allocation_kind: AllocationKind,
+    /// Allocation metadata file, relative to the bundle directory (it names
+    /// the allocation ONNX file and its SHA-256).
+    pub allocation_meta: String,
+    /// SHA-256 (hex) of the allocation ONNX file.
+    pub allocation_sha256: String,
+    /// The PCA box the controller's commands are coordinates of.
+    #[serde(rename = "box")]
+    pub wrench_box: WrenchBox,
+    /// Largest `‖F u_net − w‖₂` (N and N·m mixed) the guard accepts from the
+    /// allocation net for an admissible wrench; above it the QP takes over.
+    pub guard_residual_bound: f64,
+    /// Provenance.
+    pub training: ControllerTraining,
+}
+
+impl BundleMeta {
+    /// Reads `bundle.toml`.
+    pub fn load(path: &Path) -> Result<Self, BundleError> {
+        let text = std::fs::read_to_string(path).map_err(|source| PolicyError::Io {
+            path: path.into(),
+            source,
+        })?;
+        toml::from_str(&text).map_err(|e| BundleError::Invalid {
+            path: path.into(),
+            message: e.to_string().lines().next().unwrap_or_default().to_string(),
+        })
+    }
+
+    /// Writes it.
+    pub fn save(&self, path: &Path) -> Result<(), BundleError> {
+        let text = toml::to_string(self).map_err(|e| BundleError::Invalid {
+            path: path.into(),
+            message: e.to_string(),
+        })?;
+        std::fs::write(path, text).map_err(|source| {
+            BundleError::Net(PolicyError::Io {
+                path: path.into(),
+                source,
+            })
+        })
+    }
+}
+
+/// A loaded, checked bundle: both nets ready to run.
+pub struct Bundle {
+    /// The bundle directory.
+    pub dir: PathBuf,
+    /// `bundle.toml`.
+    pub meta: BundleMeta,
+    /// The controller, observation → box command (single sample).
+    pub controller: OnnxNet,
+    /// The allocation net behind the [`crate::allocation::Allocator`] interface.
+    pub allocation: NetAllocator,
+}
+
+impl Bundle {
+    /// Loads the bundle in `dir` for `airframe`, checking the format
+    /// version, the airframe (name, SHA-256 of its file, rotor count), the
+    /// observation layout, both ONNX files' SHA-256 and shapes, and that the
+    /// allocation metadata agrees with the bundle.
+    pub fn load(dir: &Path, airframe: &Airframe) -> Result<Bundle, BundleError> {
+        let meta_path = dir.join(BUNDLE_FILE);
+        let meta = BundleMeta::load(&meta_path)?;
+        let invalid = |message: String| BundleError::Invalid {
+            path: meta_path.clone(),
+            message,
+        };
+        if meta.format_version != BUNDLE_FORMAT_VERSION {
+            return Err(invalid(format!(
+                "format_version {} is not {BUNDLE_FORMAT_VERSION}",
+                meta.format_version
+            )));
+        }
+        if meta.airframe != airframe.name {
+            return Err(invalid(format!(
+                "made for airframe `{}`, not `{}`",
+                meta.airframe, airframe.name
+            )));
+        }
+        if let Some(src) = &airframe.source {
+            let sha = sha256_file(src)?;
+            if sha != meta.airframe_sha256 {
+                return Err(invalid(format!(
+                    "airframe file {} has SHA-256 {sha}, the bundle was made for {}",
+                    src.display(),
+                    meta.airframe_sha256
+                )));
+            }
+        }
+        if meta.observation != OBSERVATION_LAYOUT {
+            return Err(invalid(format!(
+                "observation layout {:?} is not the runtime's {:?}",
+                meta.observation, OBSERVATION_LAYOUT
+            )));
+        }
+        if !(meta.guard_residual_bound.is_finite() && meta.guard_residual_bound > 0.0) {
+            return Err(invalid(format!(
+                "guard_residual_bound = {} must be positive",
+                meta.guard_residual_bound
+            )));
+        }
+        let controller_path = dir.join(&meta.controller_onnx);
+        let bytes = std::fs::read(&controller_path).map_err(|source| PolicyError::Io {
+            path: controller_path.clone(),
+            source,
+        })?;
+        let sha = sha256_hex(&bytes);
+        if sha != meta.controller_sha256 {
+            return Err(invalid(format!(
+                "{} has SHA-256 {sha}, expected {}",
+                meta.controller_onnx, meta.controller_sha256
+            )));
+        }
+        let spec = NetSpec::named(CONTROLLER_INPUT, CONTROLLER_OUTPUT, OBSERVATION_WIDTH, 6);
+        let controller = OnnxNet::from_bytes(&controller_path, &bytes, &spec, 1)?;
+        let allocation = NetAllocator::load_meta(
+            &dir.join(&meta.allocation_meta),
+            meta.allocation_kind,
+            airframe,
+        )?;
+        let alloc_meta: &AllocationMeta = allocation.meta();
+        if alloc_meta.onnx_sha256 != meta.allocation_sha256 {
+            return Err(invalid(format!(
+                "allocation net {} has SHA-256 {}, the bundle records {}",
+                alloc_meta.onnx, alloc_meta.onnx_sha256, meta.allocation_sha256
+            )));
+        }
+        if alloc_meta.wrench_box != meta.wrench_box {
+            return Err(invalid(
+                "the allocation net's box differs from the bundle's box".into(),
+            ));
+        }
+        Ok(Bundle {
+            dir: dir.to_path_buf(),
+            meta,
+            controller,
+            allocation,
+        })
+    }
+}
