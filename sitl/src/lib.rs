@@ -4,6 +4,7 @@
 //! [`mod@bench`] table.
 
 pub mod bench;
+pub mod env;
 pub mod nn;
 pub mod onnx;
 pub mod plant;

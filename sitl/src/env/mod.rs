@@ -1,0 +1,14 @@
+//! The vectorised RL environment (paper §III-B-2): many vehicles of one
+//! airframe on the batched plant, the frozen allocation net between the
+//! action and the motors, the paper's reward, crashes, timeouts and resets.
+
+mod reward;
+mod vec_env;
+
+pub use reward::{
+    Kernel, RewardInputs, RewardKind, RewardTable, RewardTerms, RewardWeights, alignment,
+};
+pub use vec_env::{
+    ACTION_WIDTH, CrashRule, DomainRandomization, EnvConfig, EnvError, FrozenAllocation,
+    InitDistribution, SUCCESS_RADIUS, StepResult, VecEnv,
+};
