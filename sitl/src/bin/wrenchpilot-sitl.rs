@@ -58,6 +58,10 @@ enum Command {
     /// hex_random) into OUT/<airframe>/ and print measured errors next to
     /// the paper's.
     AllocTable(AllocTableArgs),
+    /// Train a position controller with PPO through the airframe's frozen
+    /// allocation net; writes the checkpoint, controller.onnx, the learning
+    /// curve (CSV + PNG) and a model bundle to --out.
+    Train(TrainArgs),
     /// Print the benchmark table: plant vehicle-steps/s (single vehicle,
     /// batch on 1 and 2 threads), quad_x, RK4, high fidelity with motor lag,
     /// dt 0.01; QP labels/s for quad_x and hex_x (active set on 1 and 2
@@ -100,6 +104,53 @@ struct TrainAllocArgs {
     #[arg(long, default_value = "least-squares")]
     fit: String,
     /// Output directory (e.g. models/quad_x).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+#[derive(clap::Args, Debug)]
+struct TrainArgs {
+    /// Airframe file.
+    #[arg(long)]
+    airframe: PathBuf,
+    /// Directory of the allocation nets (default models/<airframe name>).
+    #[arg(long)]
+    alloc: Option<PathBuf>,
+    /// Fly through the constrained allocation net.
+    #[arg(long)]
+    constrained: bool,
+    /// Plant fidelity; high turns on domain randomization too.
+    #[arg(long, default_value = "low")]
+    fidelity: Fidelity,
+    /// Reward setting: paper or position-only.
+    #[arg(long, default_value = "paper")]
+    reward: String,
+    /// Initialize actor, critic and Adam states from a checkpoint directory.
+    #[arg(long)]
+    init_from: Option<PathBuf>,
+    /// Resume a checkpoint directory exactly.
+    #[arg(long)]
+    resume: Option<PathBuf>,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Stop after this many environment interactions.
+    #[arg(long, default_value_t = 20_000_000)]
+    max_steps: u64,
+    /// Stop once an iteration's mean episode return reaches this.
+    #[arg(long)]
+    target_reward: Option<f64>,
+    /// Stop once an iteration's success rate reaches this (0–1).
+    #[arg(long)]
+    target_success: Option<f64>,
+    /// Parallel environments.
+    #[arg(long, default_value_t = 4096)]
+    n_envs: usize,
+    /// Steps per environment per iteration.
+    #[arg(long)]
+    rollout_steps: Option<usize>,
+    /// PPO epochs per iteration.
+    #[arg(long)]
+    epochs: Option<usize>,
     #[arg(long)]
     out: PathBuf,
 }
@@ -173,6 +224,7 @@ fn main() -> ExitCode {
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Simulate(args) => simulate(&args),
+        Command::Train(args) => train_controller(&args),
         Command::Bench { quick, airframe } => bench(quick, airframe),
         Command::TrainAlloc(args) => train_alloc(&args),
         Command::AllocTable(args) => alloc_table(&args),
@@ -517,5 +569,70 @@ fn alloc_table(args: &AllocTableArgs) -> Result<()> {
         .with_context(|| format!("creating {}", args.out.display()))?;
     std::fs::write(&path, &table).with_context(|| format!("writing {}", path.display()))?;
     println!("\n{table}\nwritten to {}", path.display());
+    Ok(())
+}
+
+fn train_controller(args: &TrainArgs) -> Result<()> {
+    use wrenchpilot_sitl::env::DomainRandomization;
+    use wrenchpilot_sitl::train::ppo::{self, TrainOptions};
+    let mut opts = TrainOptions::new(args.airframe.clone(), args.out.clone());
+    opts.alloc_dir = args.alloc.clone();
+    opts.constrained = args.constrained;
+    opts.fidelity = args.fidelity;
+    opts.reward = args.reward.parse().map_err(|e: String| anyhow!(e))?;
+    if args.fidelity == Fidelity::High {
+        opts.randomization = Some(DomainRandomization::default());
+    }
+    opts.init_from = args.init_from.clone();
+    opts.resume = args.resume.clone();
+    opts.seed = args.seed;
+    opts.max_steps = args.max_steps;
+    opts.target_reward = args.target_reward;
+    opts.target_success = args.target_success;
+    opts.n_envs = args.n_envs;
+    if let Some(t) = args.rollout_steps {
+        opts.ppo.rollout_steps = t;
+    }
+    if let Some(e) = args.epochs {
+        opts.ppo.epochs = e;
+    }
+    let mut setup = ppo::setup(&opts)?;
+    let bar = ProgressBar::new(opts.max_steps);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:30}] {human_pos}/{human_len} steps ({per_sec}) {msg}",
+        )
+        .expect("template")
+        .progress_chars("=> "),
+    );
+    let outcome = ppo::train(&mut setup.ppo, &opts, |p| {
+        bar.set_position(p.env_steps);
+        bar.set_message(format!(
+            "return {:.1}  success {:.0}%  lr {:.1e}  kl {:.4}",
+            p.mean_return,
+            100.0 * p.success_rate,
+            p.lr_actor,
+            p.kl
+        ));
+    })?;
+    bar.finish();
+    let written = ppo::write_outputs(&setup, &opts, &outcome)?;
+    println!(
+        "stopped ({}) after {} interactions in {:.1} s: {:.0} interactions/s",
+        outcome.stopped,
+        outcome.env_steps,
+        outcome.wall_s,
+        outcome.env_steps as f64 / outcome.wall_s
+    );
+    if let Some(p) = outcome.last {
+        println!(
+            "last iteration: mean return {:.2}, success rate {:.1}%",
+            p.mean_return,
+            100.0 * p.success_rate
+        );
+    }
+    for f in written {
+        println!("wrote {}", f.display());
+    }
     Ok(())
 }

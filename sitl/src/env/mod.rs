@@ -9,6 +9,6 @@ pub use reward::{
     Kernel, RewardInputs, RewardKind, RewardTable, RewardTerms, RewardWeights, alignment,
 };
 pub use vec_env::{
-    ACTION_WIDTH, CrashRule, DomainRandomization, EnvConfig, EnvError, FrozenAllocation,
-    InitDistribution, SUCCESS_RADIUS, StepResult, VecEnv,
+    ACTION_WIDTH, CrashRule, DomainRandomization, EnvConfig, EnvError, EnvSnapshot,
+    FrozenAllocation, InitDistribution, SUCCESS_RADIUS, StepResult, VecEnv,
 };

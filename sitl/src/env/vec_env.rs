@@ -34,7 +34,9 @@ use wrenchpilot::policy::{DenseActivation, OBSERVATION_WIDTH, OnnxNet, observe};
 
 use super::reward::{RewardInputs, RewardWeights};
 use crate::nn::{Activation, Mlp, MlpShape, Workspace};
-use crate::plant::{BatchPlant, Fidelity, PlantConfig, PlantError, SensorNoise, VehicleState};
+use crate::plant::{
+    BatchPlant, Fidelity, PlantConfig, PlantError, RigidBodyState, SensorNoise, VehicleState,
+};
 
 /// Width of an action (a box command).
 pub const ACTION_WIDTH: usize = 6;
@@ -289,6 +291,19 @@ pub struct StepResult {
     pub finished_successes: usize,
 }
 
+/// The evolving part of a [`VecEnv`] (see [`VecEnv::snapshot`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct EnvSnapshot {
+    /// `n_envs × (13 + rotors)`: p, v, q `[w x y z]`, ω, rotor thrusts.
+    pub state: Vec<f64>,
+    /// Episode steps.
+    pub steps: Vec<u32>,
+    /// Episode returns so far.
+    pub episode_return: Vec<f64>,
+    /// Current observations.
+    pub obs: Vec<f32>,
+}
+
 /// Success radius at the end of an episode, m.
 pub const SUCCESS_RADIUS: f64 = 0.1;
 
@@ -441,6 +456,69 @@ impl VecEnv {
     pub fn state(&self, e: usize) -> Result<VehicleState, EnvError> {
         let (shard, local) = self.locate(e);
         Ok(self.shards[shard].plant.state(local)?)
+    }
+
+    /// Reseeds the generator of resets and sensor noise (the trainer does it
+    /// at every iteration from the run's seed, so a resumed run draws the
+    /// same numbers without saving generator state).
+    pub fn reseed(&mut self, seed: u64) {
+        self.rng = StdRng::seed_from_u64(seed);
+    }
+
+    /// Everything that evolves per environment, for a checkpoint: per
+    /// environment the rigid-body state (p, v, q `[w x y z]`, ω), the actual
+    /// rotor thrusts, the episode step and the episode return.
+    pub fn snapshot(&self) -> Result<EnvSnapshot, EnvError> {
+        let n_envs = self.config.n_envs;
+        let mut state = Vec::with_capacity(n_envs * (13 + self.rotors));
+        for e in 0..n_envs {
+            let (shard, local) = self.locate(e);
+            let s = self.shards[shard].plant.state(local)?;
+            state.extend(s.position.iter().chain(&s.velocity));
+            state.extend(s.quaternion_wxyz());
+            state.extend(s.body_rates.iter());
+            state.extend(self.shards[shard].plant.rotor_thrusts(local)?);
+        }
+        Ok(EnvSnapshot {
+            state,
+            steps: self.steps.clone(),
+            episode_return: self.episode_return.clone(),
+            obs: self.obs.clone(),
+        })
+    }
+
+    /// Puts every environment back where [`VecEnv::snapshot`] found it.
+    pub fn restore(&mut self, snap: &EnvSnapshot) -> Result<(), EnvError> {
+        let n_envs = self.config.n_envs;
+        let stride = 13 + self.rotors;
+        if snap.state.len() != n_envs * stride
+            || snap.steps.len() != n_envs
+            || snap.episode_return.len() != n_envs
+            || snap.obs.len() != self.obs.len()
+        {
+            return Err(EnvError::Config(format!(
+                "snapshot is for another batch ({} values for {n_envs} environments of {} rotors)",
+                snap.state.len(),
+                self.rotors
+            )));
+        }
+        for e in 0..n_envs {
+            let x = &snap.state[e * stride..(e + 1) * stride];
+            let state = RigidBodyState {
+                p: [x[0], x[1], x[2]],
+                v: [x[3], x[4], x[5]],
+                q: [x[6], x[7], x[8], x[9]],
+                w: [x[10], x[11], x[12]],
+            };
+            let (shard, local) = self.locate(e);
+            self.shards[shard]
+                .plant
+                .restore_exact(local, &state, &x[13..])?;
+        }
+        self.steps.copy_from_slice(&snap.steps);
+        self.episode_return.copy_from_slice(&snap.episode_return);
+        self.obs.copy_from_slice(&snap.obs);
+        Ok(())
     }
 
     /// Commanded thrusts of the last step, `n_envs × rotors`, N.

@@ -39,5 +39,5 @@ pub use error::NnError;
 pub use loss::{mse, mse_scaled};
 pub use mlp::{LayerView, Mlp, Workspace};
 pub use parallel::{ChunkSlot, ChunkedGrads};
-pub use scalar::Scalar;
+pub use scalar::{Scalar, tanh_f32};
 pub use shape::{LayerSpec, MlpShape};

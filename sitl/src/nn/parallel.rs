@@ -31,6 +31,7 @@ pub struct ChunkedGrads<T> {
     chunk_rows: usize,
     shape: Option<MlpShape>,
     slots: Vec<ChunkSlot<T>>,
+    used: usize,
 }
 
 impl<T: Scalar> ChunkedGrads<T> {
@@ -44,12 +45,20 @@ impl<T: Scalar> ChunkedGrads<T> {
             chunk_rows,
             shape: None,
             slots: Vec::new(),
+            used: 0,
         }
     }
 
     /// Rows per chunk.
     pub fn chunk_rows(&self) -> usize {
         self.chunk_rows
+    }
+
+    /// The chunk slots of the last [`ChunkedGrads::compute`], in chunk
+    /// order: a caller that accumulated extra quantities in `scratch`
+    /// reduces them here in a fixed order.
+    pub fn last_slots(&self) -> &[ChunkSlot<T>] {
+        &self.slots[..self.used]
     }
 
     /// Gradient of a loss over `batch` rows: calls `f(mlp, rows, slot)` for
@@ -82,6 +91,7 @@ impl<T: Scalar> ChunkedGrads<T> {
             });
         }
         let rows = self.chunk_rows;
+        self.used = n_chunks;
         let slots = &mut self.slots[..n_chunks];
         slots.par_iter_mut().enumerate().for_each(|(c, slot)| {
             slot.grads.fill(T::ZERO);

@@ -77,8 +77,29 @@ pub trait Scalar:
     );
 }
 
+/// `tanh` of an `f32` through one `f64` exponential:
+/// `(e^{2x} − 1) / (e^{2x} + 1)` evaluated in `f64` (absolute error below
+/// 1e-15 before the final rounding, so the result is within an ulp of the
+/// true value), a Taylor series below |x| = 1e-3 and saturation beyond
+/// |x| = 20. glibc's `tanhf` goes through
+/// `expm1f` and cost 70 % of a PPO iteration; this is several times cheaper.
+#[inline]
+pub fn tanh_f32(x: f32) -> f32 {
+    let x = x as f64;
+    if x.abs() > 20.0 {
+        return x.signum() as f32;
+    }
+    if x.abs() < 1e-3 {
+        // Taylor to x⁵: the next term is below 1e-16 relative here.
+        let x2 = x * x;
+        return (x * (1.0 - x2 / 3.0 + 2.0 * x2 * x2 / 15.0)) as f32;
+    }
+    let t = (2.0 * x).exp();
+    ((t - 1.0) / (t + 1.0)) as f32
+}
+
 macro_rules! impl_scalar {
-    ($t:ty, $name:literal, $dtype:expr, $gemm:path) => {
+    ($t:ty, $name:literal, $dtype:expr, $gemm:path, $tanh:path) => {
         impl Scalar for $t {
             const ZERO: Self = 0.0;
             const ONE: Self = 1.0;
@@ -100,7 +121,7 @@ macro_rules! impl_scalar {
             }
             #[inline]
             fn tanh(self) -> Self {
-                <$t>::tanh(self)
+                $tanh(self)
             }
             fn extend_le_bytes(values: &[Self], out: &mut Vec<u8>) {
                 out.reserve(values.len() * Self::BYTES);
@@ -140,8 +161,8 @@ macro_rules! impl_scalar {
     };
 }
 
-impl_scalar!(f32, "f32", Dtype::F32, matrixmultiply::sgemm);
-impl_scalar!(f64, "f64", Dtype::F64, matrixmultiply::dgemm);
+impl_scalar!(f32, "f32", Dtype::F32, matrixmultiply::sgemm, tanh_f32);
+impl_scalar!(f64, "f64", Dtype::F64, matrixmultiply::dgemm, f64::tanh);
 
 /// A strided matrix operand: `rows × cols`, element `(i, j)` at
 /// `data[i·rs + j·cs]`.
@@ -249,5 +270,33 @@ mod tests {
                 assert!((c[i * 4 + j] - (1.0 + 2.0 * dot)).abs() < 1e-12);
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tanh_tests {
+    use super::tanh_f32;
+
+    /// Against `f64::tanh` on a dense grid and at the saturation edges:
+    /// within one f32 ulp of the correctly rounded value (relative 1.2e-7,
+    /// absolute 1e-30 near zero).
+    #[test]
+    fn fast_tanh_is_within_an_ulp() {
+        let mut worst = 0.0f64;
+        for k in -400_000..=400_000 {
+            let x = k as f32 * 6.0e-5;
+            let exact = (x as f64).tanh();
+            let got = tanh_f32(x) as f64;
+            let err = (got - exact).abs() / exact.abs().max(1e-30);
+            worst = worst.max(err);
+        }
+        for x in [-1e3f32, -20.5, -20.0, 19.9, 20.0, 1e3, 0.0, 1e-20, -1e-20] {
+            let exact = (x as f64).tanh();
+            assert!(
+                (tanh_f32(x) as f64 - exact).abs() <= 1.2e-7 * exact.abs().max(1e-30),
+                "{x}"
+            );
+        }
+        assert!(worst <= 1.2e-7, "worst relative error {worst}");
     }
 }

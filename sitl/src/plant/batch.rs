@@ -199,6 +199,31 @@ impl BatchPlant {
         Ok(())
     }
 
+    /// Writes environment `env` bit for bit (no quaternion renormalization,
+    /// no clamping): for restoring a snapshot taken with
+    /// [`BatchPlant::state`] and [`BatchPlant::rotor_thrusts`]. Refuses
+    /// non-finite values and wrong lengths.
+    pub fn restore_exact(
+        &mut self,
+        env: usize,
+        state: &RigidBodyState<f64>,
+        thrusts: &[f64],
+    ) -> Result<(), PlantError> {
+        self.check_env(env)?;
+        check_command(thrusts, self.model.rotor_count(), env)?;
+        let all = state
+            .p
+            .iter()
+            .chain(&state.v)
+            .chain(&state.q)
+            .chain(&state.w);
+        if all.clone().any(|v| !v.is_finite()) {
+            return Err(PlantError::NonFiniteState(format!("{state:?}")));
+        }
+        self.write(env, state, thrusts);
+        Ok(())
+    }
+
     fn check_env(&self, env: usize) -> Result<(), PlantError> {
         if env < self.n_envs {
             Ok(())

@@ -1,3 +1,4 @@
 //! Training: supervised allocation nets from the QP expert.
 
 pub mod alloc;
+pub mod ppo;

@@ -1,0 +1,19 @@
+//! PPO for the position controller (paper §III-B-2): GAE, clipped
+//! surrogate, value loss, entropy bonus, KL-adaptive learning rate,
+//! observation and return normalization, gradient clipping and the CAPS
+//! smoothness terms; checkpoints that carry the actor, the critic and all
+//! Adam moments (Algorithm 1's initialization).
+
+pub mod checkpoint;
+mod gae;
+mod normalizer;
+mod run;
+mod trainer;
+
+pub use gae::gae;
+pub use normalizer::RunningStats;
+pub use run::{
+    Setup, TrainError, TrainOptions, TrainOutcome, guard_residual_bound, setup, train,
+    write_outputs,
+};
+pub use trainer::{CurvePoint, IterationStats, Learner, Ppo, PpoConfig};

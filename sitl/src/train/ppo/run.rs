@@ -1,0 +1,428 @@
+//! A whole controller training run, as `wrenchpilot-sitl train` does it:
+//! set up the environment with the airframe's frozen allocation net, train
+//! until a step budget or a target, and write the checkpoint, the
+//! controller, the learning curve and a model bundle.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use wrenchpilot::Airframe;
+use wrenchpilot::policy::{AllocationKind, NetAllocator};
+
+use super::checkpoint::{self, CheckpointError};
+use super::trainer::{CurvePoint, Learner, Ppo, PpoConfig};
+use crate::env::{
+    DomainRandomization, EnvConfig, EnvError, FrozenAllocation, RewardKind, RewardTable, VecEnv,
+};
+use crate::plant::Fidelity;
+
+/// What to train.
+#[derive(Clone, Debug)]
+pub struct TrainOptions {
+    /// Airframe file.
+    pub airframe: PathBuf,
+    /// Directory of the allocation nets (default `models/<airframe name>`).
+    pub alloc_dir: Option<PathBuf>,
+    /// Use the constrained allocation net.
+    pub constrained: bool,
+    /// Plant fidelity.
+    pub fidelity: Fidelity,
+    /// Reward setting.
+    pub reward: RewardKind,
+    /// Reward weights file (default `params/reward.toml`).
+    pub reward_file: Option<PathBuf>,
+    /// Domain randomization (default: on in high fidelity).
+    pub randomization: Option<DomainRandomization>,
+    /// Initialize actor, critic, Adam states and statistics from this
+    /// checkpoint directory (Algorithm 1); counters and curve start fresh.
+    pub init_from: Option<PathBuf>,
+    /// Resume this checkpoint directory exactly (counters, curve, envs).
+    pub resume: Option<PathBuf>,
+    /// Seed.
+    pub seed: u64,
+    /// Stop after this many environment interactions.
+    pub max_steps: u64,
+    /// Stop once an iteration's mean episode return reaches this.
+    pub target_reward: Option<f64>,
+    /// Stop once an iteration's success rate reaches this (0–1).
+    pub target_success: Option<f64>,
+    /// Environments.
+    pub n_envs: usize,
+    /// PPO hyper-parameters.
+    pub ppo: PpoConfig,
+    /// Output directory.
+    pub out: PathBuf,
+}
+
+impl TrainOptions {
+    /// Defaults for `airframe`, written to `out`.
+    pub fn new(airframe: PathBuf, out: PathBuf) -> Self {
+        TrainOptions {
+            airframe,
+            alloc_dir: None,
+            constrained: false,
+            fidelity: Fidelity::Low,
+            reward: RewardKind::Paper,
+            reward_file: None,
+            randomization: None,
+            init_from: None,
+            resume: None,
+            seed: 0,
+            max_steps: 20_000_000,
+            target_reward: None,
+            target_success: None,
+            n_envs: 4096,
+            ppo: PpoConfig::default(),
+            out,
+        }
+    }
+}
+
+/// Why a training run failed, naming the step.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    /// A step failed.
+    #[error("{step}: {message}")]
+    Step {
+        /// `airframe`, `allocation net`, `reward`, …
+        step: &'static str,
+        /// The cause.
+        message: String,
+    },
+    /// The environment failed.
+    #[error(transparent)]
+    Env(#[from] EnvError),
+    /// A checkpoint could not be read or written.
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+}
+
+fn step<T, E: std::fmt::Display>(step: &'static str, r: Result<T, E>) -> Result<T, TrainError> {
+    r.map_err(|e| TrainError::Step {
+        step,
+        message: e.to_string(),
+    })
+}
+
+/// The environment and learner a run starts from.
+pub struct Setup {
+    /// The airframe.
+    pub airframe: Airframe,
+    /// The allocation net's directory and kind.
+    pub alloc_dir: PathBuf,
+    /// Its kind.
+    pub alloc_kind: AllocationKind,
+    /// The trainer.
+    pub ppo: Ppo,
+}
+
+/// Loads everything `opts` names and builds the trainer.
+pub fn setup(opts: &TrainOptions) -> Result<Setup, TrainError> {
+    let airframe = step("airframe", Airframe::load(&opts.airframe))?;
+    let alloc_dir = opts.alloc_dir.clone().unwrap_or_else(|| {
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../models")
+            .join(&airframe.name)
+    });
+    let alloc_kind = if opts.constrained {
+        AllocationKind::Constrained
+    } else {
+        AllocationKind::Unconstrained
+    };
+    let net = step(
+        "allocation net",
+        NetAllocator::load(&alloc_dir, alloc_kind, &airframe),
+    )?;
+    let frozen = FrozenAllocation::from_onnx(net.net())?;
+    let table = match &opts.reward_file {
+        Some(p) => step("reward", RewardTable::load(p))?,
+        None => step("reward", RewardTable::shipped())?,
+    };
+    let mut env_cfg = EnvConfig::new(
+        opts.n_envs,
+        opts.fidelity,
+        table.get(opts.reward).clone(),
+        opts.seed,
+    );
+    env_cfg.randomization = opts.randomization;
+    let mut env = VecEnv::new(&airframe, frozen, env_cfg)?;
+    let learner = if let Some(dir) = &opts.resume {
+        let (learner, snapshot) = checkpoint::load(dir, &opts.ppo)?;
+        if let Some(snap) = snapshot {
+            env.restore(&snap)?;
+        }
+        learner
+    } else if let Some(dir) = &opts.init_from {
+        let (mut learner, _) = checkpoint::load(dir, &opts.ppo)?;
+        // Algorithm 1: weights, optimizer moments and statistics carry
+        // over; the run's own counters, curve and seed start fresh.
+        learner.config = opts.ppo.clone();
+        learner.seed = opts.seed;
+        learner.iteration = 0;
+        learner.env_steps = 0;
+        learner.curve.clear();
+        learner.disc_return = vec![0.0; opts.n_envs];
+        learner
+    } else {
+        Learner::new(opts.ppo.clone(), opts.seed, opts.n_envs)
+    };
+    let ppo = Ppo::new(learner, env)?;
+    Ok(Setup {
+        airframe,
+        alloc_dir,
+        alloc_kind,
+        ppo,
+    })
+}
+
+/// How a run ended.
+#[derive(Clone, Debug)]
+pub struct TrainOutcome {
+    /// Why it stopped: `target reward`, `target success` or `max steps`.
+    pub stopped: &'static str,
+    /// Environment interactions used.
+    pub env_steps: u64,
+    /// Wall time of the iterations, s.
+    pub wall_s: f64,
+    /// The last curve point.
+    pub last: Option<CurvePoint>,
+    /// First point at which the success target was met, if one was given
+    /// and met.
+    pub reached: Option<CurvePoint>,
+}
+
+/// Trains until a stop condition; `on_iteration` sees every curve point.
+pub fn train(
+    ppo: &mut Ppo,
+    opts: &TrainOptions,
+    mut on_iteration: impl FnMut(&CurvePoint),
+) -> Result<TrainOutcome, TrainError> {
+    let start = Instant::now();
+    let mut reached = None;
+    let stopped = loop {
+        if ppo.learner.env_steps >= opts.max_steps {
+            break "max steps";
+        }
+        let stats = ppo.iterate()?;
+        let p = stats.point.expect("an iteration records a point");
+        on_iteration(&p);
+        if let Some(t) = opts.target_success
+            && p.success_rate >= t
+        {
+            reached = Some(p);
+            break "target success";
+        }
+        if let Some(t) = opts.target_reward
+            && p.mean_return >= t
+        {
+            reached = Some(p);
+            break "target reward";
+        }
+    };
+    Ok(TrainOutcome {
+        stopped,
+        env_steps: ppo.learner.env_steps,
+        wall_s: start.elapsed().as_secs_f64(),
+        last: ppo.learner.curve.last().copied(),
+        reached,
+    })
+}
+
+/// Probe wrenches for the guard's residual bound.
+const GUARD_PROBES: usize = 2000;
+
+/// The guard's residual bound for this allocation net: twice the largest
+/// `‖F u_net − w‖₂` over admissible probe wrenches (box samples the bounded
+/// QP meets exactly), floored at 1e-3.
+pub fn guard_residual_bound(
+    airframe: &Airframe,
+    net: &mut NetAllocator,
+    seed: u64,
+) -> Result<f64, TrainError> {
+    use rand::{Rng, SeedableRng};
+    use wrenchpilot::allocation::{ActiveSetExpert, AllocationProblem, Allocator};
+    let problem = AllocationProblem::from_airframe(airframe);
+    let mut expert = step("guard bound", ActiveSetExpert::new(problem.clone()))?;
+    let b = net.meta().wrench_box.clone();
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+    let n = problem.rotor_count();
+    let (mut u, mut uq) = (vec![0.0; n], vec![0.0; n]);
+    let mut worst = 0.0f64;
+    let mut used = 0;
+    while used < GUARD_PROBES {
+        let c: [f64; 6] = std::array::from_fn(|_| rng.random_range(-1.0..=1.0));
+        let w = b.to_wrench(&c);
+        step("guard bound", expert.allocate_into(&w, &mut uq))?;
+        let achieved = problem.achieved(&uq);
+        if (achieved.0 - w.0).norm() > 1e-6 * (1.0 + w.0.norm()) {
+            continue; // not admissible
+        }
+        used += 1;
+        step("guard bound", net.allocate_into(&w, &mut u))?;
+        worst = worst.max((problem.achieved(&u).0 - w.0).norm());
+    }
+    Ok((2.0 * worst).max(1e-3))
+}
+
+/// Writes the run's outputs into `opts.out` (the bundle directory) and
+/// returns the files written: `checkpoint/`, `controller.onnx`, the
+/// allocation net and its metadata (copied), `bundle.toml`,
+/// `learning_curve.csv` and `learning_curve.png`.
+pub fn write_outputs(
+    setup: &Setup,
+    opts: &TrainOptions,
+    outcome: &TrainOutcome,
+) -> Result<Vec<PathBuf>, TrainError> {
+    use wrenchpilot::policy::{
+        AllocationMeta, BUNDLE_FILE, BUNDLE_FORMAT_VERSION, BundleMeta, CONTROLLER_FILE,
+        CONTROLLER_INPUT, CONTROLLER_OUTPUT, ControllerTraining, OBSERVATION_LAYOUT, sha256_file,
+    };
+    let out = &opts.out;
+    let io = |what: &'static str| {
+        move |e: std::io::Error| TrainError::Step {
+            step: what,
+            message: e.to_string(),
+        }
+    };
+    std::fs::create_dir_all(out).map_err(io("output directory"))?;
+    let mut written = Vec::new();
+    let learner = &setup.ppo.learner;
+    // Checkpoint.
+    let mut prov = toml::Table::new();
+    prov.insert("airframe".into(), setup.airframe.name.clone().into());
+    prov.insert("fidelity".into(), opts.fidelity.name().into());
+    prov.insert("reward".into(), opts.reward.name().into());
+    prov.insert("allocation".into(), setup.alloc_kind.name().into());
+    let ck = out.join("checkpoint");
+    let snap = setup.ppo.env().snapshot()?;
+    checkpoint::save(&ck, learner, Some(&snap), &prov)?;
+    written.push(ck);
+    // Controller.
+    let spec = crate::onnx::ExportSpec::new(
+        CONTROLLER_INPUT,
+        CONTROLLER_OUTPUT,
+        learner.controller_layers(),
+    )
+    .with_doc(format!(
+        "wrenchpilot position controller for {}: observation [{}] -> box command in [-1, 1]^6",
+        setup.airframe.name,
+        OBSERVATION_LAYOUT.join(", ")
+    ))
+    .with_metadata("observation", OBSERVATION_LAYOUT.join(","))
+    .with_metadata("airframe", setup.airframe.name.clone());
+    let controller = out.join(CONTROLLER_FILE);
+    step("controller export", crate::onnx::write(&spec, &controller))?;
+    written.push(controller.clone());
+    // Allocation net, copied next to the controller unless it is already there.
+    let meta_src = AllocationMeta::path(&setup.alloc_dir, setup.alloc_kind);
+    let meta = step("allocation net", AllocationMeta::load(&meta_src))?;
+    let meta_dst = AllocationMeta::path(out, setup.alloc_kind);
+    let same_dir = std::fs::canonicalize(&setup.alloc_dir).ok() == std::fs::canonicalize(out).ok();
+    if !same_dir {
+        std::fs::copy(&meta_src, &meta_dst).map_err(io("copy allocation metadata"))?;
+        std::fs::copy(setup.alloc_dir.join(&meta.onnx), out.join(&meta.onnx))
+            .map_err(io("copy allocation net"))?;
+        written.push(meta_dst.clone());
+        written.push(out.join(&meta.onnx));
+    }
+    let mut net = step(
+        "allocation net",
+        NetAllocator::load(out, setup.alloc_kind, &setup.airframe),
+    )?;
+    let bound = guard_residual_bound(&setup.airframe, &mut net, opts.seed)?;
+    let airframe_sha = match &setup.airframe.source {
+        Some(p) => step("airframe", sha256_file(p))?,
+        None => String::new(),
+    };
+    let bundle = BundleMeta {
+        format_version: BUNDLE_FORMAT_VERSION,
+        airframe: setup.airframe.name.clone(),
+        airframe_sha256: airframe_sha,
+        observation: OBSERVATION_LAYOUT.iter().map(|s| s.to_string()).collect(),
+        controller_onnx: CONTROLLER_FILE.into(),
+        controller_sha256: step("controller", sha256_file(&controller))?,
+        allocation_kind: setup.alloc_kind,
+        allocation_meta: meta_dst
+            .file_name()
+            .map(|f| f.to_string_lossy().into_owned())
+            .unwrap_or_default(),
+        allocation_sha256: meta.onnx_sha256.clone(),
+        wrench_box: meta.wrench_box.clone(),
+        guard_residual_bound: bound,
+        training: ControllerTraining {
+            method: "ppo".into(),
+            fidelity: opts.fidelity.name().into(),
+            reward: opts.reward.name().into(),
+            env_steps: outcome.env_steps,
+            seed: opts.seed,
+            wall_s: outcome.wall_s,
+            success_rate: outcome.last.map_or(f64::NAN, |p| p.success_rate),
+            init_from: opts.init_from.as_ref().map(|p| p.display().to_string()),
+            created_by: concat!("wrenchpilot-sitl ", env!("CARGO_PKG_VERSION")).into(),
+        },
+    };
+    let bundle_path = out.join(BUNDLE_FILE);
+    step("bundle", bundle.save(&bundle_path))?;
+    written.push(bundle_path);
+    // Learning curve.
+    let csv = out.join("learning_curve.csv");
+    let mut text = String::from(
+        "iteration,env_steps,mean_return,success_rate,episodes,mean_reward,lr_actor,kl,wall_s\n",
+    );
+    for p in &learner.curve {
+        text.push_str(&format!(
+            "{},{},{},{},{},{},{},{},{}\n",
+            p.iteration,
+            p.env_steps,
+            p.mean_return,
+            p.success_rate,
+            p.episodes,
+            p.mean_reward,
+            p.lr_actor,
+            p.kl,
+            p.wall_s
+        ));
+    }
+    std::fs::write(&csv, text).map_err(io("learning curve"))?;
+    written.push(csv);
+    let png = out.join("learning_curve.png");
+    let ret: Vec<(f64, f64)> = learner
+        .curve
+        .iter()
+        .map(|p| (p.env_steps as f64, p.mean_return))
+        .collect();
+    let succ: Vec<(f64, f64)> = learner
+        .curve
+        .iter()
+        .map(|p| (p.env_steps as f64, 100.0 * p.success_rate))
+        .collect();
+    step(
+        "learning curve plot",
+        crate::report::line_plot(
+            &png,
+            &crate::report::PlotSpec {
+                title: &format!(
+                    "PPO, {} ({}, {})",
+                    setup.airframe.name,
+                    opts.fidelity.name(),
+                    opts.reward.name()
+                ),
+                x_label: "environment interactions",
+                y_label: "mean episode return / success %",
+                log_y: false,
+            },
+            &[
+                crate::report::Series {
+                    label: "mean return",
+                    points: &ret,
+                },
+                crate::report::Series {
+                    label: "success rate, %",
+                    points: &succ,
+                },
+            ],
+        ),
+    )?;
+    written.push(png);
+    Ok(written)
+}
