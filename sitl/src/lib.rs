@@ -5,6 +5,7 @@
 
 pub mod bench;
 pub mod env;
+pub mod eval;
 pub mod nn;
 pub mod onnx;
 pub mod plant;

@@ -62,6 +62,9 @@ enum Command {
     /// allocation net; writes the checkpoint, controller.onnx, the learning
     /// curve (CSV + PNG) and a model bundle to --out.
     Train(TrainArgs),
+    /// Fly a model bundle in the plant (no MAVLink) from random initial
+    /// states; print success rate, final error and settling time.
+    Eval(EvalArgs),
     /// Print the benchmark table: plant vehicle-steps/s (single vehicle,
     /// batch on 1 and 2 threads), quad_x, RK4, high fidelity with motor lag,
     /// dt 0.01; QP labels/s for quad_x and hex_x (active set on 1 and 2
@@ -106,6 +109,29 @@ struct TrainAllocArgs {
     /// Output directory (e.g. models/quad_x).
     #[arg(long)]
     out: PathBuf,
+}
+
+#[derive(clap::Args, Debug)]
+struct EvalArgs {
+    /// Bundle directory (controller.onnx, bundle.toml, allocation net).
+    #[arg(long)]
+    bundle: PathBuf,
+    /// Airframe file (default params/airframes/<bundle's airframe>.toml).
+    #[arg(long)]
+    airframe: Option<PathBuf>,
+    #[arg(long, default_value = "high")]
+    fidelity: Fidelity,
+    #[arg(long, default_value_t = 100)]
+    episodes: usize,
+    /// Episode length, s (≥ 5).
+    #[arg(long, default_value_t = 8.0)]
+    duration: f64,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Print JSON (keys success_rate, final_error_mean, final_error_p95,
+    /// settling_time_mean, …).
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(clap::Args, Debug)]
@@ -225,6 +251,7 @@ fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Simulate(args) => simulate(&args),
         Command::Train(args) => train_controller(&args),
+        Command::Eval(args) => eval_bundle(&args),
         Command::Bench { quick, airframe } => bench(quick, airframe),
         Command::TrainAlloc(args) => train_alloc(&args),
         Command::AllocTable(args) => alloc_table(&args),
@@ -633,6 +660,46 @@ fn train_controller(args: &TrainArgs) -> Result<()> {
     }
     for f in written {
         println!("wrote {}", f.display());
+    }
+    Ok(())
+}
+
+fn eval_bundle(args: &EvalArgs) -> Result<()> {
+    use wrenchpilot::policy::{BUNDLE_FILE, Bundle, BundleMeta};
+    if args.duration < wrenchpilot_sitl::eval::SUCCESS_AFTER_S {
+        bail!("--duration {} s: must be at least 5 s", args.duration);
+    }
+    let meta = BundleMeta::load(&args.bundle.join(BUNDLE_FILE))?;
+    let airframe_path = args.airframe.clone().unwrap_or_else(|| {
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../params/airframes")
+            .join(format!("{}.toml", meta.airframe))
+    });
+    let airframe = Airframe::load(&airframe_path)?;
+    let mut bundle = Bundle::load(&args.bundle, &airframe)?;
+    let report = wrenchpilot_sitl::eval::evaluate(
+        &airframe,
+        &mut bundle,
+        args.fidelity,
+        args.episodes,
+        args.duration,
+        args.seed,
+    )
+    .map_err(|e| anyhow!(e))?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        println!(
+            "{} episodes of {} s, {} fidelity: success {:.1}% ({} crashes), final error mean {:.3} m, p95 {:.3} m, settling time {:.2} s",
+            report.episodes,
+            report.duration_s,
+            report.fidelity,
+            100.0 * report.success_rate,
+            report.crashes,
+            report.final_error_mean,
+            report.final_error_p95,
+            report.settling_time_mean
+        );
     }
     Ok(())
 }

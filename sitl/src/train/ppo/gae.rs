@@ -12,6 +12,7 @@
 /// Fills `advantages` and `returns` (`T × N`) from `rewards`, `values` and
 /// `ends` (`T × N`) and the values of the observations after the last step
 /// (`N`).
+#[allow(clippy::too_many_arguments)]
 pub fn gae(
     n_envs: usize,
     rewards: &[f32],

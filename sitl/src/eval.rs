@@ -1,0 +1,146 @@
+//! Flying a model bundle in the plant, without MAVLink (`wrenchpilot-sitl
+//! eval`): episodes from random initial states (the training distribution),
+//! each `duration` seconds long, through exactly the runtime path the
+//! daemon uses (the bundle's ONNX controller and allocation net).
+//!
+//! Per episode: the position error `e(t) = ‖p(t)‖` to the set-point at the
+//! origin. Success: the vehicle is within [`SUCCESS_RADIUS`] from 5 s to the
+//! end and never crashed ([`CrashRule`]). Settling time: the first time
+//! after which `e` stays within the radius (successful episodes only).
+
+use nalgebra::Vector3;
+use rand::SeedableRng;
+use rand::rngs::StdRng;
+use serde::Serialize;
+use wrenchpilot::Airframe;
+use wrenchpilot::allocation::{Allocator, Flyability};
+use wrenchpilot::policy::{Bundle, observe};
+
+use crate::env::{CrashRule, InitDistribution, SUCCESS_RADIUS};
+use crate::plant::{Fidelity, Plant, PlantConfig};
+
+/// Time from which an episode must stay within the success radius, s.
+pub const SUCCESS_AFTER_S: f64 = 5.0;
+
+/// What `eval` reports.
+#[derive(Clone, Debug, Serialize)]
+pub struct EvalReport {
+    /// Episodes flown.
+    pub episodes: usize,
+    /// Fraction of successful episodes.
+    pub success_rate: f64,
+    /// Mean final position error of the episodes that did not crash, m.
+    pub final_error_mean: f64,
+    /// 95th percentile of the final position error, m (a crash counts as
+    /// infinite; JSON null then).
+    pub final_error_p95: f64,
+    /// Mean settling time of the successful episodes, s (NaN if none).
+    pub settling_time_mean: f64,
+    /// Episodes that crashed.
+    pub crashes: usize,
+    /// Plant fidelity.
+    pub fidelity: String,
+    /// Episode length, s.
+    pub duration_s: f64,
+}
+
+/// Flies `episodes` episodes of `duration_s` (≥ 5 s) seconds.
+pub fn evaluate(
+    airframe: &Airframe,
+    bundle: &mut Bundle,
+    fidelity: Fidelity,
+    episodes: usize,
+    duration_s: f64,
+    seed: u64,
+) -> Result<EvalReport, String> {
+    let dt = 0.01;
+    let steps = (duration_s / dt).round() as usize;
+    let after = (SUCCESS_AFTER_S / dt).round() as usize;
+    let init = InitDistribution::default();
+    let crash = CrashRule::default();
+    let hover = Flyability::of(airframe)
+        .map_err(|e| e.to_string())?
+        .hover_thrust;
+    let mut rng = StdRng::seed_from_u64(seed);
+    let n = airframe.rotor_count();
+    let mut u = vec![0.0; n];
+    let mut cmd = [0.0f32; 6];
+    let (mut finals, mut settle, mut successes, mut crashes) = (Vec::new(), Vec::new(), 0, 0);
+    for ep in 0..episodes {
+        let config = PlantConfig::new(fidelity, dt).with_seed(seed.wrapping_add(ep as u64));
+        let mut plant = Plant::new(airframe, config).map_err(|e| e.to_string())?;
+        plant
+            .reset_with_thrusts(init.sample(&mut rng), &hover)
+            .map_err(|e| e.to_string())?;
+        let mut last_outside = 0usize;
+        let mut crashed = false;
+        let mut err = 0.0;
+        for k in 0..steps {
+            let seen = plant.measured_state();
+            let o = observe(
+                &seen.position,
+                &seen.velocity,
+                &seen.attitude,
+                &seen.body_rates,
+                &Vector3::zeros(),
+                &Vector3::zeros(),
+            );
+            bundle
+                .controller
+                .run(&o, &mut cmd)
+                .map_err(|e| e.to_string())?;
+            let c: [f64; 6] = std::array::from_fn(|j| (cmd[j] as f64).clamp(-1.0, 1.0));
+            let w = bundle.meta.wrench_box.to_wrench(&c);
+            bundle
+                .allocation
+                .allocate_into(&w, &mut u)
+                .map_err(|e| e.to_string())?;
+            let clamped: Vec<f64> = u
+                .iter()
+                .zip(&airframe.rotors)
+                .map(|(t, r)| t.clamp(r.thrust_min, r.thrust_max))
+                .collect();
+            plant.step(&clamped).map_err(|e| e.to_string())?;
+            let s = plant.state();
+            err = s.position.norm();
+            if crash.crashed(&s, &s.position) {
+                crashed = true;
+                break;
+            }
+            if err > SUCCESS_RADIUS {
+                last_outside = k + 1;
+            }
+        }
+        if crashed {
+            crashes += 1;
+            finals.push(f64::INFINITY);
+            continue;
+        }
+        finals.push(err);
+        if last_outside <= after {
+            successes += 1;
+            settle.push(last_outside as f64 * dt);
+        }
+    }
+    let mut sorted = finals.clone();
+    sorted.sort_by(f64::total_cmp);
+    let p95 = sorted[((sorted.len() as f64 * 0.95).ceil() as usize).clamp(1, sorted.len()) - 1];
+    let finite: Vec<f64> = finals.iter().copied().filter(|x| x.is_finite()).collect();
+    let mean = |v: &[f64]| {
+        if v.is_empty() {
+            f64::NAN
+        } else {
+            v.iter().sum::<f64>() / v.len() as f64
+        }
+    };
+    Ok(EvalReport {
+        episodes,
+        success_rate: successes as f64 / episodes.max(1) as f64,
+        final_error_mean: mean(&finite),
+        final_error_p95: p95,
+        settling_time_mean: mean(&settle),
+        crashes,
+        fidelity: fidelity.name().into(),
+        duration_s,
+    })
+}
