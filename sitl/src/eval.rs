@@ -8,15 +8,14 @@
 //! end and never crashed ([`CrashRule`]). Settling time: the first time
 //! after which `e` stays within the radius (successful episodes only).
 
-use nalgebra::Vector3;
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use serde::Serialize;
 use wrenchpilot::Airframe;
 use wrenchpilot::allocation::{Allocator, Flyability};
-use wrenchpilot::policy::{Bundle, observe};
+use wrenchpilot::policy::Bundle;
 
-use crate::env::{CrashRule, InitDistribution, SUCCESS_RADIUS};
+use crate::env::{CrashRule, InitDistribution, SUCCESS_RADIUS, observe_set_point};
 use crate::plant::{Fidelity, Plant, PlantConfig};
 
 /// Time from which an episode must stay within the success radius, s.
@@ -77,14 +76,7 @@ pub fn evaluate(
         let mut err = 0.0;
         for k in 0..steps {
             let seen = plant.measured_state();
-            let o = observe(
-                &seen.position,
-                &seen.velocity,
-                &seen.attitude,
-                &seen.body_rates,
-                &Vector3::zeros(),
-                &Vector3::zeros(),
-            );
+            let o = observe_set_point(&seen);
             bundle
                 .controller
                 .run(&o, &mut cmd)

@@ -10,5 +10,5 @@ pub use reward::{
 };
 pub use vec_env::{
     ACTION_WIDTH, CrashRule, DomainRandomization, EnvConfig, EnvError, EnvSnapshot,
-    FrozenAllocation, InitDistribution, SUCCESS_RADIUS, StepResult, VecEnv,
+    FrozenAllocation, InitDistribution, SUCCESS_RADIUS, StepResult, VecEnv, observe_set_point,
 };

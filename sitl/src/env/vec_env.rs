@@ -291,6 +291,19 @@ pub struct StepResult {
     pub finished_successes: usize,
 }
 
+/// The observation of a vehicle holding the set-point at the origin (what
+/// training and `eval` feed the controller).
+pub fn observe_set_point(state: &VehicleState) -> [f32; OBSERVATION_WIDTH] {
+    observe(
+        &state.position,
+        &state.velocity,
+        &state.attitude,
+        &state.body_rates,
+        &Vector3::zeros(),
+        &Vector3::zeros(),
+    )
+}
+
 /// The evolving part of a [`VecEnv`] (see [`VecEnv::snapshot`]).
 #[derive(Clone, Debug, PartialEq)]
 pub struct EnvSnapshot {
@@ -559,14 +572,7 @@ impl VecEnv {
         } else {
             *state
         };
-        let o = observe(
-            &seen.position,
-            &seen.velocity,
-            &seen.attitude,
-            &seen.body_rates,
-            &Vector3::zeros(),
-            &Vector3::zeros(),
-        );
+        let o = observe_set_point(&seen);
         self.obs[e * OBSERVATION_WIDTH..(e + 1) * OBSERVATION_WIDTH].copy_from_slice(&o);
     }
 
