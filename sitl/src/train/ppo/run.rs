@@ -396,6 +396,12 @@ pub fn write_outputs(
         .iter()
         .map(|p| (p.env_steps as f64, 100.0 * p.success_rate))
         .collect();
+    // Always finite, so a run too short to finish an episode still plots.
+    let per_step: Vec<(f64, f64)> = learner
+        .curve
+        .iter()
+        .map(|p| (p.env_steps as f64, p.mean_reward))
+        .collect();
     step(
         "learning curve plot",
         crate::report::line_plot(
@@ -408,7 +414,7 @@ pub fn write_outputs(
                     opts.reward.name()
                 ),
                 x_label: "environment interactions",
-                y_label: "mean episode return / success %",
+                y_label: "return / success % / reward per step",
                 log_y: false,
             },
             &[
@@ -419,6 +425,10 @@ pub fn write_outputs(
                 crate::report::Series {
                     label: "success rate, %",
                     points: &succ,
+                },
+                crate::report::Series {
+                    label: "mean reward per step",
+                    points: &per_step,
                 },
             ],
         ),
