@@ -87,12 +87,8 @@ pub fn evaluate(
                 .allocation
                 .allocate_into(&w, &mut u)
                 .map_err(|e| e.to_string())?;
-            let clamped: Vec<f64> = u
-                .iter()
-                .zip(&airframe.rotors)
-                .map(|(t, r)| t.clamp(r.thrust_min, r.thrust_max))
-                .collect();
-            plant.step(&clamped).map_err(|e| e.to_string())?;
+            // The plant clamps the command to the rotors' bounds.
+            plant.step(&u).map_err(|e| e.to_string())?;
             let s = plant.state();
             err = s.position.norm();
             if crash.crashed(&s, &s.position) {

@@ -146,6 +146,33 @@ pub fn sha256_file(path: &Path) -> Result<String, BundleError> {
     Ok(sha256_hex(&bytes))
 }
 
+/// Reads a metadata TOML file (allocation or bundle metadata); a parse error
+/// names the file and gives the parser's first line.
+pub(crate) fn read_toml<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, BundleError> {
+    let text = std::fs::read_to_string(path).map_err(|source| PolicyError::Io {
+        path: path.into(),
+        source,
+    })?;
+    toml::from_str(&text).map_err(|e| BundleError::Invalid {
+        path: path.into(),
+        message: e.to_string().lines().next().unwrap_or_default().to_string(),
+    })
+}
+
+/// Writes `value` as a TOML file.
+pub(crate) fn write_toml<T: Serialize>(path: &Path, value: &T) -> Result<(), BundleError> {
+    let text = toml::to_string(value).map_err(|e| BundleError::Invalid {
+        path: path.into(),
+        message: e.to_string(),
+    })?;
+    std::fs::write(path, text).map_err(|source| {
+        BundleError::Net(PolicyError::Io {
+            path: path.into(),
+            source,
+        })
+    })
+}
+
 impl AllocationMeta {
     /// Path of the metadata file of `kind` in a model directory.
     pub fn path(dir: &Path, kind: AllocationKind) -> PathBuf {
@@ -154,28 +181,12 @@ impl AllocationMeta {
 
     /// Reads a metadata file.
     pub fn load(path: &Path) -> Result<Self, BundleError> {
-        let text = std::fs::read_to_string(path).map_err(|source| PolicyError::Io {
-            path: path.into(),
-            source,
-        })?;
-        toml::from_str(&text).map_err(|e| BundleError::Invalid {
-            path: path.into(),
-            message: e.to_string().lines().next().unwrap_or_default().to_string(),
-        })
+        read_toml(path)
     }
 
     /// Writes it as TOML.
     pub fn save(&self, path: &Path) -> Result<(), BundleError> {
-        let text = toml::to_string(self).map_err(|e| BundleError::Invalid {
-            path: path.into(),
-            message: e.to_string(),
-        })?;
-        std::fs::write(path, text).map_err(|source| {
-            BundleError::Net(PolicyError::Io {
-                path: path.into(),
-                source,
-            })
-        })
+        write_toml(path, self)
     }
 }
 

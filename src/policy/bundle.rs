@@ -11,6 +11,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+use super::allocation_net::{read_toml, write_toml};
 use super::observation::{
     CONTROLLER_INPUT, CONTROLLER_OUTPUT, OBSERVATION_LAYOUT, OBSERVATION_WIDTH,
 };
@@ -90,28 +91,12 @@ pub struct BundleMeta {
 impl BundleMeta {
     /// Reads `bundle.toml`.
     pub fn load(path: &Path) -> Result<Self, BundleError> {
-        let text = std::fs::read_to_string(path).map_err(|source| PolicyError::Io {
-            path: path.into(),
-            source,
-        })?;
-        toml::from_str(&text).map_err(|e| BundleError::Invalid {
-            path: path.into(),
-            message: e.to_string().lines().next().unwrap_or_default().to_string(),
-        })
+        read_toml(path)
     }
 
     /// Writes it.
     pub fn save(&self, path: &Path) -> Result<(), BundleError> {
-        let text = toml::to_string(self).map_err(|e| BundleError::Invalid {
-            path: path.into(),
-            message: e.to_string(),
-        })?;
-        std::fs::write(path, text).map_err(|source| {
-            BundleError::Net(PolicyError::Io {
-                path: path.into(),
-                source,
-            })
-        })
+        write_toml(path, self)
     }
 }
 

@@ -271,6 +271,8 @@ struct Shard {
     start: usize,
     /// Commanded-thrust scale (thrust-coefficient randomization).
     gain: f64,
+    /// Motor thrusts a reset starts from: hover × gain, N.
+    hover: Vec<f64>,
 }
 
 /// What one step produced, per environment.
@@ -331,7 +333,6 @@ pub struct VecEnv {
     thrust_range: Vec<f64>,
     /// Hover thrust per rotor, normalized to the range.
     hover_norm: Vec<f64>,
-    hover_thrust: Vec<f64>,
     thrusts: Vec<f64>,
     /// Per-shard commands (reused).
     shard_cmds: Vec<Vec<f64>>,
@@ -400,6 +401,7 @@ impl VecEnv {
                 plant: BatchPlant::new(&af, plant_cfg, count)?,
                 start,
                 gain,
+                hover: fly.hover_thrust.iter().map(|u| u * gain).collect(),
             });
             start += count;
         }
@@ -415,7 +417,6 @@ impl VecEnv {
             thrust_min,
             thrust_range,
             hover_norm,
-            hover_thrust: fly.hover_thrust.clone(),
             thrusts: vec![0.0; n_envs * n],
             shard_cmds,
             obs: vec![0.0; n_envs * OBSERVATION_WIDTH],
@@ -555,11 +556,8 @@ impl VecEnv {
     /// observation; starts a new episode.
     pub fn set_state(&mut self, e: usize, state: VehicleState) -> Result<(), EnvError> {
         let (shard, local) = self.locate(e);
-        let gain = self.shards[shard].gain;
-        let hover: Vec<f64> = self.hover_thrust.iter().map(|u| u * gain).collect();
-        self.shards[shard]
-            .plant
-            .reset_with_thrusts(local, state, &hover)?;
+        let shard = &mut self.shards[shard];
+        shard.plant.reset_with_thrusts(local, state, &shard.hover)?;
         self.steps[e] = 0;
         self.episode_return[e] = 0.0;
         self.write_obs(e, &state);

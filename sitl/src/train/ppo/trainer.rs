@@ -332,6 +332,12 @@ pub struct Ppo {
     act: Vec<f32>,
     value: Vec<f32>,
     single_ws: Workspace<f32>,
+    /// Per-step scratch of the collection: discounted returns, timed-out
+    /// environments and their final observations (raw and normalized).
+    disc_scratch: Vec<f64>,
+    truncated: Vec<usize>,
+    truncated_obs: Vec<f32>,
+    truncated_obs_n: Vec<f32>,
     wall_offset: f64,
 }
 
@@ -399,6 +405,10 @@ impl Ppo {
             act: vec![0.0; n * ACT],
             value: vec![0.0; n],
             single_ws: learner.critic.workspace(1),
+            disc_scratch: Vec::with_capacity(n),
+            truncated: Vec::new(),
+            truncated_obs: Vec::new(),
+            truncated_obs_n: Vec::new(),
             wall_offset: learner.curve.last().map_or(0.0, |p| p.wall_s),
             roll,
             mb: Minibatch::default(),
@@ -496,17 +506,20 @@ impl Ppo {
             finished.extend_from_slice(&result.finished_returns);
             successes += result.finished_successes;
             // Reward scaling by the spread of the discounted return.
-            let mut scaled = Vec::with_capacity(n);
             for e in 0..n {
                 let r = result.reward[e] as f64;
                 reward_sum += r;
                 self.learner.disc_return[e] = gamma * self.learner.disc_return[e] + r;
-                scaled.push(self.learner.disc_return[e]);
             }
-            self.learner.ret_stats.update_scalars(&scaled);
+            self.disc_scratch.clear();
+            self.disc_scratch
+                .extend_from_slice(&self.learner.disc_return);
+            self.learner.ret_stats.update_scalars(&self.disc_scratch);
             let inv = self.learner.ret_stats.inv_std(0) as f32;
-            let mut truncated_obs = Vec::new();
-            let mut truncated = Vec::new();
+            let truncated = &mut self.truncated;
+            let truncated_obs = &mut self.truncated_obs;
+            truncated.clear();
+            truncated_obs.clear();
             for e in 0..n {
                 let k = base + e;
                 self.roll.rewards[k] = result.reward[e] * inv;
@@ -523,8 +536,9 @@ impl Ppo {
             }
             // Bootstrap the timeouts from their final observation.
             if !truncated.is_empty() {
-                let mut on = vec![0.0f32; truncated_obs.len()];
-                self.learner.obs_stats.normalize(&truncated_obs, &mut on);
+                let on = &mut self.truncated_obs_n;
+                on.resize(truncated_obs.len(), 0.0);
+                self.learner.obs_stats.normalize(truncated_obs, on);
                 for (j, &e) in truncated.iter().enumerate() {
                     let v = self
                         .learner
@@ -534,9 +548,9 @@ impl Ppo {
                 }
             }
             let next = self.env.observations();
-            let mut next_n = vec![0.0f32; n * OBS];
-            self.learner.obs_stats.normalize(next, &mut next_n);
-            self.roll.next_obs[base * OBS..(base + n) * OBS].copy_from_slice(&next_n);
+            self.learner
+                .obs_stats
+                .normalize(next, &mut self.roll.next_obs[base * OBS..(base + n) * OBS]);
         }
         // Values after the last step.
         let raw = self.env.observations();
@@ -623,8 +637,7 @@ impl Ppo {
                 if idx.len() < m / 2 {
                     continue;
                 }
-                let idx = idx.to_vec();
-                self.gather(&idx, rng);
+                self.gather(idx, rng);
                 let (kl, clipped) = self.actor_step(&c);
                 let vl = self.critic_step(&c);
                 kl_sum += kl;
