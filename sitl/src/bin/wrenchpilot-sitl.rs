@@ -177,6 +177,9 @@ struct TrainArgs {
     /// PPO epochs per iteration.
     #[arg(long)]
     epochs: Option<usize>,
+    /// TOML file of PPO hyper-parameter overrides (any field of PpoConfig).
+    #[arg(long)]
+    ppo: Option<PathBuf>,
     #[arg(long)]
     out: PathBuf,
 }
@@ -617,6 +620,9 @@ fn train_controller(args: &TrainArgs) -> Result<()> {
     opts.target_reward = args.target_reward;
     opts.target_success = args.target_success;
     opts.n_envs = args.n_envs;
+    if let Some(path) = &args.ppo {
+        opts.ppo = ppo::PpoConfig::load(path).map_err(|e| anyhow!(e))?;
+    }
     if let Some(t) = args.rollout_steps {
         opts.ppo.rollout_steps = t;
     }

@@ -2,9 +2,11 @@
 //! airframe on the batched plant, the frozen allocation net between the
 //! action and the motors, the paper's reward, crashes, timeouts and resets.
 
+mod baseline;
 mod reward;
 mod vec_env;
 
+pub use baseline::{GeometricController, GeometricGains};
 pub use reward::{
     Kernel, RewardInputs, RewardKind, RewardTable, RewardTerms, RewardWeights, alignment,
 };

@@ -46,6 +46,7 @@ pub trait Scalar:
     fn sqrt(self) -> Self;
     /// Hyperbolic tangent.
     fn tanh(self) -> Self;
+
     /// Appends the little-endian bytes of `values` to `out`.
     fn extend_le_bytes(values: &[Self], out: &mut Vec<u8>);
     /// Decodes little-endian bytes (`bytes.len()` a multiple of
@@ -77,25 +78,47 @@ pub trait Scalar:
     );
 }
 
-/// `tanh` of an `f32` through one `f64` exponential:
-/// `(e^{2x} − 1) / (e^{2x} + 1)` evaluated in `f64` (absolute error below
-/// 1e-15 before the final rounding, so the result is within an ulp of the
-/// true value), a Taylor series below |x| = 1e-3 and saturation beyond
-/// |x| = 20. glibc's `tanhf` goes through
-/// `expm1f` and cost 70 % of a PPO iteration; this is several times cheaper.
-#[inline]
+/// `tanh` of an `f32` in plain arithmetic, so that loops over slices
+/// vectorise (glibc's `tanhf` goes through `expm1f` and was 70 % of a PPO
+/// iteration; one `f64` exponential per element still half).
+///
+/// - `|x| < 0.25`: the odd Taylor series to `x¹¹` (truncation below 1e-10
+///   relative);
+/// - otherwise `sign(x) (1 − t) / (1 + t)` with `t = e^{−2|x|}`, the
+///   exponential by `2^k · e^{u}`: `k` the nearest integer to `−2|x| log₂ e`
+///   (rounded with the 1.5·2²³ trick, no `floor` call), `e^u`,
+///   `|u| ≤ ln2/2`, by its Taylor polynomial of degree 7 (truncation 5e-9),
+///   `2^k` built from the exponent bits; `|x|` capped at 20.
+///
+/// Error against `f64::tanh` on a dense grid over ±24: at most 1.9e-7
+/// relative, measured (about 1.6 ulp; the test asserts 3e-7).
+#[inline(always)]
 pub fn tanh_f32(x: f32) -> f32 {
-    let x = x as f64;
-    if x.abs() > 20.0 {
-        return x.signum() as f32;
-    }
-    if x.abs() < 1e-3 {
-        // Taylor to x⁵: the next term is below 1e-16 relative here.
-        let x2 = x * x;
-        return (x * (1.0 - x2 / 3.0 + 2.0 * x2 * x2 / 15.0)) as f32;
-    }
-    let t = (2.0 * x).exp();
-    ((t - 1.0) / (t + 1.0)) as f32
+    let ax = x.abs().min(20.0);
+    // Small |x|: Taylor.
+    let x2 = ax * ax;
+    let series = ax
+        * (1.0
+            + x2 * (-1.0 / 3.0
+                + x2 * (2.0 / 15.0
+                    + x2 * (-17.0 / 315.0 + x2 * (62.0 / 2835.0 + x2 * (-1382.0 / 155925.0))))));
+    // Large |x|: t = e^{−2|x|} = 2^k e^u.
+    let w = -2.0 * ax * std::f32::consts::LOG2_E;
+    const ROUND: f32 = 12_582_912.0; // 1.5 · 2²³
+    let k = (w + ROUND) - ROUND;
+    let u = (w - k) * std::f32::consts::LN_2;
+    let eu = 1.0
+        + u * (1.0
+            + u * (0.5
+                + u * (1.0 / 6.0
+                    + u * (1.0 / 24.0
+                        + u * (1.0 / 120.0 + u * (1.0 / 720.0 + u * (1.0 / 5040.0)))))));
+    let two_k = f32::from_bits(((k as i32 + 127) as u32) << 23);
+    let t = eu * two_k;
+    let large = (1.0 - t) / (1.0 + t);
+    let y = if ax < 0.25 { series } else { large };
+    // NaN stays NaN (`min` above would have turned it into 20).
+    if x.is_nan() { x } else { y.copysign(x) }
 }
 
 macro_rules! impl_scalar {
@@ -123,6 +146,7 @@ macro_rules! impl_scalar {
             fn tanh(self) -> Self {
                 $tanh(self)
             }
+
             fn extend_le_bytes(values: &[Self], out: &mut Vec<u8>) {
                 out.reserve(values.len() * Self::BYTES);
                 for v in values {
@@ -277,26 +301,43 @@ mod tests {
 mod tanh_tests {
     use super::tanh_f32;
 
-    /// Against `f64::tanh` on a dense grid and at the saturation edges:
-    /// within one f32 ulp of the correctly rounded value (relative 1.2e-7,
-    /// absolute 1e-30 near zero).
+    /// Against `f64::tanh` on a dense grid over ±24 and at special points:
+    /// relative error at most 3e-7 (2.5 f32 ulp); exact sign and saturation.
     #[test]
-    fn fast_tanh_is_within_an_ulp() {
-        let mut worst = 0.0f64;
+    fn fast_tanh_error_is_bounded() {
+        let mut worst = (0.0f64, 0.0f32);
         for k in -400_000..=400_000 {
             let x = k as f32 * 6.0e-5;
             let exact = (x as f64).tanh();
             let got = tanh_f32(x) as f64;
-            let err = (got - exact).abs() / exact.abs().max(1e-30);
-            worst = worst.max(err);
+            let err = if exact == 0.0 {
+                got.abs()
+            } else {
+                (got - exact).abs() / exact.abs()
+            };
+            if err > worst.0 {
+                worst = (err, x);
+            }
         }
-        for x in [-1e3f32, -20.5, -20.0, 19.9, 20.0, 1e3, 0.0, 1e-20, -1e-20] {
+        println!("worst relative error {:.2e} at x = {}", worst.0, worst.1);
+        assert!(
+            worst.0 <= 3e-7,
+            "worst relative error {:.2e} at {}",
+            worst.0,
+            worst.1
+        );
+        for x in [
+            -1e3f32, -20.5, -20.0, -9.0, 9.0, 19.9, 20.0, 1e3, 1e-20, -1e-20, 0.25, -0.25,
+        ] {
             let exact = (x as f64).tanh();
+            let got = tanh_f32(x) as f64;
             assert!(
-                (tanh_f32(x) as f64 - exact).abs() <= 1.2e-7 * exact.abs().max(1e-30),
-                "{x}"
+                (got - exact).abs() <= 3e-7 * exact.abs(),
+                "{x}: {got} vs {exact}"
             );
         }
-        assert!(worst <= 1.2e-7, "worst relative error {worst}");
+        assert_eq!(tanh_f32(0.0), 0.0);
+        assert!(tanh_f32(f32::INFINITY) == 1.0 && tanh_f32(f32::NEG_INFINITY) == -1.0);
+        assert!(tanh_f32(f32::NAN).is_nan());
     }
 }

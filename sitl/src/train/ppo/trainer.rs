@@ -52,9 +52,10 @@ const ACT: usize = ACTION_WIDTH;
 /// gradients, KL sum, clipped count, surrogate loss sum, CAPS loss sum.
 const EXTRAS: usize = ACT + 4;
 
-/// PPO hyper-parameters.
+/// PPO hyper-parameters. In TOML (`--ppo FILE`) every field is optional and
+/// defaults to [`PpoConfig::default`]; unknown fields are refused.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct PpoConfig {
     /// Steps per environment per iteration.
     pub rollout_steps: usize,
@@ -103,7 +104,7 @@ impl Default for PpoConfig {
         PpoConfig {
             rollout_steps: 32,
             epochs: 4,
-            minibatch: 16384,
+            minibatch: 4096,
             gamma: 0.99,
             lambda: 0.95,
             clip: 0.2,
@@ -112,9 +113,9 @@ impl Default for PpoConfig {
             lr_critic: 1e-3,
             kl_target: 0.01,
             lr_min: 1e-5,
-            lr_max: 3e-3,
+            lr_max: 1e-2,
             max_grad_norm: 1.0,
-            init_log_std: -1.0,
+            init_log_std: -1.5,
             caps_temporal: 0.01,
             caps_spatial: 0.01,
             caps_sigma: 0.05,
@@ -126,6 +127,19 @@ impl Default for PpoConfig {
 }
 
 impl PpoConfig {
+    /// Reads a TOML file of overrides.
+    pub fn load(path: &std::path::Path) -> Result<Self, String> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| format!("{}: cannot read: {e}", path.display()))?;
+        toml::from_str(&text).map_err(|e| {
+            format!(
+                "{}: {}",
+                path.display(),
+                e.to_string().lines().next().unwrap_or_default()
+            )
+        })
+    }
+
     /// The actor's shape (identity output: the mean of the Gaussian).
     pub fn actor_shape(&self) -> MlpShape {
         MlpShape::dense(
