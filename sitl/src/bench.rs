@@ -25,8 +25,11 @@ pub struct BenchRow {
     pub value: f64,
     /// Unit of `value` and `target`.
     pub unit: String,
-    /// Minimum acceptable value, if there is a target (higher is better).
+    /// Acceptable bound, if there is a target: a minimum, or a maximum when
+    /// `lower_is_better`.
     pub target: Option<f64>,
+    /// The target is a maximum (times, latencies).
+    pub lower_is_better: bool,
 }
 
 impl BenchRow {
@@ -42,12 +45,27 @@ impl BenchRow {
             value,
             unit: unit.into(),
             target,
+            lower_is_better: false,
+        }
+    }
+
+    /// A row whose target is a maximum.
+    pub fn at_most(name: impl Into<String>, value: f64, unit: impl Into<String>, max: f64) -> Self {
+        BenchRow {
+            lower_is_better: true,
+            ..BenchRow::new(name, value, unit, Some(max))
         }
     }
 
     /// Whether the value reaches the target (`None` without a target).
     pub fn meets_target(&self) -> Option<bool> {
-        self.target.map(|t| self.value >= t)
+        self.target.map(|t| {
+            if self.lower_is_better {
+                self.value <= t
+            } else {
+                self.value >= t
+            }
+        })
     }
 }
 
@@ -72,7 +90,8 @@ pub fn format_table(rows: &[BenchRow]) -> String {
         "benchmark", "value", "unit", "target"
     );
     for r in rows {
-        let target = r.target.map_or("-".to_string(), |t| format!("≥ {t}"));
+        let sign = if r.lower_is_better { "≤" } else { "≥" };
+        let target = r.target.map_or("-".to_string(), |t| format!("{sign} {t}"));
         let ok = match r.meets_target() {
             Some(true) => "yes",
             Some(false) => "NO",
@@ -373,5 +392,13 @@ mod tests {
             lines[1].ends_with("yes") && lines[2].ends_with("NO") && lines[3].ends_with('-'),
             "{t}"
         );
+        // A maximum: 50 s against ≤ 60 s passes, 70 s fails.
+        let fast = BenchRow::at_most("t", 50.0, "s", 60.0);
+        let slow = BenchRow::at_most("t", 70.0, "s", 60.0);
+        assert_eq!(
+            (fast.meets_target(), slow.meets_target()),
+            (Some(true), Some(false))
+        );
+        assert!(format_table(&[fast]).contains("≤ 60"));
     }
 }

@@ -8,15 +8,20 @@
 //! end and never crashed ([`CrashRule`]). Settling time: the first time
 //! after which `e` stays within the radius (successful episodes only).
 
+use nalgebra::Vector3;
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use serde::Serialize;
 use wrenchpilot::Airframe;
+use wrenchpilot::allocation::WrenchBox;
 use wrenchpilot::allocation::{Allocator, Flyability};
-use wrenchpilot::policy::Bundle;
+use wrenchpilot::policy::{Bundle, NetAllocator, OBSERVATION_WIDTH};
 
-use crate::env::{CrashRule, InitDistribution, SUCCESS_RADIUS, observe_set_point};
-use crate::plant::{Fidelity, Plant, PlantConfig};
+use crate::env::{
+    CrashRule, GeometricController, GeometricGains, InitDistribution, SUCCESS_RADIUS,
+    observe_set_point,
+};
+use crate::plant::{Fidelity, Plant, PlantConfig, VehicleState};
 
 /// Time from which an episode must stay within the success radius, s.
 pub const SUCCESS_AFTER_S: f64 = 5.0;
@@ -35,6 +40,9 @@ pub struct EvalReport {
     pub final_error_p95: f64,
     /// Mean settling time of the successful episodes, s (NaN if none).
     pub settling_time_mean: f64,
+    /// Mean final position error vector (x, y, z; m, ENU) of the episodes
+    /// that did not crash: a steady offset shows here.
+    pub final_offset_mean: [f64; 3],
     /// Episodes that crashed.
     pub crashes: usize,
     /// Plant fidelity.
@@ -43,10 +51,77 @@ pub struct EvalReport {
     pub duration_s: f64,
 }
 
-/// Flies `episodes` episodes of `duration_s` (≥ 5 s) seconds.
+/// Flies the bundle's controller and allocation net for `episodes`
+/// episodes of `duration_s` (≥ 5 s) seconds.
 pub fn evaluate(
     airframe: &Airframe,
     bundle: &mut Bundle,
+    fidelity: Fidelity,
+    episodes: usize,
+    duration_s: f64,
+    seed: u64,
+) -> Result<EvalReport, String> {
+    let Bundle {
+        meta,
+        controller,
+        allocation,
+        ..
+    } = bundle;
+    let mut cmd = [0.0f32; 6];
+    let mut policy = |o: &[f32; OBSERVATION_WIDTH], _: &VehicleState| {
+        controller.run(o, &mut cmd).map_err(|e| e.to_string())?;
+        Ok(std::array::from_fn(|j| cmd[j] as f64))
+    };
+    fly(
+        airframe,
+        &meta.wrench_box,
+        allocation,
+        &mut policy,
+        fidelity,
+        episodes,
+        duration_s,
+        seed,
+    )
+}
+
+/// The same episodes flown by the geometric baseline
+/// ([`GeometricController`], on the measured state) through the bundle's
+/// allocation net: what the learned controller is compared with.
+pub fn evaluate_baseline(
+    airframe: &Airframe,
+    bundle: &mut Bundle,
+    fidelity: Fidelity,
+    episodes: usize,
+    duration_s: f64,
+    seed: u64,
+) -> Result<EvalReport, String> {
+    let b = bundle.meta.wrench_box.clone();
+    let ctrl = GeometricController::new(airframe, b.clone(), GeometricGains::default());
+    let mut policy = |_: &[f32; OBSERVATION_WIDTH], seen: &VehicleState| {
+        Ok(ctrl.command(seen, &Vector3::zeros()))
+    };
+    fly(
+        airframe,
+        &b,
+        &mut bundle.allocation,
+        &mut policy,
+        fidelity,
+        episodes,
+        duration_s,
+        seed,
+    )
+}
+
+/// A policy for [`fly`]: observation and measured state → box command.
+type Policy<'a> =
+    dyn FnMut(&[f32; OBSERVATION_WIDTH], &VehicleState) -> Result<[f64; 6], String> + 'a;
+
+#[allow(clippy::too_many_arguments)]
+fn fly(
+    airframe: &Airframe,
+    wrench_box: &WrenchBox,
+    allocation: &mut NetAllocator,
+    policy: &mut Policy<'_>,
     fidelity: Fidelity,
     episodes: usize,
     duration_s: f64,
@@ -63,8 +138,8 @@ pub fn evaluate(
     let mut rng = StdRng::seed_from_u64(seed);
     let n = airframe.rotor_count();
     let mut u = vec![0.0; n];
-    let mut cmd = [0.0f32; 6];
     let (mut finals, mut settle, mut successes, mut crashes) = (Vec::new(), Vec::new(), 0, 0);
+    let mut offset = Vector3::zeros();
     for ep in 0..episodes {
         let config = PlantConfig::new(fidelity, dt).with_seed(seed.wrapping_add(ep as u64));
         let mut plant = Plant::new(airframe, config).map_err(|e| e.to_string())?;
@@ -74,23 +149,20 @@ pub fn evaluate(
         let mut last_outside = 0usize;
         let mut crashed = false;
         let mut err = 0.0;
+        let mut last = Vector3::zeros();
         for k in 0..steps {
             let seen = plant.measured_state();
             let o = observe_set_point(&seen);
-            bundle
-                .controller
-                .run(&o, &mut cmd)
-                .map_err(|e| e.to_string())?;
-            let c: [f64; 6] = std::array::from_fn(|j| (cmd[j] as f64).clamp(-1.0, 1.0));
-            let w = bundle.meta.wrench_box.to_wrench(&c);
-            bundle
-                .allocation
+            let c = policy(&o, &seen)?.map(|x| x.clamp(-1.0, 1.0));
+            let w = wrench_box.to_wrench(&c);
+            allocation
                 .allocate_into(&w, &mut u)
                 .map_err(|e| e.to_string())?;
             // The plant clamps the command to the rotors' bounds.
             plant.step(&u).map_err(|e| e.to_string())?;
             let s = plant.state();
             err = s.position.norm();
+            last = s.position;
             if crash.crashed(&s, &s.position) {
                 crashed = true;
                 break;
@@ -105,6 +177,7 @@ pub fn evaluate(
             continue;
         }
         finals.push(err);
+        offset += last;
         if last_outside <= after {
             successes += 1;
             settle.push(last_outside as f64 * dt);
@@ -127,6 +200,7 @@ pub fn evaluate(
         final_error_mean: mean(&finite),
         final_error_p95: p95,
         settling_time_mean: mean(&settle),
+        final_offset_mean: (offset / finite.len().max(1) as f64).into(),
         crashes,
         fidelity: fidelity.name().into(),
         duration_s,

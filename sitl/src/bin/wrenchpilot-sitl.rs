@@ -78,6 +78,10 @@ enum Command {
         /// Airframe file (default: the shipped quad_x).
         #[arg(long)]
         airframe: Option<PathBuf>,
+        /// Also train the quadrotor from scratch to 95 % success (about a
+        /// minute) and report wall time, interactions and throughput.
+        #[arg(long)]
+        train: bool,
     },
 }
 
@@ -132,6 +136,10 @@ struct EvalArgs {
     /// settling_time_mean, …).
     #[arg(long)]
     json: bool,
+    /// Fly the geometric baseline controller through the bundle's
+    /// allocation net instead of the bundle's controller.
+    #[arg(long)]
+    baseline: bool,
 }
 
 #[derive(clap::Args, Debug)]
@@ -151,6 +159,9 @@ struct TrainArgs {
     /// Reward setting: paper or position-only.
     #[arg(long, default_value = "paper")]
     reward: String,
+    /// Reward weights file (default params/reward.toml).
+    #[arg(long)]
+    reward_file: Option<PathBuf>,
     /// Initialize actor, critic and Adam states from a checkpoint directory.
     #[arg(long)]
     init_from: Option<PathBuf>,
@@ -255,7 +266,11 @@ fn run(cli: Cli) -> Result<()> {
         Command::Simulate(args) => simulate(&args),
         Command::Train(args) => train_controller(&args),
         Command::Eval(args) => eval_bundle(&args),
-        Command::Bench { quick, airframe } => bench(quick, airframe),
+        Command::Bench {
+            quick,
+            airframe,
+            train,
+        } => bench(quick, airframe, train),
         Command::TrainAlloc(args) => train_alloc(&args),
         Command::AllocTable(args) => alloc_table(&args),
     }
@@ -437,7 +452,7 @@ fn numbers(key: &str, v: &Value, len: usize) -> Result<Vec<f64>> {
         .collect()
 }
 
-fn bench(quick: bool, airframe: Option<PathBuf>) -> Result<()> {
+fn bench(quick: bool, airframe: Option<PathBuf>, train: bool) -> Result<()> {
     let path = airframe.unwrap_or_else(|| {
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../params/airframes/quad_x.toml")
     });
@@ -469,6 +484,12 @@ fn bench(quick: bool, airframe: Option<PathBuf>) -> Result<()> {
     rows.extend(
         wrenchpilot_sitl::bench::runtime_rows(&quad, &models).map_err(|e| anyhow::anyhow!(e))?,
     );
+    if train {
+        eprintln!("training quad_x from scratch to 95 % success (about a minute) …");
+        rows.extend(wrenchpilot_sitl::train::ppo::train_rows(
+            2048, 30_000_000, 0,
+        )?);
+    }
     println!(
         "# medians over {} repeats; plant: high fidelity (given inertia, motor lag), sensor noise not drawn in step",
         opts.repeats
@@ -610,6 +631,7 @@ fn train_controller(args: &TrainArgs) -> Result<()> {
     opts.constrained = args.constrained;
     opts.fidelity = args.fidelity;
     opts.reward = args.reward.parse().map_err(|e: String| anyhow!(e))?;
+    opts.reward_file = args.reward_file.clone();
     if args.fidelity == Fidelity::High {
         opts.randomization = Some(DomainRandomization::default());
     }
@@ -683,7 +705,12 @@ fn eval_bundle(args: &EvalArgs) -> Result<()> {
     });
     let airframe = Airframe::load(&airframe_path)?;
     let mut bundle = Bundle::load(&args.bundle, &airframe)?;
-    let report = wrenchpilot_sitl::eval::evaluate(
+    let run = if args.baseline {
+        wrenchpilot_sitl::eval::evaluate_baseline
+    } else {
+        wrenchpilot_sitl::eval::evaluate
+    };
+    let report = run(
         &airframe,
         &mut bundle,
         args.fidelity,
@@ -696,7 +723,7 @@ fn eval_bundle(args: &EvalArgs) -> Result<()> {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
         println!(
-            "{} episodes of {} s, {} fidelity: success {:.1}% ({} crashes), final error mean {:.3} m, p95 {:.3} m, settling time {:.2} s",
+            "{} episodes of {} s, {} fidelity: success {:.1}% ({} crashes), final error mean {:.3} m, p95 {:.3} m, settling time {:.2} s, mean final offset [{:.3}, {:.3}, {:.3}] m",
             report.episodes,
             report.duration_s,
             report.fidelity,
@@ -704,7 +731,10 @@ fn eval_bundle(args: &EvalArgs) -> Result<()> {
             report.crashes,
             report.final_error_mean,
             report.final_error_p95,
-            report.settling_time_mean
+            report.settling_time_mean,
+            report.final_offset_mean[0],
+            report.final_offset_mean[1],
+            report.final_offset_mean[2]
         );
     }
     Ok(())

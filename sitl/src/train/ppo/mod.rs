@@ -4,12 +4,14 @@
 //! smoothness terms; checkpoints that carry the actor, the critic and all
 //! Adam moments (Algorithm 1's initialization).
 
+mod bench;
 pub mod checkpoint;
 mod gae;
 mod normalizer;
 mod run;
 mod trainer;
 
+pub use bench::{BENCH_SUCCESS, train_rows};
 pub use gae::gae;
 pub use normalizer::RunningStats;
 pub use run::{
