@@ -107,10 +107,18 @@ fn init_from_a_checkpoint_of_another_shape_is_a_clear_error() {
     // The same shape initializes: weights and Adam moments carried over,
     // counters fresh.
     let mut same = opts.clone();
-    same.init_from = Some(dir);
+    same.init_from = Some(dir.clone());
     let t = ppo::setup(&same).unwrap();
     assert_eq!(t.ppo.learner.actor.params(), s.ppo.learner.actor.params());
     assert_eq!(t.ppo.learner.iteration, 0);
+    // A library entry without the environments' state still initializes,
+    // but cannot be resumed.
+    std::fs::remove_file(dir.join("env.safetensors")).unwrap();
+    assert!(ppo::setup(&same).is_ok());
+    let mut resume = opts.clone();
+    resume.resume = Some(dir);
+    let err = ppo::setup(&resume).err().expect("no env state").to_string();
+    assert!(err.contains("no environment state"), "{err}");
     std::fs::remove_dir_all(&opts.out).ok();
 }
 

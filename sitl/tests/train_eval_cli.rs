@@ -43,10 +43,10 @@ fn train_writes_a_bundle_that_eval_flies() {
         "allocation.toml",
         "learning_curve.csv",
         "learning_curve.png",
-        "checkpoint/actor.safetensors",
-        "checkpoint/critic.toml",
-        "checkpoint/ppo.toml",
-        "checkpoint/env.safetensors",
+        "controller_checkpoint/actor.safetensors",
+        "controller_checkpoint/critic.toml",
+        "controller_checkpoint/ppo.toml",
+        "controller_checkpoint/env.safetensors",
     ] {
         assert!(out.join(f).is_file(), "missing {f}");
     }

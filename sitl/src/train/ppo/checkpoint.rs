@@ -240,10 +240,39 @@ pub fn load(
             ),
         });
     }
+    // The environments' state is optional: a library entry keeps only the
+    // learner (`--init-from` needs nothing else; `--resume` does).
     let env_path = dir.join("env.safetensors");
-    let bytes = std::fs::read(&env_path).map_err(io(&env_path))?;
+    let (disc_return, snapshot) = if env_path.exists() {
+        read_env(&env_path)?
+    } else {
+        (Vec::new(), None)
+    };
+    let learner = Learner {
+        config: file.config,
+        seed: file.seed,
+        actor,
+        log_std: file.log_std,
+        critic,
+        adam_actor,
+        adam_log_std: Adam::from_state(file.adam_log_std),
+        adam_critic,
+        obs_stats: file.obs_stats,
+        ret_stats: file.ret_stats,
+        disc_return,
+        iteration: file.iteration,
+        env_steps: file.env_steps,
+        curve: file.curve.iter().map(CurvePoint::from).collect(),
+    };
+    Ok((learner, snapshot))
+}
+
+/// Reads `env.safetensors`: the discounted returns and, when saved, the
+/// environments' snapshot.
+fn read_env(env_path: &Path) -> Result<(Vec<f64>, Option<EnvSnapshot>), CheckpointError> {
+    let bytes = std::fs::read(env_path).map_err(io(env_path))?;
     let st = SafeTensors::deserialize(&bytes).map_err(|e| CheckpointError::SafeTensors {
-        path: env_path.clone(),
+        path: env_path.to_path_buf(),
         message: e.to_string(),
     })?;
     let get = |name: &str| -> Option<Vec<u8>> { st.tensor(name).ok().map(|v| v.data().to_vec()) };
@@ -256,7 +285,7 @@ pub fn load(
         get("disc_return")
             .map(to_f64)
             .ok_or_else(|| CheckpointError::MissingTensor {
-                path: env_path.clone(),
+                path: env_path.to_path_buf(),
                 name: "disc_return".into(),
             })?;
     let snapshot = match (
@@ -279,21 +308,5 @@ pub fn load(
         }),
         _ => None,
     };
-    let learner = Learner {
-        config: file.config,
-        seed: file.seed,
-        actor,
-        log_std: file.log_std,
-        critic,
-        adam_actor,
-        adam_log_std: Adam::from_state(file.adam_log_std),
-        adam_critic,
-        obs_stats: file.obs_stats,
-        ret_stats: file.ret_stats,
-        disc_return,
-        iteration: file.iteration,
-        env_steps: file.env_steps,
-        curve: file.curve.iter().map(CurvePoint::from).collect(),
-    };
-    Ok((learner, snapshot))
+    Ok((disc_return, snapshot))
 }

@@ -15,7 +15,7 @@ pub use bench::{BENCH_SUCCESS, train_rows};
 pub use gae::gae;
 pub use normalizer::RunningStats;
 pub use run::{
-    Setup, TrainError, TrainOptions, TrainOutcome, guard_residual_bound, setup, train,
-    write_outputs,
+    CONTROLLER_CHECKPOINT, Setup, TrainError, TrainOptions, TrainOutcome, guard_residual_bound,
+    setup, train, write_outputs,
 };
 pub use trainer::{CurvePoint, IterationStats, Learner, Ppo, PpoConfig};

@@ -148,9 +148,14 @@ pub fn setup(opts: &TrainOptions) -> Result<Setup, TrainError> {
     let mut env = VecEnv::new(&airframe, frozen, env_cfg)?;
     let learner = if let Some(dir) = &opts.resume {
         let (learner, snapshot) = checkpoint::load(dir, &opts.ppo)?;
-        if let Some(snap) = snapshot {
-            env.restore(&snap)?;
-        }
+        let snap = snapshot.ok_or_else(|| TrainError::Step {
+            step: "resume",
+            message: format!(
+                "{}: the checkpoint has no environment state (env.safetensors); use --init-from",
+                dir.display()
+            ),
+        })?;
+        env.restore(&snap)?;
         learner
     } else if let Some(dir) = &opts.init_from {
         let (mut learner, _) = checkpoint::load(dir, &opts.ppo)?;
@@ -228,6 +233,10 @@ pub fn train(
     })
 }
 
+/// Directory of the PPO checkpoint inside a bundle written by `train` (the
+/// allocation training's own checkpoints live in `checkpoints/`).
+pub const CONTROLLER_CHECKPOINT: &str = "controller_checkpoint";
+
 /// Probe wrenches for the guard's residual bound.
 const GUARD_PROBES: usize = 2000;
 
@@ -265,7 +274,7 @@ pub fn guard_residual_bound(
 }
 
 /// Writes the run's outputs into `opts.out` (the bundle directory) and
-/// returns the files written: `checkpoint/`, `controller.onnx`, the
+/// returns the files written: `controller_checkpoint/`, `controller.onnx`, the
 /// allocation net and its metadata (copied), `bundle.toml`,
 /// `learning_curve.csv` and `learning_curve.png`.
 pub fn write_outputs(
@@ -293,7 +302,7 @@ pub fn write_outputs(
     prov.insert("fidelity".into(), opts.fidelity.name().into());
     prov.insert("reward".into(), opts.reward.name().into());
     prov.insert("allocation".into(), setup.alloc_kind.name().into());
-    let ck = out.join("checkpoint");
+    let ck = out.join(CONTROLLER_CHECKPOINT);
     let snap = setup.ppo.env().snapshot()?;
     checkpoint::save(&ck, learner, Some(&snap), &prov)?;
     written.push(ck);
