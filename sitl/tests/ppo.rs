@@ -51,7 +51,7 @@ fn a_short_run_improves_the_return() {
     let last = mean(&returns[50..]);
     println!("mean episode return: iterations 2–11 {first:.1}, 51–60 {last:.1}");
     // 256 environments × 16 steps × 60 iterations = 246k interactions.
-    // Measured (seed 3): about 131 → 259, the policy learning first to stay
+    // Measured (seed 3): about 120 → 196, the policy learning first to stay
     // alive (fewer crashes, longer episodes); asserting +25 %.
     assert!(last > 1.25 * first, "{first} → {last}");
 }
