@@ -32,6 +32,7 @@ fn fly(name: &str, fidelity: Fidelity) -> (f64, usize) {
     let n = 128;
     let mut cfg = EnvConfig::new(n, fidelity, reward, 11);
     cfg.episode_steps = 500;
+    cfg.stagger = false;
     let mut env = VecEnv::new(&af, frozen, cfg).unwrap();
     let mut actions = vec![0.0f32; n * 6];
     let (mut ended, mut successes) = (0, 0);

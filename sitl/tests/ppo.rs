@@ -46,12 +46,12 @@ fn a_short_run_improves_the_return() {
         let v: Vec<f64> = xs.iter().copied().filter(|x| x.is_finite()).collect();
         v.iter().sum::<f64>() / v.len() as f64
     };
-    // The first episodes end (crash or timeout) from iteration 2 on.
+    // Episodes end (crash or timeout) from iteration 2 on.
     let first = mean(&returns[1..11]);
     let last = mean(&returns[50..]);
     println!("mean episode return: iterations 2–11 {first:.1}, 51–60 {last:.1}");
     // 256 environments × 16 steps × 60 iterations = 246k interactions.
-    // Measured (seed 3): about 120 → 196, the policy learning first to stay
+    // Measured (seed 3): about 128 → 269, the policy learning first to stay
     // alive (fewer crashes, longer episodes); asserting +25 %.
     assert!(last > 1.25 * first, "{first} → {last}");
 }

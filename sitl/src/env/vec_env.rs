@@ -12,7 +12,9 @@
 //! `‖v‖ > max_speed` or `‖ω‖ > max_body_rate`. It ends as a timeout
 //! (truncated: the learner bootstraps from the final observation) after
 //! `episode_steps` steps. A reset draws a fresh initial state
-//! ([`InitDistribution`]) with the motors at their hover thrust.
+//! ([`InitDistribution`]) with the motors at their hover thrust. The first
+//! episodes start at random steps (`stagger`), so timeouts do not all fall in
+//! the same step.
 //!
 //! Domain randomization ([`DomainRandomization`]): the environments are split
 //! into shards of equal size, each with its own airframe drawn once at
@@ -169,6 +171,11 @@ pub struct EnvConfig {
     pub sensor_noise: SensorNoise,
     /// Seed of resets, noise and randomization.
     pub seed: u64,
+    /// Start the first episodes at random steps in `[0, episode_steps)`, so
+    /// that timeouts are spread over time (default on). Without it every
+    /// environment that does not crash times out in the same step, and each
+    /// PPO iteration sees all of them at the same phase of their episode.
+    pub stagger: bool,
 }
 
 impl EnvConfig {
@@ -185,6 +192,7 @@ impl EnvConfig {
             randomization: None,
             sensor_noise: SensorNoise::default(),
             seed,
+            stagger: true,
         }
     }
 }
@@ -437,6 +445,9 @@ impl VecEnv {
         };
         for e in 0..n_envs {
             env.reset_env(e)?;
+            if env.config.stagger {
+                env.steps[e] = env.rng.random_range(0..env.config.episode_steps) as u32;
+            }
         }
         Ok(env)
     }
