@@ -1,0 +1,9 @@
+//! The MAVLink side of the daemon (DESIGN.md §8). So far: the frame
+//! conventions, the only place NED/FRD meets ENU/FLU.
+
+mod frames;
+
+pub use frames::{
+    attitude_enu_flu_to_ned_frd, attitude_ned_frd_to_enu_flu, enu_to_ned, flu_to_frd, frd_to_flu,
+    ned_to_enu,
+};
