@@ -46,6 +46,9 @@ pub struct TrainOptions {
     pub target_reward: Option<f64>,
     /// Stop once an iteration's success rate reaches this (0–1).
     pub target_success: Option<f64>,
+    /// Lower the learning rate's cap linearly from `lr_max` to 10 % of it
+    /// over `max_steps` (default on).
+    pub anneal: bool,
     /// Environments.
     pub n_envs: usize,
     /// PPO hyper-parameters.
@@ -71,6 +74,7 @@ impl TrainOptions {
             max_steps: 20_000_000,
             target_reward: None,
             target_success: None,
+            anneal: true,
             n_envs: 4096,
             ppo: PpoConfig::default(),
             out,
@@ -207,6 +211,10 @@ pub fn train(
     let stopped = loop {
         if ppo.learner.env_steps >= opts.max_steps {
             break "max steps";
+        }
+        if opts.anneal {
+            let progress = ppo.learner.env_steps as f64 / opts.max_steps.max(1) as f64;
+            ppo.set_lr_cap_scale(1.0 - 0.9 * progress.min(1.0));
         }
         let stats = ppo.iterate()?;
         let p = stats.point.expect("an iteration records a point");

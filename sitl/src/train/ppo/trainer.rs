@@ -350,6 +350,8 @@ pub struct Ppo {
     act: Vec<f32>,
     value: Vec<f32>,
     single_ws: Workspace<f32>,
+    /// Scale of `lr_max` (1 by default; the run anneals it).
+    lr_cap_scale: f64,
     /// Per-step scratch of the collection: discounted returns, timed-out
     /// environments and their final observations (raw and normalized).
     disc_scratch: Vec<f64>,
@@ -423,6 +425,7 @@ impl Ppo {
             act: vec![0.0; n * ACT],
             value: vec![0.0; n],
             single_ws: learner.critic.workspace(1),
+            lr_cap_scale: 1.0,
             disc_scratch: Vec::with_capacity(n),
             truncated: Vec::new(),
             truncated_obs: Vec::new(),
@@ -433,6 +436,13 @@ impl Ppo {
             learner,
             env,
         })
+    }
+
+    /// Scales the adaptive learning rate's upper bound `lr_max` (a
+    /// schedule: the run lowers it towards the end so the last iterate is
+    /// not the noisiest).
+    pub fn set_lr_cap_scale(&mut self, scale: f64) {
+        self.lr_cap_scale = scale;
     }
 
     /// The environment batch.
@@ -664,13 +674,15 @@ impl Ppo {
                 batches += 1;
                 if c.kl_target > 0.0 {
                     let lr = self.learner.adam_actor.config().lr;
+                    let cap = (c.lr_max * self.lr_cap_scale).max(c.lr_min);
                     let lr = if kl > 2.0 * c.kl_target {
                         (lr / 1.5).max(c.lr_min)
                     } else if kl < 0.5 * c.kl_target {
-                        (lr * 1.5).min(c.lr_max)
+                        lr * 1.5
                     } else {
                         lr
                     };
+                    let lr = lr.min(cap);
                     self.learner.adam_actor.set_lr(lr);
                     self.learner.adam_log_std.set_lr(lr);
                 }
