@@ -352,9 +352,8 @@ pub struct Ppo {
     single_ws: Workspace<f32>,
     /// Scale of `lr_max` (1 by default; the run anneals it).
     lr_cap_scale: f64,
-    /// Per-step scratch of the collection: discounted returns, timed-out
-    /// environments and their final observations (raw and normalized).
-    disc_scratch: Vec<f64>,
+    /// Per-step scratch of the collection: timed-out environments and their
+    /// final observations (raw and normalized).
     truncated: Vec<usize>,
     truncated_obs: Vec<f32>,
     truncated_obs_n: Vec<f32>,
@@ -426,7 +425,6 @@ impl Ppo {
             value: vec![0.0; n],
             single_ws: learner.critic.workspace(1),
             lr_cap_scale: 1.0,
-            disc_scratch: Vec::with_capacity(n),
             truncated: Vec::new(),
             truncated_obs: Vec::new(),
             truncated_obs_n: Vec::new(),
@@ -539,10 +537,9 @@ impl Ppo {
                 reward_sum += r;
                 self.learner.disc_return[e] = gamma * self.learner.disc_return[e] + r;
             }
-            self.disc_scratch.clear();
-            self.disc_scratch
-                .extend_from_slice(&self.learner.disc_return);
-            self.learner.ret_stats.update_scalars(&self.disc_scratch);
+            self.learner
+                .ret_stats
+                .update_scalars(&self.learner.disc_return);
             let inv = self.learner.ret_stats.inv_std(0) as f32;
             let truncated = &mut self.truncated;
             let truncated_obs = &mut self.truncated_obs;
