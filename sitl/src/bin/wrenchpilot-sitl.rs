@@ -188,10 +188,10 @@ struct TrainArgs {
     /// PPO epochs per iteration.
     #[arg(long)]
     epochs: Option<usize>,
-    /// Keep the learning rate's cap constant (by default it falls linearly
-    /// to 10 % over --max-steps).
+    /// Lower the learning rate's cap linearly to 10 % over --max-steps
+    /// (off by default).
     #[arg(long)]
-    no_anneal: bool,
+    anneal: bool,
     /// TOML file of PPO hyper-parameter overrides (any field of PpoConfig).
     #[arg(long)]
     ppo: Option<PathBuf>,
@@ -645,7 +645,7 @@ fn train_controller(args: &TrainArgs) -> Result<()> {
     opts.max_steps = args.max_steps;
     opts.target_reward = args.target_reward;
     opts.target_success = args.target_success;
-    opts.anneal = !args.no_anneal;
+    opts.anneal = args.anneal;
     opts.n_envs = args.n_envs;
     if let Some(path) = &args.ppo {
         opts.ppo = ppo::PpoConfig::load(path).map_err(|e| anyhow!(e))?;

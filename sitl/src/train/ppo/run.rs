@@ -47,7 +47,8 @@ pub struct TrainOptions {
     /// Stop once an iteration's success rate reaches this (0–1).
     pub target_success: Option<f64>,
     /// Lower the learning rate's cap linearly from `lr_max` to 10 % of it
-    /// over `max_steps` (default on).
+    /// over `max_steps` (default off: measured on hex_x in high fidelity it
+    /// ended at 15 cm offset against 2.5 cm without).
     pub anneal: bool,
     /// Environments.
     pub n_envs: usize,
@@ -74,7 +75,7 @@ impl TrainOptions {
             max_steps: 20_000_000,
             target_reward: None,
             target_success: None,
-            anneal: true,
+            anneal: false,
             n_envs: 4096,
             ppo: PpoConfig::default(),
             out,
