@@ -219,6 +219,19 @@ pub fn train(
         }
         let stats = ppo.iterate()?;
         let p = stats.point.expect("an iteration records a point");
+        // A line every 10 iterations for headless runs (the progress bar
+        // hides itself when stderr is not a terminal); RUST_LOG=info shows it.
+        if p.iteration % 10 == 0 {
+            tracing::info!(
+                iteration = p.iteration,
+                env_steps = p.env_steps,
+                mean_return = p.mean_return,
+                success_rate = p.success_rate,
+                lr = p.lr_actor,
+                kl = p.kl,
+                "ppo"
+            );
+        }
         on_iteration(&p);
         if let Some(t) = opts.target_success
             && p.success_rate >= t
