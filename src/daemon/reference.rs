@@ -1,0 +1,143 @@
+//! What the vehicle is asked to follow: a fixed set-point or a trajectory,
+//! as a pure function of time since offboard control began.
+
+use std::f64::consts::TAU;
+use std::fmt;
+use std::str::FromStr;
+
+use nalgebra::Vector3;
+
+/// The reference of one tick (ENU, local frame).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Reference {
+    /// Position, m.
+    pub position: Vector3<f64>,
+    /// Velocity, m/s (zero for a set-point: the observation then carries the
+    /// plain velocity, as in training).
+    pub velocity: Vector3<f64>,
+}
+
+impl Reference {
+    /// A fixed set-point.
+    pub fn hold(position: Vector3<f64>) -> Self {
+        Reference {
+            position,
+            velocity: Vector3::zeros(),
+        }
+    }
+}
+
+/// Loop time of the Lissajous figure, s (paper §IV-C).
+pub const LISSAJOUS_PERIOD_S: f64 = 5.5;
+/// Half-width of the figure along x, m.
+pub const LISSAJOUS_AMPLITUDE_X: f64 = 1.0;
+/// Half-width along y, m (the figure runs twice as fast in y: a figure
+/// eight).
+pub const LISSAJOUS_AMPLITUDE_Y: f64 = 0.5;
+
+/// A reference as a function of time.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Trajectory {
+    /// Hold `centre`.
+    Hover,
+    /// The horizontal figure eight `x = A sin ωt, y = B sin 2ωt` around the
+    /// centre, `ω = 2π / 5.5 s`; peak speed 1.14 m/s.
+    Lissajous,
+}
+
+impl Trajectory {
+    /// The CLI name.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Trajectory::Hover => "hover",
+            Trajectory::Lissajous => "lissajous",
+        }
+    }
+
+    /// The reference `t` seconds after the start, around `centre` (m, ENU).
+    pub fn at(self, centre: &Vector3<f64>, t: f64) -> Reference {
+        match self {
+            Trajectory::Hover => Reference::hold(*centre),
+            Trajectory::Lissajous => {
+                let w = TAU / LISSAJOUS_PERIOD_S;
+                let (a, b) = (LISSAJOUS_AMPLITUDE_X, LISSAJOUS_AMPLITUDE_Y);
+                Reference {
+                    position: centre
+                        + Vector3::new(a * (w * t).sin(), b * (2.0 * w * t).sin(), 0.0),
+                    velocity: Vector3::new(
+                        a * w * (w * t).cos(),
+                        2.0 * b * w * (2.0 * w * t).cos(),
+                        0.0,
+                    ),
+                }
+            }
+        }
+    }
+}
+
+impl fmt::Display for Trajectory {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Trajectory {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "hover" => Ok(Trajectory::Hover),
+            "lissajous" => Ok(Trajectory::Lissajous),
+            _ => Err(format!(
+                "unknown trajectory `{s}` (expected hover or lissajous)"
+            )),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn lissajous_velocity_is_the_derivative_of_its_position() {
+        let c = Vector3::new(0.5, -1.0, 2.0);
+        let h = 1e-6;
+        for k in 0..50 {
+            let t = k as f64 * 0.37;
+            let fd = (Trajectory::Lissajous.at(&c, t + h).position
+                - Trajectory::Lissajous.at(&c, t - h).position)
+                / (2.0 * h);
+            let v = Trajectory::Lissajous.at(&c, t).velocity;
+            assert!((fd - v).norm() < 1e-6, "t = {t}: {fd} vs {v}");
+        }
+    }
+
+    #[test]
+    fn lissajous_closes_after_one_period_and_starts_at_the_centre() {
+        let c = Vector3::new(1.0, 2.0, 3.0);
+        let start = Trajectory::Lissajous.at(&c, 0.0);
+        assert!((start.position - c).norm() < 1e-12);
+        let end = Trajectory::Lissajous.at(&c, LISSAJOUS_PERIOD_S);
+        assert!((end.position - c).norm() < 1e-12);
+        assert!((end.velocity - start.velocity).norm() < 1e-12);
+        // A quarter loop in: x at its extreme, y back at the centre.
+        let q = Trajectory::Lissajous.at(&c, LISSAJOUS_PERIOD_S / 4.0);
+        assert!((q.position - (c + Vector3::new(1.0, 0.0, 0.0))).norm() < 1e-12);
+    }
+
+    #[test]
+    fn hover_is_the_centre_at_rest_and_names_round_trip() {
+        let c = Vector3::new(1.0, 2.0, 3.0);
+        assert_eq!(Trajectory::Hover.at(&c, 7.0), Reference::hold(c));
+        for t in [Trajectory::Hover, Trajectory::Lissajous] {
+            assert_eq!(t.name().parse::<Trajectory>().unwrap(), t);
+        }
+        assert!(
+            "circle"
+                .parse::<Trajectory>()
+                .unwrap_err()
+                .contains("circle")
+        );
+    }
+}

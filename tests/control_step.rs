@@ -1,0 +1,233 @@
+//! The control step on the shipped bundles and the guard against the QP
+//! expert: decisions, bounds, faults, and zero allocations per tick.
+
+mod common;
+
+use std::path::Path;
+use std::time::Duration;
+
+use nalgebra::{UnitQuaternion, Vector3};
+use wrenchpilot::Wrench;
+use wrenchpilot::allocation::{AllocationProblem, Allocator, Flyability, QpExpert, WrenchBox};
+use wrenchpilot::daemon::{
+    ControlStep, FallbackReason, Guard, GuardDecision, Reference, StepFault,
+};
+use wrenchpilot::link::VehicleEstimate;
+use wrenchpilot::policy::Bundle;
+use wrenchpilot_testutil::{CountingAllocator, allocations};
+
+#[global_allocator]
+static GLOBAL: CountingAllocator = CountingAllocator;
+
+fn step_for(name: &str) -> ControlStep {
+    let af = common::shipped(name);
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("models")
+        .join(name);
+    let bundle = Bundle::load(&dir, &af).unwrap_or_else(|e| panic!("{e}"));
+    ControlStep::new(&af, bundle).unwrap()
+}
+
+fn at(position: Vector3<f64>) -> VehicleEstimate {
+    VehicleEstimate {
+        time_usec: 0,
+        position,
+        velocity: Vector3::zeros(),
+        attitude: UnitQuaternion::identity(),
+        body_rates: Vector3::zeros(),
+    }
+}
+
+#[test]
+fn hovering_at_the_set_point_asks_for_about_the_weight() {
+    for name in ["quad_x", "hex_x"] {
+        let af = common::shipped(name);
+        let mut step = step_for(name);
+        let c = step
+            .step(
+                &at(Vector3::zeros()),
+                &Reference::hold(Vector3::zeros()),
+                Duration::ZERO,
+            )
+            .unwrap();
+        assert_eq!(c.decision, GuardDecision::Net, "{name}");
+        assert_eq!(c.motors, af.rotor_count());
+        for (i, u) in c.active_controls().iter().enumerate() {
+            assert!((0.0..=1.0).contains(u), "{name} motor {i}: {u}");
+        }
+        assert!(c.controls[c.motors..].iter().all(|u| u.is_nan()));
+        // Trained policies hover near the set-point: at it, the total thrust
+        // is the weight to within 30 % (quad_x asks 24 % more: it settles
+        // a few cm off, see the README).
+        let total: f64 = c.thrusts[..c.motors].iter().sum();
+        let w = af.weight();
+        assert!(
+            (total - w).abs() < 0.3 * w,
+            "{name}: {total} N vs weight {w} N"
+        );
+    }
+}
+
+#[test]
+fn a_vehicle_below_its_set_point_pushes_up_harder() {
+    let mut step = step_for("quad_x");
+    let r = Reference::hold(Vector3::zeros());
+    let low = step
+        .step(&at(Vector3::new(0.0, 0.0, -1.0)), &r, Duration::ZERO)
+        .unwrap();
+    let high = step
+        .step(&at(Vector3::new(0.0, 0.0, 1.0)), &r, Duration::ZERO)
+        .unwrap();
+    let sum = |c: &wrenchpilot::daemon::MotorCommand| c.thrusts.iter().sum::<f64>();
+    assert!(
+        sum(&low) > sum(&high) + 0.5,
+        "{} vs {}",
+        sum(&low),
+        sum(&high)
+    );
+}
+
+#[test]
+fn non_finite_inputs_are_faults_not_commands() {
+    let mut step = step_for("quad_x");
+    let r = Reference::hold(Vector3::zeros());
+    let mut s = at(Vector3::zeros());
+    s.velocity.y = f64::NAN;
+    assert_eq!(
+        step.step(&s, &r, Duration::ZERO).unwrap_err(),
+        StepFault::NonFiniteState("velocity")
+    );
+    let mut s = at(Vector3::zeros());
+    s.body_rates.z = f64::INFINITY;
+    assert_eq!(
+        step.step(&s, &r, Duration::ZERO).unwrap_err(),
+        StepFault::NonFiniteState("body_rates")
+    );
+    let bad = Reference::hold(Vector3::new(f64::NAN, 0.0, 0.0));
+    assert_eq!(
+        step.step(&at(Vector3::zeros()), &bad, Duration::ZERO)
+            .unwrap_err(),
+        StepFault::NonFiniteReference("position")
+    );
+}
+
+#[test]
+fn forced_fallback_matches_the_qp_expert() {
+    let af = common::shipped("quad_x");
+    let mut step = step_for("quad_x");
+    step.guard_mut().force_fallback(true);
+    let mut qp = QpExpert::bounded(AllocationProblem::from_airframe(&af)).unwrap();
+    let r = Reference::hold(Vector3::zeros());
+    for k in 0..20 {
+        let p = Vector3::new(0.1 * k as f64 - 1.0, 0.3, -0.2 * (k % 3) as f64);
+        let c = step.step(&at(p), &r, Duration::ZERO).unwrap();
+        assert_eq!(c.decision, GuardDecision::Qp(FallbackReason::Forced));
+        let reference = qp.allocate(&c.wrench).unwrap();
+        for i in 0..c.motors {
+            assert!(
+                (c.thrusts[i] - reference.thrusts[i]).abs() < 1e-6,
+                "motor {i}: {} vs QP {}",
+                c.thrusts[i],
+                reference.thrusts[i]
+            );
+        }
+    }
+    assert_eq!(step.guard_counts().qp, 20);
+}
+
+#[test]
+fn the_guard_replaces_bad_net_outputs_and_passes_good_ones() {
+    let af = common::shipped("quad_x");
+    let p = AllocationProblem::from_airframe(&af);
+    let bound = 0.05;
+    let mut guard = Guard::new(p.clone(), bound).unwrap();
+    let mut qp = QpExpert::bounded(p.clone()).unwrap();
+    let hover = Flyability::of(&af).unwrap().hover_thrust;
+    let w = p.achieved(&hover);
+    let n = p.rotor_count();
+
+    // Exact thrusts pass untouched.
+    let mut u = hover.clone();
+    assert_eq!(guard.check(&w, &mut u, true), GuardDecision::Net);
+    assert_eq!(u, hover);
+
+    let expect_qp = |u: &[f64], qp: &mut QpExpert| {
+        let r = qp.allocate(&w).unwrap();
+        for i in 0..n {
+            assert!(
+                (u[i] - r.thrusts[i]).abs() < 1e-6,
+                "{u:?} vs {:?}",
+                r.thrusts
+            );
+        }
+    };
+    let mut u = hover.clone();
+    u[2] = f64::NAN;
+    assert_eq!(
+        guard.check(&w, &mut u, true),
+        GuardDecision::Qp(FallbackReason::NonFinite)
+    );
+    expect_qp(&u, &mut qp);
+
+    let mut u = hover.clone();
+    u[1] = p.thrust_max()[1] + 0.2 * p.thrust_range(1);
+    assert_eq!(
+        guard.check(&w, &mut u, true),
+        GuardDecision::Qp(FallbackReason::OutOfBounds)
+    );
+    expect_qp(&u, &mut qp);
+
+    // Within the bound tolerance: clipped, then judged on the residual.
+    let mut u = hover.clone();
+    u[0] += 0.5;
+    assert_eq!(
+        guard.check(&w, &mut u, true),
+        GuardDecision::Qp(FallbackReason::Residual)
+    );
+    expect_qp(&u, &mut qp);
+
+    let mut u = hover.clone();
+    assert_eq!(
+        guard.check(&w, &mut u, false),
+        GuardDecision::Qp(FallbackReason::NonFinite)
+    );
+    let c = guard.counts();
+    assert_eq!((c.net, c.qp, c.pinv, c.fallbacks()), (1, 4, 0, 4));
+
+    assert!(Guard::new(p, f64::NAN).is_err());
+}
+
+#[test]
+fn an_infeasible_request_still_yields_bounded_thrusts() {
+    let af = common::shipped("quad_x");
+    let p = AllocationProblem::from_airframe(&af);
+    let b = WrenchBox::of(&p).unwrap();
+    let mut guard = Guard::new(p.clone(), 1e-3).unwrap();
+    let w: Wrench = b.to_wrench(&[1.0, -1.0, 1.0, 1.0, 1.0, -1.0]).clone();
+    let w = Wrench(w.0 * 3.0);
+    let mut u = vec![f64::NAN; p.rotor_count()];
+    let d = guard.check(&w, &mut u, true);
+    assert!(d.is_fallback());
+    for i in 0..u.len() {
+        assert!(u[i].is_finite() && u[i] >= p.thrust_min()[i] && u[i] <= p.thrust_max()[i]);
+    }
+}
+
+#[test]
+fn a_tick_on_the_net_allocates_nothing() {
+    let mut step = step_for("quad_x");
+    let r = Reference::hold(Vector3::new(0.2, -0.1, 0.3));
+    let states: Vec<VehicleEstimate> = (0..200)
+        .map(|k| at(Vector3::new(0.01 * k as f64, -0.005 * k as f64, 0.1)))
+        .collect();
+    step.step(&states[0], &r, Duration::ZERO).unwrap();
+    let before = step.guard_counts();
+    let start = allocations();
+    for s in &states {
+        std::hint::black_box(step.step(s, &r, Duration::ZERO).unwrap());
+    }
+    let n = allocations() - start;
+    let after = step.guard_counts();
+    assert_eq!(after.fallbacks(), before.fallbacks(), "the guard fell back");
+    assert_eq!(n, 0, "{n} allocations in 200 ticks");
+}
