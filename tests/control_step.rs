@@ -203,7 +203,7 @@ fn an_infeasible_request_still_yields_bounded_thrusts() {
     let p = AllocationProblem::from_airframe(&af);
     let b = WrenchBox::of(&p).unwrap();
     let mut guard = Guard::new(p.clone(), 1e-3).unwrap();
-    let w: Wrench = b.to_wrench(&[1.0, -1.0, 1.0, 1.0, 1.0, -1.0]).clone();
+    let w: Wrench = b.to_wrench(&[1.0, -1.0, 1.0, 1.0, 1.0, -1.0]);
     let w = Wrench(w.0 * 3.0);
     let mut u = vec![f64::NAN; p.rotor_count()];
     let d = guard.check(&w, &mut u, true);
