@@ -1,13 +1,29 @@
-//! The MAVLink side of the daemon (DESIGN.md §8). So far: the frame
-//! conventions (the only place NED/FRD meets ENU/FLU) and the vehicle state
-//! read from ODOMETRY or ATTITUDE_QUATERNION + LOCAL_POSITION_NED.
+//! The MAVLink side: addresses and transports (UDP, serial), framing,
+//! the wire contract's messages, locking onto one vehicle, and the
+//! NED/FRD ⇄ ENU/FLU conversion (here and nowhere else).
 
+mod address;
+mod codec;
 mod frames;
+mod lock;
+mod messages;
 mod state;
+mod transport;
 
-pub use state::{StateRefusal, VehicleEstimate, from_attitude_and_position, from_odometry};
-
+pub use address::{AddressError, LinkAddress};
+pub use codec::{
+    Decoded, Encoder, Frame, FrameError, MAX_FRAME_LEN, StreamDecoder, decode_datagram,
+    decode_front,
+};
 pub use frames::{
     attitude_enu_flu_to_ned_frd, attitude_ned_frd_to_enu_flu, enu_to_ned, flu_to_frd, frd_to_flu,
     ned_to_enu,
 };
+pub use lock::{LockedVehicle, VehicleLock, Verdict};
+pub use messages::{
+    ATTITUDE_QUATERNION_ID, LOCAL_POSITION_NED_ID, ODOMETRY_ID, Px4Mode, VehicleStatus,
+    actuator_setpoint, arm, autopilot_heartbeat, command_ack, onboard_heartbeat,
+    set_message_interval, set_mode, status_text,
+};
+pub use state::{StateRefusal, VehicleEstimate, from_attitude_and_position, from_odometry};
+pub use transport::{LinkReceiver, LinkSender, Peer, open, udp_halves};
