@@ -6,8 +6,10 @@
 pub mod bench;
 pub mod env;
 pub mod eval;
+pub mod fly;
 pub mod nn;
 pub mod onnx;
 pub mod plant;
 pub mod report;
+pub mod serve;
 pub mod train;

@@ -68,7 +68,7 @@ impl GuardDecision {
 }
 
 /// Counts of guard decisions since start.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
 pub struct GuardCounts {
     /// Ticks on the net.
     pub net: u64,

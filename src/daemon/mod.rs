@@ -1,12 +1,21 @@
 //! The companion daemon: the synchronous control step with its guard, the
 //! references it follows, and (in `run`) the tokio tasks around them.
 
+mod config;
 mod guard;
+mod receive;
 mod reference;
+mod run;
 mod step;
 
+pub use config::{ConfigError, DaemonConfig};
 pub use guard::{BOUND_TOLERANCE, FallbackReason, Guard, GuardCounts, GuardDecision};
+pub use receive::{Event, LinkCounters};
 pub use reference::{
     LISSAJOUS_AMPLITUDE_X, LISSAJOUS_AMPLITUDE_Y, LISSAJOUS_PERIOD_S, Reference, Trajectory,
+};
+pub use run::{
+    DaemonControl, EndReason, FailsafeReason, NoSink, Percentiles, Phase, RunError, RunReport,
+    TickRecord, TickSink, run,
 };
 pub use step::{ControlStep, MAX_MOTORS, MotorCommand, StepBuildError, StepFault};

@@ -36,7 +36,8 @@ pub const LISSAJOUS_AMPLITUDE_X: f64 = 1.0;
 pub const LISSAJOUS_AMPLITUDE_Y: f64 = 0.5;
 
 /// A reference as a function of time.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Trajectory {
     /// Hold `centre`.
     Hover,

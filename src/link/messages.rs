@@ -8,6 +8,9 @@ use mavlink::dialects::common::{
     STATUSTEXT_DATA,
 };
 
+/// How often both ends send HEARTBEAT.
+pub const LINK_HEARTBEAT_PERIOD: std::time::Duration = std::time::Duration::from_secs(1);
+
 /// Message ids the daemon asks the vehicle to stream.
 pub const ODOMETRY_ID: u32 = 331;
 /// ATTITUDE_QUATERNION, the fallback attitude source.

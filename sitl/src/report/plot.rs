@@ -62,8 +62,38 @@ fn register_font() {
 
 /// Draws the series into a 900×540 PNG at `path`.
 pub fn line_plot(path: &Path, spec: &PlotSpec<'_>, series: &[Series<'_>]) -> Result<(), PlotError> {
+    panel_plot(path, (900, 540), &[(spec.clone(), series.to_vec())])
+}
+
+/// Draws several plots side by side into one PNG of `size` pixels.
+pub fn panel_plot(
+    path: &Path,
+    size: (u32, u32),
+    panels: &[(PlotSpec<'_>, Vec<Series<'_>>)],
+) -> Result<(), PlotError> {
     register_font();
     let file = path.display().to_string();
+    let backend_err = |e: &dyn std::fmt::Display| PlotError::Backend {
+        file: file.clone(),
+        message: e.to_string(),
+    };
+    let root = BitMapBackend::new(path, size).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| backend_err(&e))?;
+    let areas = root.split_evenly((1, panels.len().max(1)));
+    for (area, (spec, series)) in areas.iter().zip(panels) {
+        draw_panel(area, spec, series, &file)?;
+    }
+    root.present().map_err(|e| backend_err(&e))?;
+    Ok(())
+}
+
+fn draw_panel(
+    root: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
+    spec: &PlotSpec<'_>,
+    series: &[Series<'_>],
+    file: &str,
+) -> Result<(), PlotError> {
+    let file = file.to_string();
     let keep = |&(x, y): &(f64, f64)| x.is_finite() && y.is_finite() && (!spec.log_y || y > 0.0);
     let all: Vec<(f64, f64)> = series
         .iter()
@@ -95,8 +125,6 @@ pub fn line_plot(path: &Path, spec: &PlotSpec<'_>, series: &[Series<'_>]) -> Res
         file: file.clone(),
         message: e.to_string(),
     };
-    let root = BitMapBackend::new(path, (900, 540)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| backend_err(&e))?;
     let colors = [BLUE, RED, GREEN, MAGENTA, CYAN, BLACK];
     macro_rules! draw {
         ($chart:expr) => {{
@@ -130,7 +158,7 @@ pub fn line_plot(path: &Path, spec: &PlotSpec<'_>, series: &[Series<'_>]) -> Res
                 .map_err(|e| backend_err(&e))?;
         }};
     }
-    let mut builder = ChartBuilder::on(&root);
+    let mut builder = ChartBuilder::on(root);
     builder
         .caption(spec.title, (FONT, 20))
         .margin(15)
@@ -149,7 +177,6 @@ pub fn line_plot(path: &Path, spec: &PlotSpec<'_>, series: &[Series<'_>]) -> Res
                 .map_err(|e| backend_err(&e))?
         );
     }
-    root.present().map_err(|e| backend_err(&e))?;
     Ok(())
 }
 

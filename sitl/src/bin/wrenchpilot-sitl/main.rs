@@ -4,6 +4,10 @@
 //! - `bench`: print the benchmark table (DESIGN.md §9).
 //! - `train-alloc`: train an allocation net from QP-expert labels.
 //! - `alloc-table`: the paper's Table II for the shipped airframes.
+//! - `fly`: the main job — vehicle and daemon over loopback MAVLink.
+//! - `serve`: the plant as a MAVLink vehicle.
+
+mod flight;
 
 use std::fmt::Write as _;
 use std::io::{BufWriter, Write};
@@ -39,6 +43,13 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
+    /// Fly a model bundle in the SITL plant through the real daemon over
+    /// loopback MAVLink (the main job; with no arguments, the shipped quad
+    /// hovers) and print steady-state and tracking error, guard fallbacks
+    /// and latency percentiles.
+    Fly(flight::FlyArgs),
+    /// Play the vehicle over MAVLink (a PX4 stand-in) until Ctrl-C.
+    Serve(flight::ServeArgs),
     /// Fly an airframe open loop: each CSV row is one control period of
     /// per-rotor thrust commands (N, rotor order of the airframe file).
     ///
@@ -267,6 +278,8 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::Fly(args) => flight::fly_cmd(&args),
+        Command::Serve(args) => flight::serve_cmd(&args),
         Command::Simulate(args) => simulate(&args),
         Command::Train(args) => train_controller(&args),
         Command::Eval(args) => eval_bundle(&args),

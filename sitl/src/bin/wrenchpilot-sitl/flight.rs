@@ -1,0 +1,211 @@
+//! The flight verbs: `fly` (vehicle + daemon over loopback MAVLink) and
+//! `serve` (the vehicle alone, for a daemon started separately).
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use anyhow::{Context, Result};
+use mavlink::dialects::common::MavFrame;
+use tokio::sync::watch;
+use wrenchpilot::Airframe;
+use wrenchpilot::daemon::DaemonConfig;
+use wrenchpilot::link::{LinkAddress, Peer, open, udp_halves};
+use wrenchpilot_sitl::fly::{FlyOptions, Scenario, fly, plot};
+use wrenchpilot_sitl::plant::Fidelity;
+use wrenchpilot_sitl::serve::{Pacing, SimVehicle, VehicleConfig, serve};
+
+fn repo_path(rel: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel)
+}
+
+#[derive(clap::Args, Debug)]
+pub struct FlyArgs {
+    /// Airframe file.
+    #[arg(long)]
+    airframe: Option<PathBuf>,
+    /// Model bundle directory.
+    #[arg(long)]
+    models: Option<PathBuf>,
+    /// hover | step | lissajous.
+    #[arg(long, default_value = "hover")]
+    scenario: Scenario,
+    /// Lockstep pacing (default); `--realtime` paces on the wall clock.
+    #[arg(long, conflicts_with = "realtime")]
+    lockstep: bool,
+    /// Real-time pacing (for latency measurements).
+    #[arg(long)]
+    realtime: bool,
+    /// Plant fidelity.
+    #[arg(long, default_value = "high")]
+    fidelity: Fidelity,
+    /// Control and physics rate, Hz.
+    #[arg(long, default_value_t = 250.0)]
+    rate: f64,
+    /// Offboard time, s (default: the scenario's).
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Plant noise seed.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Daemon settings file (params/daemon.toml format).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Force the QP fallback on every tick.
+    #[arg(long)]
+    force_qp: bool,
+    /// Write the flight plot here (PNG).
+    #[arg(long)]
+    plot: Option<PathBuf>,
+    /// Print the report as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn fly_cmd(args: &FlyArgs) -> Result<()> {
+    let airframe = args
+        .airframe
+        .clone()
+        .unwrap_or_else(|| repo_path("params/airframes/quad_x.toml"));
+    let models = args
+        .models
+        .clone()
+        .unwrap_or_else(|| repo_path("models/quad_x"));
+    let mut opts = FlyOptions::new(&airframe, &models, args.scenario);
+    if let Some(c) = &args.config {
+        opts.daemon = DaemonConfig::load(c)?;
+    }
+    opts.daemon.force_qp |= args.force_qp;
+    opts.pacing = if args.realtime {
+        Pacing::RealTime
+    } else {
+        Pacing::Lockstep
+    };
+    opts.duration_s = args.duration;
+    opts.vehicle.fidelity = args.fidelity;
+    opts.vehicle.rate_hz = args.rate;
+    opts.vehicle.seed = args.seed;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    let flight = runtime.block_on(fly(&opts))?;
+    if let Some(p) = &args.plot {
+        let af = Airframe::load(&airframe)?;
+        plot(p, &flight, af.rotor_count().min(8))?;
+    }
+    let r = &flight.report;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(r)?);
+    } else {
+        println!(
+            "{} ({}, {} fidelity): {:.1} s flown in {:.2} s wall ({:.1}× real time), end: {:?}, handed back: {}",
+            r.scenario,
+            r.pacing,
+            r.fidelity,
+            r.flight_s,
+            r.wall_s,
+            r.realtime_factor,
+            r.end,
+            r.handed_back
+        );
+        println!(
+            "  steady-state error {:.3} m | tracking error mean {:.3} m, max {:.3} m | guard fallbacks {} | deadline misses {}",
+            r.steady_state_error,
+            r.tracking_error_mean,
+            r.tracking_error_max,
+            r.guard_fallbacks,
+            r.deadline_misses
+        );
+        println!(
+            "  latency state→setpoint p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs | control step p50 {:.1} µs, p99 {:.1} µs",
+            r.latency_us.p50,
+            r.latency_us.p99,
+            r.latency_us.max,
+            r.compute_us.p50,
+            r.compute_us.p99
+        );
+        if let Some(p) = &args.plot {
+            println!("  plot: {}", p.display());
+        }
+    }
+    Ok(())
+}
+
+#[derive(clap::Args, Debug)]
+pub struct ServeArgs {
+    /// Airframe file.
+    #[arg(long)]
+    airframe: PathBuf,
+    /// Where the daemon is (`udpout:HOST:PORT`, like PX4's onboard link
+    /// sending to 14540) or where to listen (`udpin:HOST:PORT`).
+    #[arg(long, default_value = "udpout:127.0.0.1:14540")]
+    link: String,
+    /// Advance the physics one period per received setpoint while offboard.
+    #[arg(long)]
+    lockstep: bool,
+    /// Plant fidelity.
+    #[arg(long, default_value = "high")]
+    fidelity: Fidelity,
+    /// Physics rate, Hz.
+    #[arg(long, default_value_t = 250.0)]
+    rate: f64,
+    /// Plant noise seed.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// ODOMETRY velocity frame: body-frd (PX4 ≥ 1.14) or local-ned.
+    #[arg(long, default_value = "body-frd")]
+    velocity_frame: String,
+    /// Refuse ODOMETRY, so the daemon falls back to ATTITUDE_QUATERNION +
+    /// LOCAL_POSITION_NED.
+    #[arg(long)]
+    no_odometry: bool,
+    /// Start disarmed (frozen until armed).
+    #[arg(long)]
+    disarmed: bool,
+}
+
+pub fn serve_cmd(args: &ServeArgs) -> Result<()> {
+    let airframe = Airframe::load(&args.airframe)?;
+    let address: LinkAddress = args.link.parse()?;
+    let velocity_frame = match args.velocity_frame.as_str() {
+        "body-frd" => MavFrame::MAV_FRAME_BODY_FRD,
+        "local-ned" => MavFrame::MAV_FRAME_LOCAL_NED,
+        other => anyhow::bail!("--velocity-frame `{other}`: expected body-frd or local-ned"),
+    };
+    let config = VehicleConfig {
+        fidelity: args.fidelity,
+        rate_hz: args.rate,
+        seed: args.seed,
+        start_armed: !args.disarmed,
+        velocity_frame,
+        no_odometry: args.no_odometry,
+        ..VehicleConfig::default()
+    };
+    let vehicle = SimVehicle::new(&airframe, config)?;
+    let pacing = if args.lockstep {
+        Pacing::Lockstep
+    } else {
+        Pacing::RealTime
+    };
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    runtime.block_on(async move {
+        let (rx, tx, peer) = match &address {
+            LinkAddress::UdpOut(a) => {
+                let s = tokio::net::UdpSocket::bind("0.0.0.0:0").await?;
+                udp_halves(Arc::new(s), Some(Peer::Udp(*a)))
+            }
+            other => open(other).await.with_context(|| format!("open {other}"))?,
+        };
+        let (stop, stop_rx) = watch::channel(false);
+        tracing::info!(link = %address, airframe = %airframe.name, "vehicle up");
+        let task = tokio::spawn(serve(vehicle, pacing, rx, tx, peer, stop_rx));
+        tokio::signal::ctrl_c().await?;
+        let _ = stop.send(true);
+        let v = task.await?;
+        tracing::info!(steps = v.truth().len(), "vehicle stopped");
+        anyhow::Ok(())
+    })
+}

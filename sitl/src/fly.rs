@@ -1,0 +1,416 @@
+//! `wrenchpilot-sitl fly`: the main job. Starts the simulated vehicle and
+//! the daemon as two tasks talking real MAVLink 2 over loopback UDP, flies
+//! a scenario, and reports what a flight test reports.
+//!
+//! The vehicle starts hovering in hold at the origin. Scenarios (the
+//! daemon's reference, ENU):
+//! - `hover`: hold the position where offboard began, 10 s;
+//! - `step`: the set-point (1, −1, 0.5) m, 10 s;
+//! - `lissajous`: the 5.5 s figure eight around the start, two loops (11 s).
+//!
+//! Errors are the *true* position (the plant's, not the noisy estimate)
+//! against the reference at the same vehicle time. Tracking error: every
+//! offboard tick from 1 s on (the first second is the engagement
+//! transient). Steady-state error: the mean over the last 3 s.
+
+use std::net::{SocketAddr, UdpSocket as StdUdpSocket};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use serde::Serialize;
+use tokio::sync::watch;
+use wrenchpilot::Airframe;
+use wrenchpilot::daemon::{
+    ControlStep, DaemonConfig, DaemonControl, EndReason, Percentiles, Phase, RunReport, TickRecord,
+    Trajectory, run,
+};
+use wrenchpilot::link::{Peer, udp_halves};
+use wrenchpilot::policy::Bundle;
+
+use crate::plant::Fidelity;
+use crate::report::{PlotSpec, Series, panel_plot};
+use crate::serve::{Pacing, SimVehicle, TruthSample, VehicleConfig, serve};
+
+/// Why a flight could not be flown.
+#[derive(Debug, thiserror::Error)]
+pub enum FlyError {
+    /// The airframe file.
+    #[error(transparent)]
+    Airframe(#[from] wrenchpilot::AirframeError),
+    /// The model bundle.
+    #[error("model bundle: {0}")]
+    Bundle(#[from] wrenchpilot::policy::BundleError),
+    /// The control step.
+    #[error(transparent)]
+    Step(#[from] wrenchpilot::daemon::StepBuildError),
+    /// The plant.
+    #[error(transparent)]
+    Plant(#[from] crate::plant::PlantError),
+    /// Sockets.
+    #[error("loopback UDP: {0}")]
+    Io(#[from] std::io::Error),
+    /// The daemon did not fly.
+    #[error(transparent)]
+    Daemon(#[from] wrenchpilot::daemon::RunError),
+    /// The vehicle task panicked.
+    #[error("vehicle task: {0}")]
+    Task(String),
+    /// The plot.
+    #[error(transparent)]
+    Plot(#[from] crate::report::PlotError),
+}
+
+/// A flight scenario.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Scenario {
+    /// Hold where offboard began.
+    Hover,
+    /// Fly to (1, −1, 0.5) m and hold.
+    Step,
+    /// The figure eight.
+    Lissajous,
+}
+
+impl Scenario {
+    /// The CLI name.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Scenario::Hover => "hover",
+            Scenario::Step => "step",
+            Scenario::Lissajous => "lissajous",
+        }
+    }
+
+    /// Default length of the offboard part, s.
+    pub fn duration_s(self) -> f64 {
+        match self {
+            Scenario::Hover | Scenario::Step => 10.0,
+            Scenario::Lissajous => 2.0 * wrenchpilot::daemon::LISSAJOUS_PERIOD_S,
+        }
+    }
+}
+
+impl std::str::FromStr for Scenario {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "hover" => Ok(Scenario::Hover),
+            "step" => Ok(Scenario::Step),
+            "lissajous" => Ok(Scenario::Lissajous),
+            _ => Err(format!(
+                "unknown scenario `{s}` (expected hover, step or lissajous)"
+            )),
+        }
+    }
+}
+
+/// The set-point of the step scenario, m ENU.
+pub const STEP_SETPOINT: [f64; 3] = [1.0, -1.0, 0.5];
+/// Tracking error counts from this time after engagement, s.
+pub const TRACKING_FROM_S: f64 = 1.0;
+/// The steady-state error averages this final window, s.
+pub const STEADY_WINDOW_S: f64 = 3.0;
+
+/// What to fly.
+#[derive(Clone, Debug)]
+pub struct FlyOptions {
+    /// Airframe file.
+    pub airframe: PathBuf,
+    /// Bundle directory.
+    pub models: PathBuf,
+    /// Scenario.
+    pub scenario: Scenario,
+    /// Pacing of the vehicle.
+    pub pacing: Pacing,
+    /// Offboard time, s (default: the scenario's).
+    pub duration_s: Option<f64>,
+    /// Daemon settings (link, setpoint, trajectory and duration are set
+    /// from the scenario).
+    pub daemon: DaemonConfig,
+    /// Vehicle settings (fidelity, rate, faults…).
+    pub vehicle: VehicleConfig,
+}
+
+impl FlyOptions {
+    /// The shipped quadrotor, high fidelity, lockstep.
+    pub fn new(airframe: &Path, models: &Path, scenario: Scenario) -> Self {
+        FlyOptions {
+            airframe: airframe.to_path_buf(),
+            models: models.to_path_buf(),
+            scenario,
+            pacing: Pacing::Lockstep,
+            duration_s: None,
+            daemon: DaemonConfig::default(),
+            vehicle: VehicleConfig {
+                fidelity: Fidelity::High,
+                ..VehicleConfig::default()
+            },
+        }
+    }
+}
+
+/// The flight's numbers (`--json` prints this).
+#[derive(Clone, Debug, Serialize)]
+pub struct FlyReport {
+    /// Scenario name.
+    pub scenario: String,
+    /// Mean position error over the last 3 s, m.
+    pub steady_state_error: f64,
+    /// Mean position error from 1 s on, m.
+    pub tracking_error_mean: f64,
+    /// Largest position error from 1 s on, m.
+    pub tracking_error_max: f64,
+    /// Ticks on which the guard replaced the allocation net.
+    pub guard_fallbacks: u64,
+    /// State frame received → setpoint frame sent, µs.
+    pub latency_us: Percentiles,
+    /// The control step alone, µs.
+    pub compute_us: Percentiles,
+    /// Offboard time flown, s.
+    pub flight_s: f64,
+    /// Wall time of the whole run (handshake included), s.
+    pub wall_s: f64,
+    /// Offboard time over wall time.
+    pub realtime_factor: f64,
+    /// Late ticks.
+    pub deadline_misses: u64,
+    /// Why the flight ended.
+    pub end: EndReason,
+    /// Whether the vehicle acknowledged the hand-back.
+    pub handed_back: bool,
+    /// `lockstep` or `realtime`.
+    pub pacing: String,
+    /// Plant fidelity.
+    pub fidelity: String,
+    /// The daemon's full report.
+    pub daemon: RunReport,
+}
+
+/// Everything a flight produced.
+pub struct Flight {
+    /// The numbers.
+    pub report: FlyReport,
+    /// Every daemon tick.
+    pub ticks: Vec<TickRecord>,
+    /// Every physics step of the vehicle.
+    pub truth: Vec<TruthSample>,
+}
+
+/// A loopback UDP address nobody is using right now.
+pub fn free_loopback() -> Result<SocketAddr, FlyError> {
+    let s = StdUdpSocket::bind("127.0.0.1:0")?;
+    Ok(s.local_addr()?)
+}
+
+/// Flies the scenario (needs a tokio runtime with at least 2 workers for
+/// honest latencies; works on 1).
+pub async fn fly(opts: &FlyOptions) -> Result<Flight, FlyError> {
+    let airframe = Airframe::load(&opts.airframe)?;
+    let bundle = Bundle::load(&opts.models, &airframe)?;
+    let step = ControlStep::new(&airframe, bundle)?;
+    let daemon_addr = free_loopback()?;
+    let duration = opts.duration_s.unwrap_or(opts.scenario.duration_s());
+    let mut config = opts.daemon.clone();
+    config.link = Some(format!("udpin:{daemon_addr}"));
+    config.duration_s = Some(duration);
+    config.trajectory = match opts.scenario {
+        Scenario::Lissajous => Trajectory::Lissajous,
+        _ => Trajectory::Hover,
+    };
+    config.setpoint = match opts.scenario {
+        Scenario::Step => Some(STEP_SETPOINT),
+        _ => None,
+    };
+    config.rate_hz = opts.vehicle.rate_hz;
+
+    let vehicle = SimVehicle::new(&airframe, opts.vehicle.clone())?;
+    let socket = tokio::net::UdpSocket::bind("127.0.0.1:0").await?;
+    let (rx, tx, peer) = udp_halves(Arc::new(socket), Some(Peer::Udp(daemon_addr)));
+    let (stop_vehicle, stop_rx) = watch::channel(false);
+    let vehicle_task = tokio::spawn(serve(vehicle, opts.pacing, rx, tx, peer, stop_rx));
+    let (_keep, shutdown) = watch::channel(false);
+    let started = Instant::now();
+    let mut ticks: Vec<TickRecord> =
+        Vec::with_capacity((duration * config.rate_hz) as usize + 4096);
+    let result = run(&config, step, DaemonControl { shutdown }, &mut ticks).await;
+    let wall_s = started.elapsed().as_secs_f64();
+    // Let the vehicle answer the hand-back, then stop it.
+    let _ = stop_vehicle.send(true);
+    let mut vehicle = vehicle_task
+        .await
+        .map_err(|e| FlyError::Task(e.to_string()))?;
+    let daemon = result?;
+    let truth = vehicle.take_truth();
+    let report = summarize(opts, &ticks, &truth, daemon, wall_s);
+    Ok(Flight {
+        report,
+        ticks,
+        truth,
+    })
+}
+
+fn summarize(
+    opts: &FlyOptions,
+    ticks: &[TickRecord],
+    truth: &[TruthSample],
+    daemon: RunReport,
+    wall_s: f64,
+) -> FlyReport {
+    let errors = tracking_errors(ticks, truth);
+    let flight_s = daemon.offboard_s;
+    let tracked: Vec<f64> = errors
+        .iter()
+        .filter(|(t, _)| *t >= TRACKING_FROM_S)
+        .map(|(_, e)| *e)
+        .collect();
+    let steady: Vec<f64> = errors
+        .iter()
+        .filter(|(t, _)| *t >= flight_s - STEADY_WINDOW_S)
+        .map(|(_, e)| *e)
+        .collect();
+    let mean = |v: &[f64]| {
+        if v.is_empty() {
+            f64::NAN
+        } else {
+            v.iter().sum::<f64>() / v.len() as f64
+        }
+    };
+    FlyReport {
+        scenario: opts.scenario.name().into(),
+        steady_state_error: mean(&steady),
+        tracking_error_mean: mean(&tracked),
+        tracking_error_max: tracked.iter().copied().fold(f64::NAN, f64::max),
+        guard_fallbacks: daemon.guard.fallbacks(),
+        latency_us: daemon.latency_us,
+        compute_us: daemon.compute_us,
+        flight_s,
+        wall_s,
+        realtime_factor: flight_s / wall_s,
+        deadline_misses: daemon.deadline_misses,
+        end: daemon.end.clone(),
+        handed_back: daemon.handed_back,
+        pacing: match opts.pacing {
+            Pacing::Lockstep => "lockstep".into(),
+            Pacing::RealTime => "realtime".into(),
+        },
+        fidelity: opts.vehicle.fidelity.name().into(),
+        daemon,
+    }
+}
+
+/// `(t, ‖p_true − p_ref‖)` for every offboard tick whose state time has a
+/// truth sample.
+pub fn tracking_errors(ticks: &[TickRecord], truth: &[TruthSample]) -> Vec<(f64, f64)> {
+    let by_time: std::collections::HashMap<u64, &TruthSample> =
+        truth.iter().map(|s| (s.time_usec, s)).collect();
+    ticks
+        .iter()
+        .filter(|k| k.phase == Phase::Offboard)
+        .filter_map(|k| {
+            let s = by_time.get(&k.state.time_usec)?;
+            Some((k.t, (s.state.position - k.reference.position).norm()))
+        })
+        .collect()
+}
+
+/// Writes the flight plot: reference vs. flown path (top view), position
+/// error over time, and per-motor thrusts.
+pub fn plot(path: &Path, flight: &Flight, rotors: usize) -> Result<(), FlyError> {
+    let by_time: std::collections::HashMap<u64, &TruthSample> =
+        flight.truth.iter().map(|s| (s.time_usec, s)).collect();
+    let off: Vec<&TickRecord> = flight
+        .ticks
+        .iter()
+        .filter(|k| k.phase == Phase::Offboard)
+        .collect();
+    let reference: Vec<(f64, f64)> = off
+        .iter()
+        .map(|k| (k.reference.position.x, k.reference.position.y))
+        .collect();
+    let flown: Vec<(f64, f64)> = off
+        .iter()
+        .filter_map(|k| by_time.get(&k.state.time_usec))
+        .map(|s| (s.state.position.x, s.state.position.y))
+        .collect();
+    let errors = tracking_errors(&flight.ticks, &flight.truth);
+    let z_ref: Vec<(f64, f64)> = off.iter().map(|k| (k.t, k.reference.position.z)).collect();
+    let z: Vec<(f64, f64)> = off
+        .iter()
+        .filter_map(|k| {
+            by_time
+                .get(&k.state.time_usec)
+                .map(|s| (k.t, s.state.position.z))
+        })
+        .collect();
+    let names: Vec<String> = (1..=rotors).map(|i| format!("motor {i}")).collect();
+    let thrusts: Vec<Vec<(f64, f64)>> = (0..rotors)
+        .map(|i| {
+            off.iter()
+                .filter_map(|k| by_time.get(&k.state.time_usec).map(|s| (k.t, s.thrusts[i])))
+                .collect()
+        })
+        .collect();
+    let title = format!("{} — top view", flight.report.scenario);
+    let panels = vec![
+        (
+            PlotSpec {
+                title: &title,
+                x_label: "x (m, east)",
+                y_label: "y (m, north)",
+                log_y: false,
+            },
+            vec![
+                Series {
+                    label: "reference",
+                    points: &reference,
+                },
+                Series {
+                    label: "flown (true)",
+                    points: &flown,
+                },
+            ],
+        ),
+        (
+            PlotSpec {
+                title: "position error and height",
+                x_label: "t (s)",
+                y_label: "m",
+                log_y: false,
+            },
+            vec![
+                Series {
+                    label: "|p - p_ref|",
+                    points: &errors,
+                },
+                Series {
+                    label: "z reference",
+                    points: &z_ref,
+                },
+                Series {
+                    label: "z flown",
+                    points: &z,
+                },
+            ],
+        ),
+        (
+            PlotSpec {
+                title: "rotor thrusts",
+                x_label: "t (s)",
+                y_label: "N",
+                log_y: false,
+            },
+            names
+                .iter()
+                .zip(&thrusts)
+                .map(|(n, p)| Series {
+                    label: n,
+                    points: p,
+                })
+                .collect(),
+        ),
+    ];
+    panel_plot(path, (1800, 560), &panels)?;
+    Ok(())
+}

@@ -1,0 +1,166 @@
+//! The vehicle on the wire: moves [`SimVehicle`]'s messages over a link and
+//! paces its physics, in real time (a timer at the physics rate) or in
+//! lockstep (one physics period per received setpoint while offboard).
+
+use std::time::Instant;
+
+use mavlink::dialects::common::MavMessage;
+use tokio::sync::watch;
+use tokio::time::{MissedTickBehavior, interval};
+use wrenchpilot::link::{Encoder, LinkReceiver, LinkSender, Peer, Px4Mode};
+
+use super::vehicle::SimVehicle;
+
+/// Component id of the simulated autopilot (MAV_COMP_ID_AUTOPILOT1).
+pub const AUTOPILOT_COMPONENT: u8 = 1;
+
+/// How the physics is paced.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Pacing {
+    /// On the wall clock.
+    RealTime,
+    /// One period per received setpoint while offboard (frozen before the
+    /// first offboard; real time after it ends).
+    Lockstep,
+}
+
+struct Wire {
+    tx: LinkSender,
+    encoder: Encoder,
+    peer: Option<Peer>,
+    out: Vec<MavMessage>,
+    noise: u64,
+}
+
+impl Wire {
+    async fn flush(&mut self) {
+        let Some(peer) = self.peer else {
+            self.out.clear();
+            return;
+        };
+        for m in self.out.drain(..) {
+            let bytes = self.encoder.encode(&m);
+            if let Err(e) = self.tx.send(peer, bytes).await {
+                tracing::debug!(error = %e, "vehicle send failed");
+            }
+        }
+    }
+
+    /// Garbage, a corrupted frame, a truncated frame, and a heartbeat from a
+    /// stranger system, all from the vehicle's own address.
+    async fn garbage(&mut self) {
+        let Some(peer) = self.peer else { return };
+        let mut noise = [0u8; 96];
+        for b in noise.iter_mut() {
+            self.noise ^= self.noise << 13;
+            self.noise ^= self.noise >> 7;
+            self.noise ^= self.noise << 17;
+            *b = self.noise as u8;
+        }
+        let _ = self.tx.send(peer, &noise).await;
+        let hb = wrenchpilot::link::autopilot_heartbeat(
+            mavlink::dialects::common::MavType::MAV_TYPE_QUADROTOR,
+            Px4Mode::Hold,
+            false,
+        );
+        let mut frame = self.encoder.encode(&hb).to_vec();
+        let _ = self.tx.send(peer, &frame[..frame.len() / 2]).await;
+        let k = frame.len() - 3;
+        frame[k] ^= 0x5a;
+        let _ = self.tx.send(peer, &frame).await;
+        let mut stranger = Encoder::new(77, 1);
+        let _ = self.tx.send(peer, stranger.encode(&hb)).await;
+    }
+}
+
+/// Serves `vehicle` on the link until `shutdown` turns true; returns it
+/// (with its truth log).
+pub async fn serve(
+    mut vehicle: SimVehicle,
+    pacing: Pacing,
+    mut rx: LinkReceiver,
+    tx: LinkSender,
+    peer: Option<Peer>,
+    mut shutdown: watch::Receiver<bool>,
+) -> SimVehicle {
+    let mut wire = Wire {
+        tx,
+        encoder: Encoder::new(vehicle.system_id(), AUTOPILOT_COMPONENT),
+        peer,
+        out: Vec::with_capacity(8),
+        noise: 0x2545_F491_4F6C_DD1D,
+    };
+    let mut timer = interval(vehicle.period());
+    timer.set_missed_tick_behavior(MissedTickBehavior::Skip);
+    let mut frames = Vec::with_capacity(16);
+    let mut last_garbage = Instant::now();
+    // Lockstep offboard: steps since the last timer tick. None in a whole
+    // period (the loop was just engaged, or a frame was lost) ⇒ resend the
+    // state so the daemon ticks again.
+    let mut steps_since_tick = 0u64;
+    loop {
+        tokio::select! {
+            biased;
+            changed = shutdown.changed() => {
+                if changed.is_err() || *shutdown.borrow() {
+                    return vehicle;
+                }
+            }
+            r = rx.recv(|from, f| {
+                if let Ok(f) = f {
+                    frames.push((from, f));
+                }
+            }) => {
+                if let Err(e) = r {
+                    tracing::debug!(error = %e, "vehicle receive error");
+                }
+                let now = Instant::now();
+                let mut stepped = false;
+                for (from, f) in frames.drain(..) {
+                    if wire.peer.is_none() {
+                        wire.peer = Some(from);
+                    }
+                    if Some(from) != wire.peer {
+                        continue;
+                    }
+                    let sender = (f.header.system_id as u8, f.header.component_id);
+                    let (reply, setpoint) = vehicle.handle(&f.message, sender, now);
+                    wire.out.extend(reply);
+                    if setpoint && pacing == Pacing::Lockstep && vehicle.mode() == Px4Mode::Offboard {
+                        if let Err(e) = vehicle.step() {
+                            tracing::warn!(error = %e, "plant step failed");
+                        }
+                        stepped = true;
+                    }
+                }
+                if stepped {
+                    steps_since_tick += 1;
+                    vehicle.outgoing(now, true, &mut wire.out);
+                }
+                wire.flush().await;
+            }
+            _ = timer.tick() => {
+                let now = Instant::now();
+                vehicle.check_offboard_loss(now);
+                let waits = pacing == Pacing::Lockstep && vehicle.lockstep_waits();
+                if !waits {
+                    if let Err(e) = vehicle.step() {
+                        tracing::warn!(error = %e, "plant step failed");
+                    }
+                    vehicle.outgoing(now, false, &mut wire.out);
+                } else {
+                    // Frozen start: the state at the control rate; in
+                    // lockstep offboard the setpoints drive the stream.
+                    let kick = vehicle.mode() != Px4Mode::Offboard || steps_since_tick == 0;
+                    vehicle.outgoing(now, kick, &mut wire.out);
+                }
+                wire.flush().await;
+                steps_since_tick = 0;
+                if vehicle.garbage_due() && last_garbage.elapsed().as_millis() >= 50 {
+                    last_garbage = now;
+                    wire.garbage().await;
+                }
+            }
+        }
+    }
+}

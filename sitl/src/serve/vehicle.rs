@@ -1,0 +1,539 @@
+//! The simulated vehicle behind the link: the plant with PX4's behaviour as
+//! far as the daemon sees it. A plain synchronous state machine; the
+//! server ([`super::server`]) only moves its messages and paces it.
+//!
+//! - Modes: hold (PX4's AUTO.LOITER, flown by the geometric controller
+//!   through the pseudo-inverse allocation, PX4's own method), position
+//!   (treated as hold), offboard (the received setpoints drive the motors).
+//! - Commands: ARM/DISARM, DO_SET_MODE (offboard only when armed and a
+//!   setpoint arrived in the last 0.5 s, as PX4 requires), and
+//!   SET_MESSAGE_INTERVAL, each answered with COMMAND_ACK.
+//! - SET_ACTUATOR_CONTROL_TARGET group 0: `controls[i] × thrust_max_i`,
+//!   NaN = motor off (thrust_min).
+//! - Offboard loss: no setpoint for `offboard_timeout_s` (wall clock) ⇒
+//!   hold where it is.
+//! - Streams ODOMETRY (pose LOCAL_NED, velocity in the configured frame),
+//!   or ATTITUDE_QUATERNION + LOCAL_POSITION_NED, at the requested
+//!   intervals, and HEARTBEAT at 1 Hz.
+
+use std::time::{Duration, Instant};
+
+use mavlink::dialects::common::{
+    ATTITUDE_QUATERNION_DATA, COMMAND_LONG_DATA, LOCAL_POSITION_NED_DATA, MavCmd, MavFrame,
+    MavMessage, MavResult, MavType, ODOMETRY_DATA,
+};
+use nalgebra::{UnitQuaternion, Vector3};
+use wrenchpilot::Airframe;
+use wrenchpilot::allocation::{AllocationProblem, Allocator, Flyability, PinvAllocator, WrenchBox};
+use wrenchpilot::link::{
+    ATTITUDE_QUATERNION_ID, LINK_HEARTBEAT_PERIOD, LOCAL_POSITION_NED_ID, ODOMETRY_ID, Px4Mode,
+    attitude_enu_flu_to_ned_frd, autopilot_heartbeat, command_ack, enu_to_ned, flu_to_frd,
+};
+
+use crate::env::{GeometricController, GeometricGains};
+use crate::plant::{Fidelity, Plant, PlantConfig, PlantError, VehicleState};
+
+/// How long a setpoint keeps offboard alive, and how recent one must be to
+/// enter offboard, s (PX4's COM_OF_LOSS_T is 1 s by default; 0.5 s here).
+pub const OFFBOARD_TIMEOUT_S: f64 = 0.5;
+
+/// Faults the vehicle can inject into its own stream, each from a time
+/// (vehicle clock, s since the first offboard tick) on, to exercise the
+/// daemon's failsafes.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct FaultPlan {
+    /// Send bursts of garbage and corrupted frames from here on.
+    pub garbage_from_s: Option<f64>,
+    /// Report a NaN position from here on.
+    pub nan_state_from_s: Option<f64>,
+    /// Stop streaming state from here on (heartbeats continue).
+    pub stop_state_from_s: Option<f64>,
+    /// Stop sending heartbeats from here on (state continues).
+    pub stop_heartbeat_from_s: Option<f64>,
+}
+
+/// Settings of the simulated vehicle.
+#[derive(Clone, Debug)]
+pub struct VehicleConfig {
+    /// Plant fidelity.
+    pub fidelity: Fidelity,
+    /// Physics rate, Hz (one step per setpoint in lockstep).
+    pub rate_hz: f64,
+    /// Plant noise seed.
+    pub seed: u64,
+    /// MAVLink system id.
+    pub system_id: u8,
+    /// Where the vehicle starts, hovering in hold, m ENU.
+    pub start: Vector3<f64>,
+    /// Starts armed (in the air, in hold) rather than disarmed and frozen.
+    pub start_armed: bool,
+    /// Frame of ODOMETRY's velocity: LOCAL_NED or BODY_FRD (PX4 has used both).
+    pub velocity_frame: MavFrame,
+    /// Refuse ODOMETRY (the daemon must fall back to 31 + 32).
+    pub no_odometry: bool,
+    /// Injected faults.
+    pub faults: FaultPlan,
+}
+
+impl Default for VehicleConfig {
+    fn default() -> Self {
+        VehicleConfig {
+            fidelity: Fidelity::High,
+            rate_hz: 250.0,
+            seed: 1,
+            system_id: 1,
+            start: Vector3::zeros(),
+            start_armed: true,
+            velocity_frame: MavFrame::MAV_FRAME_BODY_FRD,
+            no_odometry: false,
+            faults: FaultPlan::default(),
+        }
+    }
+}
+
+/// One physics step of the truth, for flight reports.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TruthSample {
+    /// Vehicle clock, µs (as in its messages).
+    pub time_usec: u64,
+    /// True state.
+    pub state: VehicleState,
+    /// Actual rotor thrusts, N (first 8 rotors).
+    pub thrusts: [f64; 8],
+    /// Mode at the step.
+    pub offboard: bool,
+}
+
+/// The vehicle.
+pub struct SimVehicle {
+    config: VehicleConfig,
+    plant: Plant,
+    problem: AllocationProblem,
+    hold_ctrl: GeometricController,
+    pinv: PinvAllocator,
+    thrust_max: Vec<f64>,
+    thrust_min: Vec<f64>,
+    cmd: Vec<f64>,
+    mode: Px4Mode,
+    armed: bool,
+    hold_at: Vector3<f64>,
+    setpoint: Option<[f32; 8]>,
+    last_setpoint: Option<Instant>,
+    /// Requested intervals, µs (0 = off).
+    odometry_us: f64,
+    attitude_us: f64,
+    position_us: f64,
+    next_odometry: f64,
+    next_attitude: f64,
+    next_position: f64,
+    next_heartbeat: Option<Instant>,
+    boot_usec: u64,
+    offboard_t0: Option<f64>,
+    was_offboard: bool,
+    truth: Vec<TruthSample>,
+}
+
+impl SimVehicle {
+    /// A vehicle of `airframe`, hovering at `config.start` in hold.
+    pub fn new(airframe: &Airframe, config: VehicleConfig) -> Result<Self, PlantError> {
+        let dt = 1.0 / config.rate_hz;
+        let mut plant = Plant::new(
+            airframe,
+            PlantConfig::new(config.fidelity, dt).with_seed(config.seed),
+        )?;
+        let problem = AllocationProblem::from_airframe(airframe);
+        let hover = Flyability::of(airframe)
+            .map_err(|e| PlantError::Config(e.to_string()))?
+            .hover_thrust;
+        plant.reset_with_thrusts(VehicleState::at_rest(config.start), &hover)?;
+        let wrench_box = WrenchBox::of(&problem).map_err(|e| PlantError::Config(e.to_string()))?;
+        let n = airframe.rotor_count();
+        Ok(SimVehicle {
+            hold_ctrl: GeometricController::new(airframe, wrench_box, GeometricGains::default()),
+            pinv: PinvAllocator::new(problem.clone()),
+            thrust_max: problem.thrust_max().iter().copied().collect(),
+            thrust_min: problem.thrust_min().iter().copied().collect(),
+            problem,
+            plant,
+            cmd: vec![0.0; n],
+            mode: Px4Mode::Hold,
+            armed: config.start_armed,
+            hold_at: config.start,
+            setpoint: None,
+            last_setpoint: None,
+            odometry_us: 0.0,
+            attitude_us: 0.0,
+            position_us: 0.0,
+            next_odometry: 0.0,
+            next_attitude: 0.0,
+            next_position: 0.0,
+            next_heartbeat: None,
+            boot_usec: 1_000_000,
+            offboard_t0: None,
+            was_offboard: false,
+            truth: Vec::new(),
+            config,
+        })
+    }
+
+    /// The MAVLink system id.
+    pub fn system_id(&self) -> u8 {
+        self.config.system_id
+    }
+
+    /// Current mode.
+    pub fn mode(&self) -> Px4Mode {
+        self.mode
+    }
+
+    /// Armed.
+    pub fn armed(&self) -> bool {
+        self.armed
+    }
+
+    /// The true state.
+    pub fn state(&self) -> VehicleState {
+        self.plant.state()
+    }
+
+    /// Every physics step so far.
+    pub fn truth(&self) -> &[TruthSample] {
+        &self.truth
+    }
+
+    /// Takes the truth log.
+    pub fn take_truth(&mut self) -> Vec<TruthSample> {
+        std::mem::take(&mut self.truth)
+    }
+
+    /// The vehicle clock, µs.
+    pub fn time_usec(&self) -> u64 {
+        self.boot_usec + (self.plant.time() * 1e6).round() as u64
+    }
+
+    /// Seconds since offboard first began (vehicle clock), if it did.
+    pub fn offboard_time(&self) -> Option<f64> {
+        self.offboard_t0.map(|t0| self.plant.time() - t0)
+    }
+
+    fn fault_active(&self, from: Option<f64>) -> bool {
+        match (from, self.offboard_time()) {
+            (Some(f), Some(t)) => t >= f,
+            _ => false,
+        }
+    }
+
+    /// Whether injected garbage is due.
+    pub fn garbage_due(&self) -> bool {
+        self.fault_active(self.config.faults.garbage_from_s)
+    }
+
+    /// Whether physics waits for setpoints (lockstep): in offboard, and
+    /// before the first offboard (a frozen start, so lockstep flights are
+    /// deterministic). After offboard ends, hold runs on the wall clock.
+    pub fn lockstep_waits(&self) -> bool {
+        self.mode == Px4Mode::Offboard || !self.was_offboard
+    }
+
+    /// Whether the physics advances at all (a disarmed vehicle sits still).
+    pub fn moving(&self) -> bool {
+        self.armed
+    }
+
+    /// Handles one message from the daemon; returns the replies. `now` is
+    /// the wall clock; `Some(true)` in the second field means a setpoint
+    /// arrived (lockstep steps on it).
+    pub fn handle(
+        &mut self,
+        message: &MavMessage,
+        from: (u8, u8),
+        now: Instant,
+    ) -> (Option<MavMessage>, bool) {
+        match message {
+            MavMessage::SET_ACTUATOR_CONTROL_TARGET(s) => {
+                if s.group_mlx != 0
+                    || (s.target_system != 0 && s.target_system != self.config.system_id)
+                {
+                    return (None, false);
+                }
+                self.setpoint = Some(s.controls);
+                self.last_setpoint = Some(now);
+                (None, true)
+            }
+            MavMessage::COMMAND_LONG(c) => {
+                if c.target_system != 0 && c.target_system != self.config.system_id {
+                    return (None, false);
+                }
+                let result = self.command(c, now);
+                (Some(command_ack(from, c.command, result)), false)
+            }
+            _ => (None, false),
+        }
+    }
+
+    fn command(&mut self, c: &COMMAND_LONG_DATA, now: Instant) -> MavResult {
+        match c.command {
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
+                self.armed = c.param1 > 0.5;
+                if self.armed {
+                    self.enter(Px4Mode::Hold);
+                }
+                MavResult::MAV_RESULT_ACCEPTED
+            }
+            MavCmd::MAV_CMD_DO_SET_MODE => {
+                let mode = Px4Mode::from_main_sub(c.param2 as u8, c.param3 as u8);
+                match mode {
+                    Px4Mode::Offboard => {
+                        let fresh = self.last_setpoint.is_some_and(|t| {
+                            now.duration_since(t).as_secs_f64() < OFFBOARD_TIMEOUT_S
+                        });
+                        if !(self.armed && fresh) {
+                            return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
+                        }
+                        self.enter(Px4Mode::Offboard);
+                        MavResult::MAV_RESULT_ACCEPTED
+                    }
+                    Px4Mode::Hold | Px4Mode::Position => {
+                        self.enter(Px4Mode::Hold);
+                        MavResult::MAV_RESULT_ACCEPTED
+                    }
+                    Px4Mode::Other(..) => MavResult::MAV_RESULT_UNSUPPORTED,
+                }
+            }
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
+                let id = c.param1 as u32;
+                // −1 disables, 0 means the default rate (taken as the physics rate).
+                let us = match c.param2 {
+                    x if x < 0.0 => 0.0,
+                    0.0 => 1e6 / self.config.rate_hz,
+                    x => x as f64,
+                };
+                match id {
+                    ODOMETRY_ID if self.config.no_odometry => MavResult::MAV_RESULT_UNSUPPORTED,
+                    ODOMETRY_ID => {
+                        self.odometry_us = us;
+                        MavResult::MAV_RESULT_ACCEPTED
+                    }
+                    ATTITUDE_QUATERNION_ID => {
+                        self.attitude_us = us;
+                        MavResult::MAV_RESULT_ACCEPTED
+                    }
+                    LOCAL_POSITION_NED_ID => {
+                        self.position_us = us;
+                        MavResult::MAV_RESULT_ACCEPTED
+                    }
+                    _ => MavResult::MAV_RESULT_UNSUPPORTED,
+                }
+            }
+            _ => MavResult::MAV_RESULT_UNSUPPORTED,
+        }
+    }
+
+    fn enter(&mut self, mode: Px4Mode) {
+        if mode == self.mode {
+            return;
+        }
+        if mode == Px4Mode::Offboard {
+            self.was_offboard = true;
+            if self.offboard_t0.is_none() {
+                self.offboard_t0 = Some(self.plant.time());
+            }
+        } else {
+            self.hold_at = self.plant.state().position;
+        }
+        tracing::info!(from = %self.mode.name(), to = %mode.name(), "vehicle mode");
+        self.mode = mode;
+    }
+
+    /// Drops to hold when offboard setpoints stopped (wall clock).
+    pub fn check_offboard_loss(&mut self, now: Instant) {
+        if self.mode == Px4Mode::Offboard
+            && self
+                .last_setpoint
+                .is_none_or(|t| now.duration_since(t).as_secs_f64() > OFFBOARD_TIMEOUT_S)
+        {
+            tracing::warn!("offboard setpoints lost: hold");
+            self.enter(Px4Mode::Hold);
+        }
+    }
+
+    /// One physics period with the current mode's motor commands.
+    pub fn step(&mut self) -> Result<(), PlantError> {
+        if !self.armed {
+            return Ok(());
+        }
+        match (self.mode, self.setpoint) {
+            (Px4Mode::Offboard, Some(controls)) => {
+                for i in 0..self.cmd.len() {
+                    let c = controls.get(i).copied().unwrap_or(f32::NAN);
+                    self.cmd[i] = if c.is_finite() {
+                        (c.clamp(0.0, 1.0) as f64) * self.thrust_max[i]
+                    } else {
+                        self.thrust_min[i]
+                    };
+                }
+            }
+            _ => {
+                let w = self
+                    .hold_ctrl
+                    .wrench(&self.plant.measured_state(), &self.hold_at);
+                if self.pinv.allocate_into(&w, &mut self.cmd).is_err() {
+                    self.cmd.copy_from_slice(&self.thrust_min);
+                }
+            }
+        }
+        self.plant.step(&self.cmd)?;
+        let mut thrusts = [0.0; 8];
+        for (t, u) in thrusts.iter_mut().zip(self.plant.rotor_thrusts()) {
+            *t = *u;
+        }
+        self.truth.push(TruthSample {
+            time_usec: self.time_usec(),
+            state: self.plant.state(),
+            thrusts,
+            offboard: self.mode == Px4Mode::Offboard,
+        });
+        Ok(())
+    }
+
+    /// The messages due now: state streams at their intervals (vehicle
+    /// clock; `force_state` sends the state now, as lockstep does after each
+    /// step) and the heartbeat (wall clock).
+    pub fn outgoing(&mut self, now: Instant, force_state: bool, out: &mut Vec<MavMessage>) {
+        let hb_due = self.next_heartbeat.is_none_or(|t| now >= t);
+        if hb_due {
+            self.next_heartbeat = Some(now + LINK_HEARTBEAT_PERIOD);
+            if !self.fault_active(self.config.faults.stop_heartbeat_from_s) {
+                out.push(autopilot_heartbeat(
+                    MavType::MAV_TYPE_QUADROTOR,
+                    self.mode,
+                    self.armed,
+                ));
+            }
+        }
+        if self.fault_active(self.config.faults.stop_state_from_s) {
+            return;
+        }
+        let t = self.plant.time() * 1e6;
+        let due = |next: &mut f64, interval: f64| -> bool {
+            if interval <= 0.0 {
+                return false;
+            }
+            if force_state || t + 1e-3 >= *next {
+                *next = t + interval;
+                return true;
+            }
+            false
+        };
+        let (mut o, mut a, mut p) = (self.next_odometry, self.next_attitude, self.next_position);
+        let send_o = due(&mut o, self.odometry_us);
+        let send_a = due(&mut a, self.attitude_us);
+        let send_p = due(&mut p, self.position_us);
+        (self.next_odometry, self.next_attitude, self.next_position) = (o, a, p);
+        if !(send_o || send_a || send_p) {
+            return;
+        }
+        let mut s = self.plant.measured_state();
+        if self.fault_active(self.config.faults.nan_state_from_s) {
+            s.position.x = f64::NAN;
+        }
+        let time_usec = self.time_usec();
+        if send_o {
+            out.push(MavMessage::ODOMETRY(odometry(
+                &s,
+                time_usec,
+                self.config.velocity_frame,
+            )));
+        }
+        if send_p {
+            out.push(MavMessage::LOCAL_POSITION_NED(local_position(
+                &s, time_usec,
+            )));
+        }
+        if send_a {
+            out.push(MavMessage::ATTITUDE_QUATERNION(attitude_quaternion(
+                &s, time_usec,
+            )));
+        }
+    }
+
+    /// The period of one physics step.
+    pub fn period(&self) -> Duration {
+        Duration::from_secs_f64(1.0 / self.config.rate_hz)
+    }
+
+    /// The allocation problem of the airframe.
+    pub fn problem(&self) -> &AllocationProblem {
+        &self.problem
+    }
+}
+
+fn f3(v: &Vector3<f64>) -> [f32; 3] {
+    [v.x as f32, v.y as f32, v.z as f32]
+}
+
+fn q_ned(q: &UnitQuaternion<f64>) -> [f32; 4] {
+    let q = attitude_enu_flu_to_ned_frd(q);
+    let q = q.quaternion();
+    [q.w as f32, q.i as f32, q.j as f32, q.k as f32]
+}
+
+/// ODOMETRY of a state: pose in LOCAL_NED, velocity in `velocity_frame`.
+pub fn odometry(s: &VehicleState, time_usec: u64, velocity_frame: MavFrame) -> ODOMETRY_DATA {
+    let p = f3(&enu_to_ned(&s.position));
+    let v = match velocity_frame {
+        MavFrame::MAV_FRAME_BODY_FRD => f3(&flu_to_frd(&(s.attitude.inverse() * s.velocity))),
+        _ => f3(&enu_to_ned(&s.velocity)),
+    };
+    let w = f3(&flu_to_frd(&s.body_rates));
+    ODOMETRY_DATA {
+        time_usec,
+        x: p[0],
+        y: p[1],
+        z: p[2],
+        q: q_ned(&s.attitude),
+        vx: v[0],
+        vy: v[1],
+        vz: v[2],
+        rollspeed: w[0],
+        pitchspeed: w[1],
+        yawspeed: w[2],
+        pose_covariance: [f32::NAN; 21],
+        velocity_covariance: [f32::NAN; 21],
+        frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
+        child_frame_id: velocity_frame,
+        reset_counter: 0,
+        estimator_type: Default::default(),
+        quality: 100,
+    }
+}
+
+fn local_position(s: &VehicleState, time_usec: u64) -> LOCAL_POSITION_NED_DATA {
+    let p = f3(&enu_to_ned(&s.position));
+    let v = f3(&enu_to_ned(&s.velocity));
+    LOCAL_POSITION_NED_DATA {
+        time_boot_ms: (time_usec / 1000) as u32,
+        x: p[0],
+        y: p[1],
+        z: p[2],
+        vx: v[0],
+        vy: v[1],
+        vz: v[2],
+    }
+}
+
+fn attitude_quaternion(s: &VehicleState, time_usec: u64) -> ATTITUDE_QUATERNION_DATA {
+    let q = q_ned(&s.attitude);
+    let w = f3(&flu_to_frd(&s.body_rates));
+    ATTITUDE_QUATERNION_DATA {
+        time_boot_ms: (time_usec / 1000) as u32,
+        q1: q[0],
+        q2: q[1],
+        q3: q[2],
+        q4: q[3],
+        rollspeed: w[0],
+        pitchspeed: w[1],
+        yawspeed: w[2],
+        repr_offset_q: [0.0; 4],
+    }
+}

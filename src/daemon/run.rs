@@ -1,0 +1,791 @@
+//! `wrenchpilot run`: the daemon's tasks around the control step.
+//!
+//! - the receive task ([`super::receive`]) turns frames into events;
+//! - the heartbeat task sends our HEARTBEAT at 1 Hz;
+//! - the control loop (this file) reacts to each new state with one
+//!   [`ControlStep::step`] and sends the setpoint itself, so nothing sits
+//!   between the state and the motors; a watchdog timer in the same loop
+//!   checks staleness, the link and pending commands every control period.
+//!
+//! Sequence: lock onto the vehicle → request the state stream
+//! (SET_MESSAGE_INTERVAL, ODOMETRY; ATTITUDE_QUATERNION + LOCAL_POSITION_NED
+//! when refused) → stream setpoints for `prestream_ms` → arm (if needed) →
+//! OFFBOARD → fly → hand back.
+//!
+//! Hand-back (end of the flight, SIGINT/SIGTERM, or any failsafe): stop
+//! sending setpoints at once (the last output is never held), send a
+//! STATUSTEXT, and switch the vehicle to PX4's hold (AUTO.LOITER) through
+//! DO_SET_MODE, retried until acknowledged. Failsafe triggers: no state for
+//! `stale_periods` control periods, a non-finite state, no vehicle
+//! heartbeat for `link_timeout_s`, `deadline_misses` late ticks in a row, a
+//! fault of the step. If the pilot switches the vehicle out of offboard,
+//! the daemon stops commanding and leaves the mode alone.
+
+use std::io;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use mavlink::dialects::common::{MavCmd, MavMessage, MavResult, MavSeverity};
+use nalgebra::Vector3;
+use serde::Serialize;
+use tokio::sync::{mpsc, watch};
+use tokio::time::sleep_until;
+use tracing::{info, warn};
+
+use crate::link::{
+    ATTITUDE_QUATERNION_ID, Encoder, LINK_HEARTBEAT_PERIOD, LOCAL_POSITION_NED_ID, LinkAddress,
+    LinkSender, LockedVehicle, MAX_FRAME_LEN, ODOMETRY_ID, Peer, Px4Mode, StateRefusal,
+    VehicleEstimate, VehicleLock, VehicleStatus, actuator_setpoint, arm, onboard_heartbeat, open,
+    set_message_interval, set_mode, status_text,
+};
+
+use super::config::DaemonConfig;
+use super::guard::GuardCounts;
+use super::receive::{Event, LinkCounters, receive_task};
+use super::reference::{Reference, Trajectory};
+use super::step::{ControlStep, MotorCommand, StepFault};
+
+/// Why a flight ended.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[serde(tag = "kind", content = "detail", rename_all = "snake_case")]
+pub enum EndReason {
+    /// The configured duration was flown.
+    Completed,
+    /// SIGINT/SIGTERM (or the caller's shutdown).
+    Shutdown,
+    /// A failsafe fired.
+    Failsafe(FailsafeReason),
+    /// The vehicle left offboard on its own (pilot or autopilot).
+    ModeChanged(String),
+    /// The vehicle refused or never acknowledged a command.
+    CommandFailed(String),
+}
+
+/// What made the daemon stop commanding.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FailsafeReason {
+    /// No state for more than `stale_periods` control periods.
+    StaleState,
+    /// The vehicle sent a NaN/infinite or corrupt state.
+    NonFiniteState(String),
+    /// No heartbeat for `link_timeout_s`, or the link failed.
+    LinkLost,
+    /// `deadline_misses` ticks in a row were late.
+    DeadlineOverrun,
+    /// The control step could not produce a command.
+    StepFault(String),
+}
+
+impl FailsafeReason {
+    fn text(&self) -> String {
+        match self {
+            FailsafeReason::StaleState => "stale state".into(),
+            FailsafeReason::NonFiniteState(f) => format!("bad state ({f})"),
+            FailsafeReason::LinkLost => "link lost".into(),
+            FailsafeReason::DeadlineOverrun => "deadline overrun".into(),
+            FailsafeReason::StepFault(f) => format!("step fault ({f})"),
+        }
+    }
+}
+
+/// Errors that stop the daemon before it flies.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// Bad settings.
+    #[error(transparent)]
+    Config(#[from] super::config::ConfigError),
+    /// The link address does not parse.
+    #[error(transparent)]
+    Address(#[from] crate::link::AddressError),
+    /// The link could not be opened.
+    #[error("link {address}: {source}")]
+    Link {
+        /// The address.
+        address: String,
+        /// The cause.
+        source: io::Error,
+    },
+    /// No vehicle heartbeat in time.
+    #[error("no autopilot heartbeat on {address} within {seconds} s")]
+    NoVehicle {
+        /// The address.
+        address: String,
+        /// How long we waited.
+        seconds: f64,
+    },
+}
+
+/// Percentiles of a set of durations, µs.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct Percentiles {
+    /// Samples.
+    pub count: usize,
+    /// Median.
+    pub p50: f64,
+    /// 99th percentile.
+    pub p99: f64,
+    /// Largest.
+    pub max: f64,
+}
+
+impl Percentiles {
+    /// Of `samples` (seconds); reported in µs.
+    pub fn of(samples: &[f64]) -> Self {
+        if samples.is_empty() {
+            return Percentiles::default();
+        }
+        let mut s = samples.to_vec();
+        s.sort_by(f64::total_cmp);
+        let at = |q: f64| s[((q * s.len() as f64).ceil() as usize).clamp(1, s.len()) - 1] * 1e6;
+        Percentiles {
+            count: s.len(),
+            p50: at(0.5),
+            p99: at(0.99),
+            max: s[s.len() - 1] * 1e6,
+        }
+    }
+}
+
+/// What a run did.
+#[derive(Clone, Debug, Serialize)]
+pub struct RunReport {
+    /// Why it ended.
+    pub end: EndReason,
+    /// Whether the vehicle acknowledged the hand-back to hold.
+    pub handed_back: bool,
+    /// Control ticks (setpoints sent), all phases.
+    pub ticks: u64,
+    /// Ticks in offboard.
+    pub offboard_ticks: u64,
+    /// Offboard time flown, s (vehicle clock).
+    pub offboard_s: f64,
+    /// Guard decisions.
+    pub guard: GuardCounts,
+    /// Late ticks.
+    pub deadline_misses: u64,
+    /// State frame received → setpoint frame sent, offboard ticks.
+    pub latency_us: Percentiles,
+    /// The control step alone, offboard ticks.
+    pub compute_us: Percentiles,
+    /// What the receive task counted.
+    pub link: LinkCounters,
+}
+
+/// Where the control loop is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Phase {
+    /// Waiting for the vehicle's heartbeat.
+    WaitVehicle,
+    /// Requesting the state stream.
+    RequestStreams,
+    /// Waiting for the first state.
+    WaitState,
+    /// Streaming setpoints before asking for offboard.
+    Prestream,
+    /// Arm requested.
+    Arming,
+    /// Offboard requested.
+    Engaging,
+    /// In offboard: the daemon flies.
+    Offboard,
+    /// Hold requested; no more setpoints.
+    HandingBack,
+}
+
+/// One control tick, for recording and replay.
+#[derive(Clone, Copy, Debug)]
+pub struct TickRecord {
+    /// Phase in which it ran.
+    pub phase: Phase,
+    /// Time since offboard began, s (vehicle clock; negative before).
+    pub t: f64,
+    /// The state the step saw.
+    pub state: VehicleEstimate,
+    /// The reference.
+    pub reference: Reference,
+    /// The step's output.
+    pub command: MotorCommand,
+    /// The step's compute time, s.
+    pub compute_s: f64,
+    /// State frame received → setpoint frame sent, s.
+    pub latency_s: f64,
+}
+
+/// Receives every tick (a recorder, or a flight log in memory).
+pub trait TickSink: Send {
+    /// One tick.
+    fn record(&mut self, tick: &TickRecord);
+}
+
+impl TickSink for Vec<TickRecord> {
+    fn record(&mut self, tick: &TickRecord) {
+        self.push(*tick);
+    }
+}
+
+/// A sink that keeps nothing.
+pub struct NoSink;
+
+impl TickSink for NoSink {
+    fn record(&mut self, _: &TickRecord) {}
+}
+
+/// How the caller steers a running daemon.
+pub struct DaemonControl {
+    /// Becomes `true` to hand back and stop (SIGINT/SIGTERM).
+    pub shutdown: watch::Receiver<bool>,
+}
+
+struct Outbox {
+    tx: LinkSender,
+    encoder: Arc<Mutex<Encoder>>,
+}
+
+impl Outbox {
+    async fn send(&self, peer: Peer, message: &MavMessage) -> io::Result<()> {
+        let mut buf = [0u8; MAX_FRAME_LEN];
+        let n = {
+            let mut e = self.encoder.lock().unwrap_or_else(|p| p.into_inner());
+            let bytes = e.encode(message);
+            buf[..bytes.len()].copy_from_slice(bytes);
+            bytes.len()
+        };
+        self.tx.send(peer, &buf[..n]).await
+    }
+}
+
+struct Pending {
+    command: MavCmd,
+    message: MavMessage,
+    sent: Instant,
+    attempts: u32,
+}
+
+/// Flies `step` on the vehicle at the configured link until the flight ends.
+pub async fn run(
+    config: &DaemonConfig,
+    mut step: ControlStep,
+    mut control: DaemonControl,
+    sink: &mut dyn TickSink,
+) -> Result<RunReport, RunError> {
+    config.validate()?;
+    let address: LinkAddress = config
+        .link
+        .as_deref()
+        .unwrap_or("udpin:0.0.0.0:14540")
+        .parse()?;
+    step.guard_mut().force_fallback(config.force_qp);
+    let (rx, tx, known_peer) = open(&address).await.map_err(|source| RunError::Link {
+        address: address.to_string(),
+        source,
+    })?;
+    let want_peer = config.vehicle_address.map(Peer::Udp).or(known_peer);
+    let lock = VehicleLock::new(config.vehicle_system_id, want_peer);
+    let counters = Arc::new(Mutex::new(LinkCounters::default()));
+    let (events_tx, mut events) = mpsc::channel(256);
+    let receiver = tokio::spawn(receive_task(rx, lock, events_tx, counters.clone()));
+    let outbox = Arc::new(Outbox {
+        tx,
+        encoder: Arc::new(Mutex::new(Encoder::new(
+            config.system_id,
+            config.component_id,
+        ))),
+    });
+    let (peer_tx, peer_rx) = watch::channel(known_peer);
+    let heartbeat = tokio::spawn(heartbeat_task(outbox.clone(), peer_rx));
+    info!(link = %address, "waiting for the vehicle's heartbeat");
+
+    let mut fl = Flight::new(config, outbox, address.to_string());
+    let started = Instant::now();
+    let result = loop {
+        let wake = tokio::time::Instant::from_std(Instant::now() + fl.period);
+        tokio::select! {
+            biased;
+            ev = events.recv() => match ev {
+                Some(Event::Locked(v)) => {
+                    let _ = peer_tx.send(Some(v.peer));
+                    fl.locked(v).await;
+                }
+                Some(e) => fl.event(e, &mut step, sink).await,
+                None => fl.failsafe(FailsafeReason::LinkLost).await,
+            },
+            _ = sleep_until(wake) => {
+                if fl.phase == Phase::WaitVehicle
+                    && started.elapsed().as_secs_f64() > config.wait_vehicle_s
+                {
+                    break Err(RunError::NoVehicle {
+                        address: address.to_string(),
+                        seconds: config.wait_vehicle_s,
+                    });
+                }
+                fl.watchdog().await;
+            }
+            changed = control.shutdown.changed() => {
+                if changed.is_err() || *control.shutdown.borrow() {
+                    fl.shutdown().await;
+                }
+            }
+        }
+        if let Some(report) = fl.finished(&step, &counters) {
+            break Ok(report);
+        }
+    };
+    receiver.abort();
+    heartbeat.abort();
+    result
+}
+
+async fn heartbeat_task(outbox: Arc<Outbox>, mut peer: watch::Receiver<Option<Peer>>) {
+    let mut tick = tokio::time::interval(LINK_HEARTBEAT_PERIOD);
+    loop {
+        tokio::select! {
+            _ = tick.tick() => {
+                let p = *peer.borrow();
+                if let Some(p) = p {
+                    let _ = outbox.send(p, &onboard_heartbeat()).await;
+                }
+            }
+            changed = peer.changed() => {
+                if changed.is_err() {
+                    return;
+                }
+            }
+        }
+    }
+}
+
+/// The control loop's state.
+struct Flight<'c> {
+    config: &'c DaemonConfig,
+    outbox: Arc<Outbox>,
+    address: String,
+    period: Duration,
+    stale_after: Duration,
+    deadline: f64,
+    phase: Phase,
+    vehicle: Option<LockedVehicle>,
+    status: Option<VehicleStatus>,
+    last_heartbeat: Option<Instant>,
+    last_state: Option<Instant>,
+    queue: Vec<MavMessage>,
+    pending: Option<Pending>,
+    prestream_until: Option<Instant>,
+    centre: Vector3<f64>,
+    t0_usec: Option<u64>,
+    offboard_s: f64,
+    end: Option<EndReason>,
+    handed_back: bool,
+    done: bool,
+    ticks: u64,
+    offboard_ticks: u64,
+    misses_in_row: u32,
+    deadline_misses: u64,
+    latencies: Vec<f64>,
+    computes: Vec<f64>,
+    last_fallback_log: Option<Instant>,
+}
+
+fn cmd_of(m: &MavMessage) -> MavCmd {
+    match m {
+        MavMessage::COMMAND_LONG(c) => c.command,
+        _ => MavCmd::MAV_CMD_DO_SET_MODE,
+    }
+}
+
+impl<'c> Flight<'c> {
+    fn new(config: &'c DaemonConfig, outbox: Arc<Outbox>, address: String) -> Self {
+        let period = Duration::from_secs_f64(config.period_s());
+        let capacity = config
+            .duration_s
+            .map_or(1 << 16, |d| (d * config.rate_hz) as usize + 1024);
+        Flight {
+            config,
+            outbox,
+            address,
+            period,
+            stale_after: period.mul_f64(config.stale_periods),
+            deadline: config.deadline_s(),
+            phase: Phase::WaitVehicle,
+            vehicle: None,
+            status: None,
+            last_heartbeat: None,
+            last_state: None,
+            queue: Vec::new(),
+            pending: None,
+            prestream_until: None,
+            centre: Vector3::zeros(),
+            t0_usec: None,
+            offboard_s: 0.0,
+            end: None,
+            handed_back: false,
+            done: false,
+            ticks: 0,
+            offboard_ticks: 0,
+            misses_in_row: 0,
+            deadline_misses: 0,
+            latencies: Vec::with_capacity(capacity),
+            computes: Vec::with_capacity(capacity),
+            last_fallback_log: None,
+        }
+    }
+
+    fn target(&self) -> (u8, u8) {
+        self.vehicle
+            .map_or((0, 0), |v| (v.system_id, v.component_id))
+    }
+
+    async fn send(&self, m: &MavMessage) {
+        if let Some(v) = self.vehicle
+            && let Err(e) = self.outbox.send(v.peer, m).await
+        {
+            warn!(error = %e, "send failed");
+        }
+    }
+
+    async fn issue(&mut self, m: MavMessage) {
+        self.send(&m).await;
+        self.pending = Some(Pending {
+            command: cmd_of(&m),
+            message: m,
+            sent: Instant::now(),
+            attempts: 1,
+        });
+    }
+
+    async fn next_queued(&mut self) {
+        if self.queue.is_empty() {
+            return;
+        }
+        let m = self.queue.remove(0);
+        self.issue(m).await;
+    }
+
+    async fn locked(&mut self, v: LockedVehicle) {
+        info!(system = v.system_id, component = v.component_id, peer = %v.peer, "vehicle locked");
+        self.vehicle = Some(v);
+        self.last_heartbeat = Some(Instant::now());
+        self.phase = Phase::RequestStreams;
+        let interval_us = (self.config.period_s() * 1e6) as f32;
+        let target = self.target();
+        self.queue = vec![set_message_interval(target, ODOMETRY_ID, interval_us)];
+        self.next_queued().await;
+    }
+
+    async fn status_text(&self, severity: MavSeverity, text: &str) {
+        self.send(&status_text(severity, text)).await;
+    }
+
+    async fn event(&mut self, e: Event, step: &mut ControlStep, sink: &mut dyn TickSink) {
+        match e {
+            Event::Locked(_) => {}
+            Event::Heartbeat(s, at) => {
+                self.last_heartbeat = Some(at);
+                self.status = Some(s);
+                if self.phase == Phase::Offboard && s.mode != Px4Mode::Offboard {
+                    warn!(mode = %s.mode.name(), "the vehicle left offboard: no longer commanding");
+                    self.end = Some(EndReason::ModeChanged(s.mode.name()));
+                    self.done = true;
+                }
+            }
+            Event::Ack(command, result) => self.ack(command, result).await,
+            Event::State(s, at) => self.state(s, at, step, sink).await,
+            Event::Refused(r) => {
+                if matches!(
+                    r,
+                    StateRefusal::NonFinite { .. } | StateRefusal::NotUnit { .. }
+                ) && self.commanding()
+                {
+                    self.failsafe(FailsafeReason::NonFiniteState(r.to_string()))
+                        .await;
+                }
+            }
+            Event::LinkError(e) => {
+                warn!(error = %e, "link failed");
+                self.failsafe(FailsafeReason::LinkLost).await;
+            }
+        }
+    }
+
+    fn commanding(&self) -> bool {
+        matches!(
+            self.phase,
+            Phase::Prestream | Phase::Arming | Phase::Engaging | Phase::Offboard
+        )
+    }
+
+    async fn ack(&mut self, command: MavCmd, result: MavResult) {
+        let Some(p) = &self.pending else { return };
+        if p.command != command {
+            return;
+        }
+        self.pending = None;
+        let ok = result == MavResult::MAV_RESULT_ACCEPTED;
+        match self.phase {
+            Phase::RequestStreams => {
+                if !ok && command == MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL && self.queue.is_empty() {
+                    info!(
+                        ?result,
+                        "ODOMETRY refused: asking for ATTITUDE_QUATERNION + LOCAL_POSITION_NED"
+                    );
+                    let us = (self.config.period_s() * 1e6) as f32;
+                    let t = self.target();
+                    self.queue = vec![
+                        set_message_interval(t, ATTITUDE_QUATERNION_ID, us),
+                        set_message_interval(t, LOCAL_POSITION_NED_ID, us),
+                    ];
+                }
+                if self.queue.is_empty() {
+                    self.phase = Phase::WaitState;
+                } else {
+                    self.next_queued().await;
+                }
+            }
+            Phase::Arming if ok => {
+                self.engage().await;
+            }
+            Phase::Engaging if ok => {
+                info!("offboard engaged");
+                self.phase = Phase::Offboard;
+                self.t0_usec = None;
+                self.status_text(
+                    MavSeverity::MAV_SEVERITY_INFO,
+                    "wrenchpilot: offboard control engaged",
+                )
+                .await;
+            }
+            Phase::Arming | Phase::Engaging => {
+                let what = if self.phase == Phase::Arming {
+                    "arm"
+                } else {
+                    "offboard"
+                };
+                warn!(?result, "{what} refused");
+                self.hand_back(EndReason::CommandFailed(format!("{what}: {result:?}")))
+                    .await;
+            }
+            Phase::HandingBack => {
+                self.handed_back = ok;
+                self.done = true;
+            }
+            _ => {}
+        }
+    }
+
+    async fn engage(&mut self) {
+        self.phase = Phase::Engaging;
+        let t = self.target();
+        self.issue(set_mode(t, Px4Mode::Offboard)).await;
+    }
+
+    async fn state(
+        &mut self,
+        s: VehicleEstimate,
+        at: Instant,
+        step: &mut ControlStep,
+        sink: &mut dyn TickSink,
+    ) {
+        self.last_state = Some(at);
+        if self.phase == Phase::WaitState {
+            self.centre = self.config.setpoint.map_or(s.position, Vector3::from);
+            self.phase = Phase::Prestream;
+            self.prestream_until = Some(at + Duration::from_millis(self.config.prestream_ms));
+            info!(centre = ?self.centre.as_slice(), "state stream up; streaming setpoints");
+        }
+        if !self.commanding() {
+            return;
+        }
+        let t = if self.phase == Phase::Offboard {
+            let t0 = *self.t0_usec.get_or_insert(s.time_usec);
+            s.time_usec.saturating_sub(t0) as f64 * 1e-6
+        } else {
+            -1.0
+        };
+        let trajectory: Trajectory = self.config.trajectory;
+        let reference = trajectory.at(&self.centre, t.max(0.0));
+        let begin = Instant::now();
+        let now = begin.duration_since(at);
+        let result = step.step(&s, &reference, now);
+        let compute = begin.elapsed().as_secs_f64();
+        let command = match result {
+            Ok(c) => c,
+            Err(fault) => {
+                self.fault(fault).await;
+                return;
+            }
+        };
+        let m = actuator_setpoint(self.target(), s.time_usec, command.controls);
+        self.send(&m).await;
+        let latency = at.elapsed().as_secs_f64();
+        self.ticks += 1;
+        if command.decision.is_fallback() {
+            let quiet = self
+                .last_fallback_log
+                .is_some_and(|l| l.elapsed() < Duration::from_secs(1));
+            if !quiet {
+                warn!(decision = command.decision.name(), counts = ?step.guard_counts(), "guard fell back to the QP");
+                self.last_fallback_log = Some(Instant::now());
+            }
+        }
+        sink.record(&TickRecord {
+            phase: self.phase,
+            t,
+            state: s,
+            reference,
+            command,
+            compute_s: compute,
+            latency_s: latency,
+        });
+        if self.phase != Phase::Offboard {
+            if self.phase == Phase::Prestream
+                && self.prestream_until.is_some_and(|u| Instant::now() >= u)
+            {
+                let armed = self.status.is_some_and(|s| s.armed);
+                if self.config.arm && !armed {
+                    self.phase = Phase::Arming;
+                    let tg = self.target();
+                    self.issue(arm(tg, true)).await;
+                } else {
+                    self.engage().await;
+                }
+            }
+            return;
+        }
+        self.offboard_ticks += 1;
+        self.offboard_s = t;
+        self.latencies.push(latency);
+        self.computes.push(compute);
+        if latency > self.deadline {
+            self.deadline_misses += 1;
+            self.misses_in_row += 1;
+            if self.misses_in_row >= self.config.deadline_misses {
+                self.failsafe(FailsafeReason::DeadlineOverrun).await;
+                return;
+            }
+        } else {
+            self.misses_in_row = 0;
+        }
+        if self.config.duration_s.is_some_and(|d| t >= d) {
+            self.hand_back(EndReason::Completed).await;
+        }
+    }
+
+    async fn fault(&mut self, fault: StepFault) {
+        let reason = match &fault {
+            StepFault::NonFiniteState(f) => FailsafeReason::NonFiniteState(f.to_string()),
+            other => FailsafeReason::StepFault(other.to_string()),
+        };
+        self.failsafe(reason).await;
+    }
+
+    async fn watchdog(&mut self) {
+        let now = Instant::now();
+        if let Some(p) = &mut self.pending
+            && now.duration_since(p.sent) > Duration::from_millis(self.config.command_timeout_ms)
+        {
+            if p.attempts < self.config.command_attempts {
+                p.attempts += 1;
+                p.sent = now;
+                let m = p.message.clone();
+                self.send(&m).await;
+            } else {
+                let command = p.command;
+                self.pending = None;
+                if self.phase == Phase::HandingBack {
+                    warn!("hold mode never acknowledged");
+                    self.done = true;
+                } else {
+                    warn!(?command, "command never acknowledged");
+                    self.hand_back(EndReason::CommandFailed(format!(
+                        "{command:?}: no acknowledgement"
+                    )))
+                    .await;
+                }
+                return;
+            }
+        }
+        if !self.commanding() {
+            return;
+        }
+        if self
+            .last_state
+            .is_some_and(|t| now.duration_since(t) > self.stale_after)
+        {
+            self.failsafe(FailsafeReason::StaleState).await;
+        } else if self
+            .last_heartbeat
+            .is_some_and(|t| now.duration_since(t).as_secs_f64() > self.config.link_timeout_s)
+        {
+            self.failsafe(FailsafeReason::LinkLost).await;
+        }
+    }
+
+    async fn failsafe(&mut self, reason: FailsafeReason) {
+        if self.phase == Phase::HandingBack || self.done {
+            return;
+        }
+        warn!(reason = %reason.text(), "FAILSAFE: stop commanding, hand back to the autopilot");
+        self.status_text(
+            MavSeverity::MAV_SEVERITY_CRITICAL,
+            &format!("wrenchpilot failsafe: {}", reason.text()),
+        )
+        .await;
+        self.hand_back(EndReason::Failsafe(reason)).await;
+    }
+
+    async fn shutdown(&mut self) {
+        if self.commanding() {
+            self.hand_back(EndReason::Shutdown).await;
+        } else if self.phase != Phase::HandingBack {
+            self.end = Some(EndReason::Shutdown);
+            self.done = true;
+        }
+    }
+
+    async fn hand_back(&mut self, reason: EndReason) {
+        if self.phase == Phase::HandingBack {
+            return;
+        }
+        let was_commanding = self.commanding();
+        self.end = Some(reason);
+        self.phase = Phase::HandingBack;
+        self.queue.clear();
+        if self.vehicle.is_none() || !was_commanding {
+            self.done = true;
+            return;
+        }
+        info!("handing control back to the autopilot (AUTO.LOITER)");
+        self.status_text(
+            MavSeverity::MAV_SEVERITY_NOTICE,
+            "wrenchpilot: control handed back (hold)",
+        )
+        .await;
+        let t = self.target();
+        self.issue(set_mode(t, Px4Mode::Hold)).await;
+    }
+
+    fn finished(
+        &mut self,
+        step: &ControlStep,
+        counters: &Mutex<LinkCounters>,
+    ) -> Option<RunReport> {
+        if !self.done {
+            return None;
+        }
+        let link = counters.lock().unwrap_or_else(|p| p.into_inner()).clone();
+        let _ = &self.address;
+        Some(RunReport {
+            end: self.end.clone().unwrap_or(EndReason::Shutdown),
+            handed_back: self.handed_back,
+            ticks: self.ticks,
+            offboard_ticks: self.offboard_ticks,
+            offboard_s: self.offboard_s,
+            guard: step.guard_counts(),
+            deadline_misses: self.deadline_misses,
+            latency_us: Percentiles::of(&self.latencies),
+            compute_us: Percentiles::of(&self.computes),
+            link,
+        })
+    }
+}
