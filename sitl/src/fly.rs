@@ -22,11 +22,10 @@ use serde::Serialize;
 use tokio::sync::watch;
 use wrenchpilot::Airframe;
 use wrenchpilot::daemon::{
-    ControlStep, DaemonConfig, DaemonControl, EndReason, Percentiles, Phase, RunReport, TickRecord,
-    Trajectory, run,
+    DaemonConfig, DaemonControl, EndReason, Percentiles, Phase, RunReport, TickRecord, Trajectory,
+    run, validate_bundle,
 };
 use wrenchpilot::link::{Peer, udp_halves};
-use wrenchpilot::policy::Bundle;
 
 use crate::plant::Fidelity;
 use crate::report::{PlotSpec, Series, panel_plot};
@@ -38,12 +37,9 @@ pub enum FlyError {
     /// The airframe file.
     #[error(transparent)]
     Airframe(#[from] wrenchpilot::AirframeError),
-    /// The model bundle.
-    #[error("model bundle: {0}")]
-    Bundle(#[from] wrenchpilot::policy::BundleError),
-    /// The control step.
+    /// The bundle failed validation.
     #[error(transparent)]
-    Step(#[from] wrenchpilot::daemon::StepBuildError),
+    Validation(#[from] wrenchpilot::daemon::ValidationError),
     /// The plant.
     #[error(transparent)]
     Plant(#[from] crate::plant::PlantError),
@@ -207,9 +203,18 @@ pub fn free_loopback() -> Result<SocketAddr, FlyError> {
 /// Flies the scenario (needs a tokio runtime with at least 2 workers for
 /// honest latencies; works on 1).
 pub async fn fly(opts: &FlyOptions) -> Result<Flight, FlyError> {
+    let (_keep, shutdown) = watch::channel(false);
+    fly_until(opts, shutdown).await
+}
+
+/// [`fly`], handing back early when `shutdown` turns true (what SIGINT
+/// does to `wrenchpilot run`).
+pub async fn fly_until(
+    opts: &FlyOptions,
+    shutdown: watch::Receiver<bool>,
+) -> Result<Flight, FlyError> {
     let airframe = Airframe::load(&opts.airframe)?;
-    let bundle = Bundle::load(&opts.models, &airframe)?;
-    let step = ControlStep::new(&airframe, bundle)?;
+    let (step, _) = validate_bundle(&airframe, &opts.models)?;
     let daemon_addr = free_loopback()?;
     let duration = opts.duration_s.unwrap_or(opts.scenario.duration_s());
     let mut config = opts.daemon.clone();
@@ -230,7 +235,6 @@ pub async fn fly(opts: &FlyOptions) -> Result<Flight, FlyError> {
     let (rx, tx, peer) = udp_halves(Arc::new(socket), Some(Peer::Udp(daemon_addr)));
     let (stop_vehicle, stop_rx) = watch::channel(false);
     let vehicle_task = tokio::spawn(serve(vehicle, opts.pacing, rx, tx, peer, stop_rx));
-    let (_keep, shutdown) = watch::channel(false);
     let started = Instant::now();
     let mut ticks: Vec<TickRecord> =
         Vec::with_capacity((duration * config.rate_hz) as usize + 4096);

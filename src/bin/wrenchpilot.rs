@@ -8,6 +8,7 @@ use clap::{Parser, Subcommand};
 use wrenchpilot::Airframe;
 use wrenchpilot::allocation::{AllocationProblem, Allocator, Method, allocator};
 use wrenchpilot::check::AirframeReport;
+use wrenchpilot::daemon::{DaemonConfig, DaemonControl, EndReason, NoSink, validate_bundle};
 use wrenchpilot::policy::{AllocationKind, NetAllocator};
 use wrenchpilot::wrench::Wrench;
 
@@ -31,10 +32,20 @@ enum Command {
         /// Airframe file (params/airframes/NAME.toml).
         #[arg(long)]
         airframe: PathBuf,
+        /// Also validate this model bundle for the airframe, as the daemon
+        /// does before flying it or swapping it in (checksums, airframe,
+        /// shapes, finite commands on probe states, allocation residual
+        /// against the QP on probe wrenches).
+        #[arg(long)]
+        models: Option<PathBuf>,
         /// Print JSON instead of a table.
         #[arg(long)]
         json: bool,
     },
+    /// The companion daemon: fly a model bundle on a vehicle over MAVLink
+    /// until the duration ends or SIGINT/SIGTERM, then hand control back to
+    /// the autopilot (AUTO.LOITER). Prints the run report.
+    Run(RunArgs),
     /// Allocate a body wrench to per-rotor thrusts.
     Allocate {
         /// Airframe file.
@@ -58,6 +69,38 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+}
+
+#[derive(clap::Args)]
+struct RunArgs {
+    /// Settings file (params/daemon.toml); the flags below override it.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Airframe file.
+    #[arg(long)]
+    airframe: Option<PathBuf>,
+    /// Model bundle directory.
+    #[arg(long)]
+    models: Option<PathBuf>,
+    /// udpin:HOST:PORT, udpout:HOST:PORT or serial:DEVICE:BAUD.
+    #[arg(long)]
+    link: Option<String>,
+    /// Control rate, Hz.
+    #[arg(long)]
+    rate: Option<f64>,
+    /// Set-point X,Y,Z, m, ENU local frame (default: hold where offboard
+    /// begins).
+    #[arg(long, allow_hyphen_values = true)]
+    setpoint: Option<String>,
+    /// hover | lissajous.
+    #[arg(long)]
+    trajectory: Option<wrenchpilot::daemon::Trajectory>,
+    /// Hand back after this many seconds in offboard.
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Print the report as JSON.
+    #[arg(long)]
+    json: bool,
 }
 
 fn main() -> ExitCode {
@@ -84,7 +127,37 @@ fn one_line(e: &anyhow::Error) -> String {
 
 fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
-        Command::Check { airframe, json } => {
+        Command::Run(args) => run_daemon(args),
+        Command::Check {
+            airframe,
+            models: Some(models),
+            json,
+        } => {
+            let af = Airframe::load(&airframe)?;
+            let (_, check) = validate_bundle(&af, &models)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&check)?);
+            } else {
+                println!(
+                    "bundle {} for {} ({} allocation): OK\n  {} probe states flown through the step: all commands finite in [0, 1]\n  {} admissible probe wrenches: residual max {:.2e} (bound {:.2e}, {:.1}% over), largest thrust gap to the QP {:.1}% of range",
+                    check.dir.display(),
+                    check.airframe,
+                    check.allocation_kind,
+                    check.probe_states,
+                    check.probe_wrenches,
+                    check.residual_max,
+                    check.residual_bound,
+                    100.0 * check.over_bound,
+                    100.0 * check.thrust_gap_max
+                );
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Check {
+            airframe,
+            models: None,
+            json,
+        } => {
             let af = Airframe::load(&airframe)?;
             let report = AirframeReport::of(&af)
                 .with_context(|| format!("{}: analysing the airframe", airframe.display()))?;
@@ -144,6 +217,125 @@ fn run(cli: Cli) -> Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
+    }
+}
+
+fn parse_setpoint(text: &str) -> Result<[f64; 3]> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    if parts.len() != 3 {
+        bail!("--setpoint needs X,Y,Z (m, ENU), got `{text}`");
+    }
+    let mut p = [0.0; 3];
+    for (k, s) in parts.iter().enumerate() {
+        p[k] = s
+            .parse()
+            .ok()
+            .filter(|v: &f64| v.is_finite())
+            .with_context(|| {
+                format!(
+                    "--setpoint component {} (`{s}`) is not a finite number",
+                    k + 1
+                )
+            })?;
+    }
+    Ok(p)
+}
+
+fn run_daemon(args: RunArgs) -> Result<ExitCode> {
+    let mut config = match &args.config {
+        Some(path) => DaemonConfig::load(path)?,
+        None => DaemonConfig::default(),
+    };
+    if args.airframe.is_some() {
+        config.airframe = args.airframe.clone();
+    }
+    if args.models.is_some() {
+        config.models = args.models.clone();
+    }
+    if args.link.is_some() {
+        config.link = args.link.clone();
+    }
+    if let Some(r) = args.rate {
+        config.rate_hz = r;
+    }
+    if let Some(s) = &args.setpoint {
+        config.setpoint = Some(parse_setpoint(s)?);
+    }
+    if let Some(t) = args.trajectory {
+        config.trajectory = t;
+    }
+    if args.duration.is_some() {
+        config.duration_s = args.duration;
+    }
+    config.validate()?;
+    let airframe_path = config
+        .airframe
+        .clone()
+        .context("no airframe: give --airframe FILE (or `airframe` in --config)")?;
+    let models = config
+        .models
+        .clone()
+        .context("no model bundle: give --models DIR (or `models` in --config)")?;
+    let af = Airframe::load(&airframe_path)?;
+    let (step, check) = validate_bundle(&af, &models)?;
+    tracing::info!(bundle = %models.display(), residual_max = check.residual_max, "bundle validated");
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    let report = runtime.block_on(async {
+        let (tx, shutdown) = tokio::sync::watch::channel(false);
+        tokio::spawn(async move {
+            wait_for_signal().await;
+            tracing::info!("signal: handing back");
+            let _ = tx.send(true);
+            // Keep the sender alive so the daemon does not read a drop as
+            // another request.
+            std::future::pending::<()>().await;
+        });
+        wrenchpilot::daemon::run(&config, step, DaemonControl { shutdown }, &mut NoSink).await
+    })?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        println!(
+            "end: {:?} (handed back: {}) | {} offboard ticks, {:.1} s | guard fallbacks {} | latency p50 {:.0} µs, p99 {:.0} µs | deadline misses {}",
+            report.end,
+            report.handed_back,
+            report.offboard_ticks,
+            report.offboard_s,
+            report.guard.fallbacks(),
+            report.latency_us.p50,
+            report.latency_us.p99,
+            report.deadline_misses
+        );
+    }
+    Ok(match report.end {
+        EndReason::Completed | EndReason::Shutdown => ExitCode::SUCCESS,
+        _ => ExitCode::FAILURE,
+    })
+}
+
+/// SIGINT or SIGTERM (SIGINT only where there are no Unix signals).
+async fn wait_for_signal() {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{SignalKind, signal};
+        match signal(SignalKind::terminate()) {
+            Ok(mut term) => {
+                tokio::select! {
+                    _ = tokio::signal::ctrl_c() => {}
+                    _ = term.recv() => {}
+                }
+            }
+            Err(_) => {
+                let _ = tokio::signal::ctrl_c().await;
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = tokio::signal::ctrl_c().await;
     }
 }
 

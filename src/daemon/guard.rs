@@ -123,6 +123,11 @@ impl Guard {
         self.residual_bound
     }
 
+    /// Zeroes the counts (after validation probes).
+    pub fn reset_counts(&mut self) {
+        self.counts = GuardCounts::default();
+    }
+
     /// Decisions so far.
     pub fn counts(&self) -> GuardCounts {
         self.counts

@@ -7,6 +7,7 @@ mod receive;
 mod reference;
 mod run;
 mod step;
+mod validate;
 
 pub use config::{ConfigError, DaemonConfig};
 pub use guard::{BOUND_TOLERANCE, FallbackReason, Guard, GuardCounts, GuardDecision};
@@ -19,3 +20,6 @@ pub use run::{
     TickRecord, TickSink, run,
 };
 pub use step::{ControlStep, MAX_MOTORS, MotorCommand, StepBuildError, StepFault};
+pub use validate::{
+    BundleCheck, MAX_OVER_BOUND, PROBE_STATES, PROBE_WRENCHES, ValidationError, validate_bundle,
+};

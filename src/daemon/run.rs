@@ -29,7 +29,6 @@ use mavlink::dialects::common::{MavCmd, MavMessage, MavResult, MavSeverity};
 use nalgebra::Vector3;
 use serde::Serialize;
 use tokio::sync::{mpsc, watch};
-use tokio::time::sleep_until;
 use tracing::{info, warn};
 
 use crate::link::{
@@ -299,19 +298,24 @@ pub async fn run(
 
     let mut fl = Flight::new(config, outbox, address.to_string());
     let started = Instant::now();
+    // A persistent timer polled first: a flood of events cannot starve the
+    // watchdog.
+    let mut watchdog = tokio::time::interval(fl.period);
+    watchdog.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let mut shutdown_seen = false;
     let result = loop {
-        let wake = tokio::time::Instant::from_std(Instant::now() + fl.period);
         tokio::select! {
             biased;
-            ev = events.recv() => match ev {
-                Some(Event::Locked(v)) => {
-                    let _ = peer_tx.send(Some(v.peer));
-                    fl.locked(v).await;
+            changed = control.shutdown.changed(), if !shutdown_seen => {
+                // A dropped sender is no request: only `true` is.
+                if changed.is_err() {
+                    shutdown_seen = true;
+                } else if *control.shutdown.borrow() {
+                    shutdown_seen = true;
+                    fl.shutdown().await;
                 }
-                Some(e) => fl.event(e, &mut step, sink).await,
-                None => fl.failsafe(FailsafeReason::LinkLost).await,
-            },
-            _ = sleep_until(wake) => {
+            }
+            _ = watchdog.tick() => {
                 if fl.phase == Phase::WaitVehicle
                     && started.elapsed().as_secs_f64() > config.wait_vehicle_s
                 {
@@ -322,11 +326,14 @@ pub async fn run(
                 }
                 fl.watchdog().await;
             }
-            changed = control.shutdown.changed() => {
-                if changed.is_err() || *control.shutdown.borrow() {
-                    fl.shutdown().await;
+            ev = events.recv() => match ev {
+                Some(Event::Locked(v)) => {
+                    let _ = peer_tx.send(Some(v.peer));
+                    fl.locked(v).await;
                 }
-            }
+                Some(e) => fl.event(e, &mut step, sink).await,
+                None => fl.failsafe(FailsafeReason::LinkLost).await,
+            },
         }
         if let Some(report) = fl.finished(&step, &counters) {
             break Ok(report);

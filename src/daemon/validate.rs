@@ -1,0 +1,204 @@
+//! Full validation of a model bundle before it flies (at start-up, on a
+//! model swap, and as `wrenchpilot check --models`): everything
+//! [`Bundle::load`] checks (files, checksums, airframe, shapes), then
+//! - the whole control step on seeded probe states (±2 m, ±1 m/s, tilts up
+//!   to 60°, ±1 rad/s): every command finite and within [0, 1];
+//! - the allocation net against the QP expert on seeded probe wrenches of
+//!   the box that the QP meets exactly: at most [`MAX_OVER_BOUND`] of them
+//!   may miss by more than the bundle's guard residual bound (the guard
+//!   would otherwise fall back constantly).
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use nalgebra::{UnitQuaternion, Vector3};
+use serde::Serialize;
+
+use crate::Airframe;
+use crate::allocation::{AllocationError, AllocationProblem, Allocator, QpExpert};
+use crate::link::VehicleEstimate;
+use crate::policy::{Bundle, BundleError};
+
+use super::reference::Reference;
+use super::step::{ControlStep, StepBuildError};
+
+/// Probe states run through the control step.
+pub const PROBE_STATES: usize = 256;
+/// Probe wrenches drawn from the box (the admissible ones are used).
+pub const PROBE_WRENCHES: usize = 1000;
+/// Largest fraction of admissible probes allowed over the residual bound.
+pub const MAX_OVER_BOUND: f64 = 0.05;
+
+/// What the validation measured.
+#[derive(Clone, Debug, Serialize)]
+pub struct BundleCheck {
+    /// The bundle directory.
+    pub dir: PathBuf,
+    /// Its airframe.
+    pub airframe: String,
+    /// `unconstrained` or `constrained`.
+    pub allocation_kind: String,
+    /// Probe states flown through the step, all finite.
+    pub probe_states: usize,
+    /// Admissible probe wrenches compared with the QP.
+    pub probe_wrenches: usize,
+    /// Largest `‖F u_net − w‖` on them (N and N·m).
+    pub residual_max: f64,
+    /// The bundle's guard bound.
+    pub residual_bound: f64,
+    /// Fraction of them over the bound.
+    pub over_bound: f64,
+    /// Largest |u_net − u_qp| / (u_max − u_min) over the rotors.
+    pub thrust_gap_max: f64,
+}
+
+/// Why a bundle must not fly.
+#[derive(Debug, thiserror::Error)]
+pub enum ValidationError {
+    /// Files, checksums, airframe or shapes.
+    #[error(transparent)]
+    Bundle(#[from] BundleError),
+    /// The step could not be built.
+    #[error(transparent)]
+    Step(#[from] StepBuildError),
+    /// The QP reference failed.
+    #[error("QP reference: {0}")]
+    Qp(#[from] AllocationError),
+    /// The step failed or gave a non-finite command on a probe state.
+    #[error("{}: probe state {probe} (p = {position:?}): {message}", dir.display())]
+    Probe {
+        /// The bundle.
+        dir: PathBuf,
+        /// Which probe.
+        probe: usize,
+        /// Its position, m.
+        position: [f64; 3],
+        /// What went wrong.
+        message: String,
+    },
+    /// The allocation net misses too many admissible wrenches.
+    #[error(
+        "{}: allocation net misses {:.1}% of {} admissible probe wrenches by more than the guard bound {:.3e} (worst {:.3e}; at most {:.0}% allowed)",
+        check.dir.display(), 100.0 * check.over_bound, check.probe_wrenches, check.residual_bound,
+        check.residual_max, 100.0 * MAX_OVER_BOUND
+    )]
+    Residual {
+        /// The measurements.
+        check: Box<BundleCheck>,
+    },
+}
+
+/// splitmix64: seeded probes without a dependency.
+struct Probes(u64);
+
+impl Probes {
+    fn next(&mut self) -> f64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+        (z >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    /// Uniform in [−a, a].
+    fn sym(&mut self, a: f64) -> f64 {
+        a * (2.0 * self.next() - 1.0)
+    }
+}
+
+/// Loads and validates the bundle in `dir` for `airframe`; returns the
+/// step ready to fly and the measurements.
+pub fn validate_bundle(
+    airframe: &Airframe,
+    dir: &Path,
+) -> Result<(ControlStep, BundleCheck), ValidationError> {
+    let mut bundle = Bundle::load(dir, airframe)?;
+    let problem = AllocationProblem::from_airframe(airframe);
+    let mut qp = QpExpert::bounded(problem.clone())?;
+    let n = problem.rotor_count();
+    let (mut u_net, mut u_qp) = (vec![0.0; n], vec![0.0; n]);
+    let bound = bundle.meta.guard_residual_bound;
+    let mut rng = Probes(0x5EED_0F_B0B);
+    let (mut used, mut over, mut worst, mut gap) = (0usize, 0usize, 0.0f64, 0.0f64);
+    for _ in 0..PROBE_WRENCHES {
+        let c: [f64; 6] = std::array::from_fn(|_| rng.sym(1.0));
+        let w = bundle.meta.wrench_box.to_wrench(&c);
+        qp.allocate_into(&w, &mut u_qp)?;
+        let achieved = problem.achieved(&u_qp);
+        if (achieved.0 - w.0).norm() > 1e-6 * (1.0 + w.0.norm()) {
+            continue;
+        }
+        used += 1;
+        let ok = bundle.allocation.allocate_into(&w, &mut u_net).is_ok();
+        let r = if ok && u_net.iter().all(|u| u.is_finite()) {
+            (problem.achieved(&u_net).0 - w.0).norm()
+        } else {
+            f64::INFINITY
+        };
+        worst = worst.max(r);
+        if r > bound {
+            over += 1;
+        }
+        for i in 0..n {
+            gap = gap.max((u_net[i] - u_qp[i]).abs() / problem.thrust_range(i));
+        }
+    }
+    let check = BundleCheck {
+        dir: dir.to_path_buf(),
+        airframe: airframe.name.clone(),
+        allocation_kind: bundle.meta.allocation_kind.name().into(),
+        probe_states: PROBE_STATES,
+        probe_wrenches: used,
+        residual_max: worst,
+        residual_bound: bound,
+        over_bound: if used == 0 {
+            1.0
+        } else {
+            over as f64 / used as f64
+        },
+        thrust_gap_max: gap,
+    };
+    if check.over_bound > MAX_OVER_BOUND {
+        return Err(ValidationError::Residual {
+            check: Box::new(check),
+        });
+    }
+    let mut step = ControlStep::new(airframe, bundle)?;
+    for probe in 0..PROBE_STATES {
+        let position = Vector3::new(rng.sym(2.0), rng.sym(2.0), rng.sym(2.0));
+        let tilt = Vector3::new(rng.sym(1.0), rng.sym(1.0), 0.0);
+        let angle = rng.sym(60f64.to_radians());
+        let axis = if tilt.norm() > 1e-9 {
+            tilt.normalize()
+        } else {
+            Vector3::x()
+        };
+        let yaw = UnitQuaternion::from_euler_angles(0.0, 0.0, rng.sym(std::f64::consts::PI));
+        let state = VehicleEstimate {
+            time_usec: probe as u64,
+            position,
+            velocity: Vector3::new(rng.sym(1.0), rng.sym(1.0), rng.sym(1.0)),
+            attitude: yaw * UnitQuaternion::from_scaled_axis(axis * angle),
+            body_rates: Vector3::new(rng.sym(1.0), rng.sym(1.0), rng.sym(1.0)),
+        };
+        let fail = |message: String| ValidationError::Probe {
+            dir: dir.to_path_buf(),
+            probe,
+            position: position.into(),
+            message,
+        };
+        let c = step
+            .step(&state, &Reference::hold(Vector3::zeros()), Duration::ZERO)
+            .map_err(|e| fail(e.to_string()))?;
+        if let Some(i) = c
+            .active_controls()
+            .iter()
+            .position(|u| !(u.is_finite() && (0.0..=1.0).contains(u)))
+        {
+            return Err(fail(format!("motor {} command {}", i + 1, c.controls[i])));
+        }
+    }
+    step.guard_mut().reset_counts();
+    Ok((step, check))
+}

@@ -1,0 +1,121 @@
+//! `wrenchpilot run` as a process against the SITL vehicle (in this test's
+//! process) over loopback UDP: a timed flight, and SIGTERM mid-flight
+//! handing control back before the process exits.
+
+use std::path::PathBuf;
+use std::process::{Command, Stdio};
+use std::sync::Arc;
+use std::time::Duration;
+
+use wrenchpilot::Airframe;
+use wrenchpilot::link::{Peer, Px4Mode, udp_halves};
+use wrenchpilot_sitl::fly::free_loopback;
+use wrenchpilot_sitl::serve::{Pacing, SimVehicle, VehicleConfig, serve};
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// Starts the vehicle, then the daemon process with `extra` flags; on
+/// `signal_after`, sends SIGTERM. Returns (exit success, stdout, vehicle).
+fn flight(extra: &[&str], signal_after: Option<Duration>) -> (bool, String, SimVehicle) {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    let addr = free_loopback().unwrap();
+    let af = Airframe::load(&root().join("params/airframes/quad_x.toml")).unwrap();
+    let vehicle = SimVehicle::new(&af, VehicleConfig::default()).unwrap();
+    let (stop, stop_rx) = tokio::sync::watch::channel(false);
+    let task = rt.block_on(async {
+        let s = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
+        let (rx, tx, peer) = udp_halves(Arc::new(s), Some(Peer::Udp(addr)));
+        tokio::spawn(serve(vehicle, Pacing::Lockstep, rx, tx, peer, stop_rx))
+    });
+    let link = format!("udpin:{addr}");
+    let mut args = vec![
+        "run",
+        "--config",
+        "params/daemon.toml",
+        "--airframe",
+        "params/airframes/quad_x.toml",
+        "--models",
+        "models/quad_x",
+        "--link",
+        &link,
+        "--json",
+    ];
+    args.extend_from_slice(extra);
+    let child = Command::new(env!("CARGO_BIN_EXE_wrenchpilot"))
+        .args(&args)
+        .current_dir(root())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    if let Some(d) = signal_after {
+        std::thread::sleep(d);
+        let ok = Command::new("kill")
+            .args(["-TERM", &child.id().to_string()])
+            .status()
+            .unwrap()
+            .success();
+        assert!(ok);
+    }
+    let out = child.wait_with_output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    if !out.status.success() {
+        eprintln!("{}", String::from_utf8_lossy(&out.stderr));
+    }
+    let _ = stop.send(true);
+    let vehicle = rt.block_on(task).unwrap();
+    (out.status.success(), stdout, vehicle)
+}
+
+#[test]
+fn a_timed_flight_completes_and_hands_back() {
+    let (ok, stdout, vehicle) = flight(&["--duration", "5", "--setpoint", "0.5,-0.5,0.2"], None);
+    assert!(ok, "{stdout}");
+    let v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    assert_eq!(v["end"]["kind"], "completed", "{v}");
+    assert_eq!(v["handed_back"], true);
+    assert!(v["offboard_ticks"].as_u64().unwrap() >= 1200, "{v}");
+    assert_eq!(vehicle.mode(), Px4Mode::Hold);
+    let p = vehicle.state().position;
+    assert!(
+        (p - nalgebra::Vector3::new(0.5, -0.5, 0.2)).norm() < 0.15,
+        "{p:?}"
+    );
+}
+
+#[test]
+fn sigterm_hands_control_back_before_exiting() {
+    let (ok, stdout, vehicle) =
+        flight(&["--duration", "100000"], Some(Duration::from_millis(1500)));
+    assert!(ok, "{stdout}");
+    let v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    assert_eq!(v["end"]["kind"], "shutdown", "{v}");
+    assert_eq!(v["handed_back"], true);
+    assert_eq!(vehicle.mode(), Px4Mode::Hold);
+}
+
+#[test]
+fn a_bad_bundle_is_refused_before_the_link_opens() {
+    let out = Command::new(env!("CARGO_BIN_EXE_wrenchpilot"))
+        .args([
+            "run",
+            "--airframe",
+            "params/airframes/hex_x.toml",
+            "--models",
+            "models/quad_x",
+            "--link",
+            "udpin:127.0.0.1:1",
+        ])
+        .current_dir(root())
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(e.contains("made for airframe `quad_x`, not `hex_x`"), "{e}");
+}

@@ -1,0 +1,259 @@
+//! End-to-end flights: the daemon and the SITL vehicle talking MAVLink 2
+//! over loopback UDP, in lockstep (deterministic, faster than real time).
+//! Bounds are loose enough for any healthy run and tight enough to catch a
+//! sign or frame error (which crashes or drifts by metres).
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use mavlink::dialects::common::MavFrame;
+use wrenchpilot::daemon::{EndReason, FailsafeReason, Phase};
+use wrenchpilot_sitl::fly::{Flight, FlyOptions, Scenario, fly, fly_until};
+use wrenchpilot_sitl::serve::FaultPlan;
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn options(name: &str, scenario: Scenario) -> FlyOptions {
+    FlyOptions::new(
+        &root().join(format!("params/airframes/{name}.toml")),
+        &root().join(format!("models/{name}")),
+        scenario,
+    )
+}
+
+fn runtime() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap()
+}
+
+fn go(opts: &FlyOptions) -> Flight {
+    runtime()
+        .block_on(fly(opts))
+        .unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// The last offboard tick's time, s.
+fn last_command_t(f: &Flight) -> f64 {
+    f.ticks
+        .iter()
+        .filter(|k| k.phase == Phase::Offboard)
+        .map(|k| k.t)
+        .fold(f64::NAN, f64::max)
+}
+
+#[test]
+fn quad_hovers_and_hands_back() {
+    let f = go(&options("quad_x", Scenario::Hover));
+    let r = &f.report;
+    assert_eq!(r.end, EndReason::Completed, "{r:?}");
+    assert!(r.handed_back);
+    assert!((r.flight_s - 10.0).abs() < 0.05, "{}", r.flight_s);
+    assert!(
+        r.steady_state_error < 0.08,
+        "steady-state error {}",
+        r.steady_state_error
+    );
+    assert_eq!(r.guard_fallbacks, 0);
+    assert!(
+        r.daemon.offboard_ticks >= 2400,
+        "{}",
+        r.daemon.offboard_ticks
+    );
+}
+
+#[test]
+fn quad_steps_to_a_set_point_and_hex_hovers() {
+    let f = go(&options("quad_x", Scenario::Step));
+    let r = &f.report;
+    assert_eq!(r.end, EndReason::Completed);
+    assert!(r.steady_state_error < 0.1, "{r:?}");
+    // It really went there: the true final position is near (1, −1, 0.5).
+    let last = f.truth.iter().rev().find(|s| s.offboard).unwrap();
+    let target = nalgebra::Vector3::from(wrenchpilot_sitl::fly::STEP_SETPOINT);
+    assert!(
+        (last.state.position - target).norm() < 0.1,
+        "{:?}",
+        last.state.position
+    );
+
+    let r = go(&options("hex_x", Scenario::Hover)).report;
+    assert_eq!(r.end, EndReason::Completed);
+    assert!(r.steady_state_error < 0.08, "{r:?}");
+}
+
+#[test]
+fn quad_follows_the_lissajous() {
+    let r = go(&options("quad_x", Scenario::Lissajous)).report;
+    assert_eq!(r.end, EndReason::Completed);
+    assert!(r.tracking_error_mean < 0.6, "{r:?}");
+    assert!(r.tracking_error_max < 1.0, "{r:?}");
+}
+
+#[test]
+fn lockstep_flights_replay_identically() {
+    let a = go(&options("quad_x", Scenario::Step));
+    let b = go(&options("quad_x", Scenario::Step));
+    let pa: Vec<_> = a
+        .truth
+        .iter()
+        .filter(|s| s.offboard)
+        .map(|s| s.state.position)
+        .collect();
+    let pb: Vec<_> = b
+        .truth
+        .iter()
+        .filter(|s| s.offboard)
+        .map(|s| s.state.position)
+        .collect();
+    assert!(pa.len() > 2000);
+    assert_eq!(pa, pb);
+}
+
+#[test]
+fn stale_state_fails_safe() {
+    let mut o = options("quad_x", Scenario::Hover);
+    o.vehicle.faults = FaultPlan {
+        stop_state_from_s: Some(2.0),
+        ..FaultPlan::default()
+    };
+    let f = go(&o);
+    assert_eq!(
+        f.report.end,
+        EndReason::Failsafe(FailsafeReason::StaleState)
+    );
+    assert!(f.report.handed_back, "the vehicle must be back in hold");
+    assert!(
+        last_command_t(&f) < 2.01,
+        "commanded after the state stopped"
+    );
+}
+
+#[test]
+fn a_nan_state_fails_safe_and_never_reaches_the_motors() {
+    let mut o = options("quad_x", Scenario::Hover);
+    o.vehicle.faults = FaultPlan {
+        nan_state_from_s: Some(2.0),
+        ..FaultPlan::default()
+    };
+    let f = go(&o);
+    assert!(
+        matches!(
+            f.report.end,
+            EndReason::Failsafe(FailsafeReason::NonFiniteState(_))
+        ),
+        "{:?}",
+        f.report.end
+    );
+    assert!(f.report.handed_back);
+    assert!(
+        f.ticks
+            .iter()
+            .all(|k| k.command.active_controls().iter().all(|c| c.is_finite()))
+    );
+    assert!(last_command_t(&f) < 2.01);
+}
+
+#[test]
+fn a_lost_heartbeat_fails_safe() {
+    let mut o = options("quad_x", Scenario::Hover);
+    o.duration_s = Some(600.0);
+    o.daemon.link_timeout_s = 0.5;
+    o.vehicle.faults = FaultPlan {
+        stop_heartbeat_from_s: Some(1.0),
+        ..FaultPlan::default()
+    };
+    let f = go(&o);
+    assert_eq!(f.report.end, EndReason::Failsafe(FailsafeReason::LinkLost));
+    assert!(f.report.handed_back);
+}
+
+#[test]
+fn deadline_overruns_fail_safe() {
+    let mut o = options("quad_x", Scenario::Hover);
+    o.daemon.deadline_us = Some(0.0);
+    o.daemon.deadline_misses = 3;
+    let f = go(&o);
+    assert_eq!(
+        f.report.end,
+        EndReason::Failsafe(FailsafeReason::DeadlineOverrun)
+    );
+    assert_eq!(f.report.daemon.offboard_ticks, 3);
+    assert!(f.report.handed_back);
+}
+
+#[test]
+fn garbage_and_strangers_do_not_stop_the_flight() {
+    let mut o = options("quad_x", Scenario::Hover);
+    o.vehicle.faults = FaultPlan {
+        garbage_from_s: Some(0.0),
+        ..FaultPlan::default()
+    };
+    // Lockstep flies 10 s in a fraction of a second: fly longer so that
+    // the 50 ms garbage bursts (wall clock) hit it many times.
+    o.duration_s = Some(120.0);
+    let r = go(&o).report;
+    assert_eq!(r.end, EndReason::Completed, "{r:?}");
+    assert!(r.steady_state_error < 0.08);
+    let link = &r.daemon.link;
+    let dropped: u64 = link.dropped.values().sum();
+    assert!(dropped > 10, "{link:?}");
+    assert!(link.foreign > 3, "{link:?}");
+}
+
+#[test]
+fn the_attitude_plus_position_fallback_and_ned_velocity_fly_too() {
+    let mut o = options("quad_x", Scenario::Hover);
+    o.vehicle.no_odometry = true;
+    let r = go(&o).report;
+    assert_eq!(r.end, EndReason::Completed, "{r:?}");
+    assert!(r.steady_state_error < 0.08, "{r:?}");
+
+    let mut o = options("quad_x", Scenario::Step);
+    o.vehicle.velocity_frame = MavFrame::MAV_FRAME_LOCAL_NED;
+    let r = go(&o).report;
+    assert_eq!(r.end, EndReason::Completed);
+    assert!(r.steady_state_error < 0.1, "{r:?}");
+}
+
+#[test]
+fn the_forced_qp_guard_flies_the_quad() {
+    let mut o = options("quad_x", Scenario::Step);
+    o.daemon.force_qp = true;
+    let r = go(&o).report;
+    assert_eq!(r.end, EndReason::Completed);
+    assert_eq!(r.guard_fallbacks, r.daemon.ticks);
+    assert!(r.steady_state_error < 0.1, "{r:?}");
+}
+
+#[test]
+fn shutdown_hands_back_mid_flight() {
+    let mut o = options("quad_x", Scenario::Hover);
+    o.duration_s = Some(3600.0);
+    let rt = runtime();
+    let (tx, rx) = tokio::sync::watch::channel(false);
+    let f = rt
+        .block_on(async {
+            tokio::spawn(async move {
+                tokio::time::sleep(Duration::from_millis(600)).await;
+                let _ = tx.send(true);
+            });
+            fly_until(&o, rx).await
+        })
+        .unwrap();
+    assert_eq!(f.report.end, EndReason::Shutdown);
+    assert!(f.report.handed_back);
+    assert!(f.report.flight_s > 1.0);
+}
+
+#[test]
+fn a_missing_bundle_is_a_clear_error() {
+    let mut o = options("quad_x", Scenario::Hover);
+    o.models = Path::new("/nonexistent/bundle").to_path_buf();
+    let e = runtime().block_on(fly(&o)).err().unwrap().to_string();
+    assert!(e.contains("/nonexistent/bundle"), "{e}");
+}
