@@ -119,7 +119,7 @@ pub fn validate_bundle(
     let n = problem.rotor_count();
     let (mut u_net, mut u_qp) = (vec![0.0; n], vec![0.0; n]);
     let bound = bundle.meta.guard_residual_bound;
-    let mut rng = Probes(0x5EED_0F_B0B);
+    let mut rng = Probes(0x0005_EED0_FB0B);
     let (mut used, mut over, mut worst, mut gap) = (0usize, 0usize, 0.0f64, 0.0f64);
     for _ in 0..PROBE_WRENCHES {
         let c: [f64; 6] = std::array::from_fn(|_| rng.sym(1.0));
