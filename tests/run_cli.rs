@@ -28,11 +28,9 @@ fn flight(extra: &[&str], signal_after: Option<Duration>) -> (bool, String, SimV
     let af = Airframe::load(&root().join("params/airframes/quad_x.toml")).unwrap();
     let vehicle = SimVehicle::new(&af, VehicleConfig::default()).unwrap();
     let (stop, stop_rx) = tokio::sync::watch::channel(false);
-    let task = rt.block_on(async {
-        let s = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
-        let (rx, tx, peer) = udp_halves(Arc::new(s), Some(Peer::Udp(addr)));
-        tokio::spawn(serve(vehicle, Pacing::Lockstep, rx, tx, peer, stop_rx))
-    });
+    let socket = rt.block_on(tokio::net::UdpSocket::bind("127.0.0.1:0")).unwrap();
+    let (rx, tx, peer) = udp_halves(Arc::new(socket), Some(Peer::Udp(addr)));
+    let task = rt.spawn(serve(vehicle, Pacing::Lockstep, rx, tx, peer, stop_rx));
     let link = format!("udpin:{addr}");
     let mut args = vec![
         "run",
