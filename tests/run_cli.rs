@@ -28,7 +28,9 @@ fn flight(extra: &[&str], signal_after: Option<Duration>) -> (bool, String, SimV
     let af = Airframe::load(&root().join("params/airframes/quad_x.toml")).unwrap();
     let vehicle = SimVehicle::new(&af, VehicleConfig::default()).unwrap();
     let (stop, stop_rx) = tokio::sync::watch::channel(false);
-    let socket = rt.block_on(tokio::net::UdpSocket::bind("127.0.0.1:0")).unwrap();
+    let socket = rt
+        .block_on(tokio::net::UdpSocket::bind("127.0.0.1:0"))
+        .unwrap();
     let (rx, tx, peer) = udp_halves(Arc::new(socket), Some(Peer::Udp(addr)));
     let task = rt.spawn(serve(vehicle, Pacing::Lockstep, rx, tx, peer, stop_rx));
     let link = format!("udpin:{addr}");

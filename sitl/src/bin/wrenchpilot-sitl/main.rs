@@ -93,6 +93,12 @@ enum Command {
         /// minute) and report wall time, interactions and throughput.
         #[arg(long)]
         train: bool,
+        /// Also fly the daemon against the vehicle: control-step compute,
+        /// loopback latency over a real-time 60 s hover (10 s with
+        /// --quick), lockstep speed, hover and Lissajous error of quad_x and
+        /// hex_x.
+        #[arg(long)]
+        flight: bool,
     },
 }
 
@@ -287,7 +293,8 @@ fn run(cli: Cli) -> Result<()> {
             quick,
             airframe,
             train,
-        } => bench(quick, airframe, train),
+            flight,
+        } => bench(quick, airframe, train, flight),
         Command::TrainAlloc(args) => train_alloc(&args),
         Command::AllocTable(args) => alloc_table(&args),
     }
@@ -469,7 +476,7 @@ fn numbers(key: &str, v: &Value, len: usize) -> Result<Vec<f64>> {
         .collect()
 }
 
-fn bench(quick: bool, airframe: Option<PathBuf>, train: bool) -> Result<()> {
+fn bench(quick: bool, airframe: Option<PathBuf>, train: bool, flight: bool) -> Result<()> {
     let path = airframe.unwrap_or_else(|| {
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../params/airframes/quad_x.toml")
     });
@@ -501,6 +508,16 @@ fn bench(quick: bool, airframe: Option<PathBuf>, train: bool) -> Result<()> {
     rows.extend(
         wrenchpilot_sitl::bench::runtime_rows(&quad, &models).map_err(|e| anyhow::anyhow!(e))?,
     );
+    if flight {
+        let realtime_s = if quick { 10.0 } else { 60.0 };
+        eprintln!(
+            "flying the daemon against the vehicle ({realtime_s:.0} s real time + lockstep flights) …"
+        );
+        let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+        rows.extend(wrenchpilot_sitl::fly::bench::flight_rows(
+            &repo, realtime_s,
+        )?);
+    }
     if train {
         eprintln!("training quad_x from scratch to 95 % success (about a minute) …");
         rows.extend(wrenchpilot_sitl::train::ppo::train_rows(

@@ -13,6 +13,8 @@
 //! offboard tick from 1 s on (the first second is the engagement
 //! transient). Steady-state error: the mean over the last 3 s.
 
+pub mod bench;
+
 use std::net::{SocketAddr, UdpSocket as StdUdpSocket};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
