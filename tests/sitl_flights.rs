@@ -87,11 +87,22 @@ fn quad_steps_to_a_set_point_and_hex_hovers() {
 }
 
 #[test]
-fn quad_follows_the_lissajous() {
-    let r = go(&options("quad_x", Scenario::Lissajous)).report;
-    assert_eq!(r.end, EndReason::Completed);
-    assert!(r.tracking_error_mean < 0.6, "{r:?}");
-    assert!(r.tracking_error_max < 1.0, "{r:?}");
+fn quad_follows_the_lissajous_better_with_feedforward() {
+    let with = go(&options("quad_x", Scenario::Lissajous)).report;
+    assert_eq!(with.end, EndReason::Completed);
+    assert!(with.tracking_error_mean < 0.35, "{with:?}");
+    assert!(with.tracking_error_max < 0.7, "{with:?}");
+    let mut o = options("quad_x", Scenario::Lissajous);
+    o.daemon.feedforward = false;
+    let without = go(&o).report;
+    assert!(without.tracking_error_mean < 0.6, "{without:?}");
+    // Measured 0.22 m with, 0.40 m without.
+    assert!(
+        with.tracking_error_mean < 0.75 * without.tracking_error_mean,
+        "feed-forward {} m vs none {} m",
+        with.tracking_error_mean,
+        without.tracking_error_mean
+    );
 }
 
 #[test]

@@ -59,6 +59,10 @@ pub struct DaemonConfig {
     pub prestream_ms: u64,
     /// Arm the vehicle if it is disarmed.
     pub arm: bool,
+    /// Acceleration feed-forward on trajectories: the observation's position
+    /// error is taken against `p_ref + a_ref / k_p`, with `k_p` the policy's
+    /// position gain identified at start-up (see `ControlStep`).
+    pub feedforward: bool,
     /// Substitute the QP for the allocation net on every tick (to measure
     /// the fallback).
     pub force_qp: bool,
@@ -88,6 +92,7 @@ impl Default for DaemonConfig {
             command_attempts: 5,
             prestream_ms: 200,
             arm: true,
+            feedforward: true,
             force_qp: false,
         }
     }

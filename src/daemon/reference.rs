@@ -15,6 +15,8 @@ pub struct Reference {
     /// Velocity, m/s (zero for a set-point: the observation then carries the
     /// plain velocity, as in training).
     pub velocity: Vector3<f64>,
+    /// Acceleration, m/s² (the step's optional feed-forward uses it).
+    pub acceleration: Vector3<f64>,
 }
 
 impl Reference {
@@ -23,6 +25,7 @@ impl Reference {
         Reference {
             position,
             velocity: Vector3::zeros(),
+            acceleration: Vector3::zeros(),
         }
     }
 }
@@ -70,6 +73,11 @@ impl Trajectory {
                         2.0 * b * w * (2.0 * w * t).cos(),
                         0.0,
                     ),
+                    acceleration: Vector3::new(
+                        -a * w * w * (w * t).sin(),
+                        -4.0 * b * w * w * (2.0 * w * t).sin(),
+                        0.0,
+                    ),
                 }
             }
         }
@@ -101,7 +109,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn lissajous_velocity_is_the_derivative_of_its_position() {
+    fn lissajous_velocity_and_acceleration_are_the_derivatives() {
         let c = Vector3::new(0.5, -1.0, 2.0);
         let h = 1e-6;
         for k in 0..50 {
@@ -111,6 +119,11 @@ mod tests {
                 / (2.0 * h);
             let v = Trajectory::Lissajous.at(&c, t).velocity;
             assert!((fd - v).norm() < 1e-6, "t = {t}: {fd} vs {v}");
+            let fa = (Trajectory::Lissajous.at(&c, t + h).velocity
+                - Trajectory::Lissajous.at(&c, t - h).velocity)
+                / (2.0 * h);
+            let a = Trajectory::Lissajous.at(&c, t).acceleration;
+            assert!((fa - a).norm() < 1e-6, "t = {t}: {fa} vs {a}");
         }
     }
 

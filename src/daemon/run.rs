@@ -276,6 +276,8 @@ pub async fn run(
         .unwrap_or("udpin:0.0.0.0:14540")
         .parse()?;
     step.guard_mut().force_fallback(config.force_qp);
+    step.set_feedforward(config.feedforward);
+    info!(position_gain = ?step.position_gain().as_slice(), feedforward = config.feedforward, "control step ready");
     let (rx, tx, known_peer) = open(&address).await.map_err(|source| RunError::Link {
         address: address.to_string(),
         source,

@@ -12,6 +12,8 @@
 
 use std::time::Duration;
 
+use nalgebra::Vector3;
+
 use crate::Airframe;
 use crate::allocation::{AllocationProblem, Allocator, WrenchBox};
 use crate::link::VehicleEstimate;
@@ -20,6 +22,13 @@ use crate::wrench::Wrench;
 
 use super::guard::{Guard, GuardCounts, GuardDecision};
 use super::reference::Reference;
+
+/// Position offset used to identify the policy's gain, m.
+pub const IDENTIFY_STEP_M: f64 = 0.05;
+/// Largest tilt searched when identifying the horizontal gain, rad.
+const MAX_IDENTIFY_TILT: f64 = 0.6;
+/// Gains below this (1/s²) count as not identified.
+const MIN_POSITION_GAIN: f64 = 0.1;
 
 /// Most motors one setpoint message carries (SET_ACTUATOR_CONTROL_TARGET
 /// has 8 controls per group).
@@ -88,6 +97,10 @@ pub enum StepBuildError {
 
 /// A bundle ready to fly: both nets, the box, and the guard.
 pub struct ControlStep {
+    /// The policy's identified position gain per world axis, 1/s² (infinite
+    /// where it could not be identified: no feed-forward there).
+    position_gain: Vector3<f64>,
+    feedforward: bool,
     controller: OnnxNet,
     allocation: NetAllocator,
     wrench_box: WrenchBox,
@@ -108,7 +121,9 @@ impl ControlStep {
             });
         }
         let problem = AllocationProblem::from_airframe(airframe);
-        Ok(ControlStep {
+        let mut step = ControlStep {
+            position_gain: Vector3::repeat(f64::INFINITY),
+            feedforward: false,
             guard: Guard::new(problem.clone(), bundle.meta.guard_residual_bound)?,
             problem,
             wrench_box: bundle.meta.wrench_box.clone(),
@@ -116,7 +131,82 @@ impl ControlStep {
             allocation: bundle.allocation,
             box_raw: [0.0; 6],
             thrusts: vec![0.0; n],
-        })
+        };
+        step.position_gain = step.identify_position_gain(airframe.mass);
+        Ok(step)
+    }
+
+    /// −∂a/∂p_e of the policy at hover, per world axis, 1/s², by central
+    /// differences of ±[`IDENTIFY_STEP_M`]. Vertically the commanded force
+    /// is read directly (level, at rest). Horizontally a multirotor
+    /// accelerates by tilting, so the quasi-static answer is found instead:
+    /// the tilt towards the axis at which the commanded torque about the
+    /// tilt axis vanishes (bisection), read as `a = g tan θ`.
+    fn identify_position_gain(&mut self, mass: f64) -> Vector3<f64> {
+        use nalgebra::UnitQuaternion;
+        let mut wrench_at = |pe: Vector3<f64>, q: UnitQuaternion<f64>| -> Option<Wrench> {
+            let z = Vector3::zeros();
+            let o = observe(&pe, &z, &q, &z, &z, &z);
+            self.controller.run(&o, &mut self.box_raw).ok()?;
+            let c = self.box_raw.map(|c| (c as f64).clamp(-1.0, 1.0));
+            let w = self.wrench_box.to_wrench(&c);
+            w.is_finite().then_some(w)
+        };
+        let g = crate::airframe::GRAVITY;
+        let mut accel = |k: usize, pe: f64| -> Option<f64> {
+            let e = Vector3::ith(k, pe);
+            if k == 2 {
+                return Some(wrench_at(e, UnitQuaternion::identity())?.force().z / mass - g);
+            }
+            // Tilting by θ about u = e_z × e_k points the thrust towards +e_k.
+            let u = Vector3::z().cross(&Vector3::ith(k, 1.0));
+            let mut torque = |theta: f64| -> Option<f64> {
+                let q = UnitQuaternion::from_scaled_axis(u * theta);
+                Some(wrench_at(e, q)?.torque().dot(&u))
+            };
+            let (mut lo, mut hi) = (-MAX_IDENTIFY_TILT, MAX_IDENTIFY_TILT);
+            let (mut f_lo, f_hi) = (torque(lo)?, torque(hi)?);
+            if f_lo.signum() == f_hi.signum() {
+                return None;
+            }
+            for _ in 0..50 {
+                let mid = 0.5 * (lo + hi);
+                let f = torque(mid)?;
+                if f.signum() == f_lo.signum() {
+                    lo = mid;
+                    f_lo = f;
+                } else {
+                    hi = mid;
+                }
+            }
+            Some(g * (0.5 * (lo + hi)).tan())
+        };
+        let mut gain = Vector3::repeat(f64::INFINITY);
+        for k in 0..3 {
+            if let (Some(plus), Some(minus)) =
+                (accel(k, IDENTIFY_STEP_M), accel(k, -IDENTIFY_STEP_M))
+            {
+                let gk = -(plus - minus) / (2.0 * IDENTIFY_STEP_M);
+                if gk.is_finite() && gk > MIN_POSITION_GAIN {
+                    gain[k] = gk;
+                }
+            }
+        }
+        gain
+    }
+
+    /// The policy's identified position gain per world axis (x, y, z), 1/s².
+    pub fn position_gain(&self) -> Vector3<f64> {
+        self.position_gain
+    }
+
+    /// Turns the acceleration feed-forward on or off (off by default). On,
+    /// the position the observation is taken against is moved ahead by
+    /// `a_ref / k_p` per axis: for a policy that acts like a PD law
+    /// `a = −k_p e_p − k_d e_v`, that is the reference for which the
+    /// commanded acceleration equals `a_ref` on the trajectory.
+    pub fn set_feedforward(&mut self, on: bool) {
+        self.feedforward = on;
     }
 
     /// The guard (counts, forcing the fallback).
@@ -143,12 +233,17 @@ impl ControlStep {
     ) -> Result<MotorCommand, StepFault> {
         check_state(state)?;
         check_reference(reference)?;
+        let target = if self.feedforward {
+            reference.position + reference.acceleration.component_div(&self.position_gain)
+        } else {
+            reference.position
+        };
         let observation = observe(
             &state.position,
             &state.velocity,
             &state.attitude,
             &state.body_rates,
-            &reference.position,
+            &target,
             &reference.velocity,
         );
         self.controller
@@ -209,6 +304,9 @@ fn check_reference(r: &Reference) -> Result<(), StepFault> {
     }
     if !r.velocity.iter().all(|x| x.is_finite()) {
         return Err(StepFault::NonFiniteReference("velocity"));
+    }
+    if !r.acceleration.iter().all(|x| x.is_finite()) {
+        return Err(StepFault::NonFiniteReference("acceleration"));
     }
     Ok(())
 }
