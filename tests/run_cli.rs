@@ -18,7 +18,7 @@ fn root() -> PathBuf {
 
 /// Starts the vehicle, then the daemon process with `extra` flags; on
 /// `signal_after`, sends SIGTERM. Returns (exit success, stdout, vehicle).
-fn flight(extra: &[&str], signal_after: Option<Duration>) -> (bool, String, SimVehicle) {
+fn flight(extra: &[&str], signals: &[(Duration, &str)]) -> (bool, String, SimVehicle) {
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -54,10 +54,10 @@ fn flight(extra: &[&str], signal_after: Option<Duration>) -> (bool, String, SimV
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    if let Some(d) = signal_after {
-        std::thread::sleep(d);
+    for (wait, signal) in signals {
+        std::thread::sleep(*wait);
         let ok = Command::new("kill")
-            .args(["-TERM", &child.id().to_string()])
+            .args([&format!("-{signal}"), &child.id().to_string()])
             .status()
             .unwrap()
             .success();
@@ -75,7 +75,7 @@ fn flight(extra: &[&str], signal_after: Option<Duration>) -> (bool, String, SimV
 
 #[test]
 fn a_timed_flight_completes_and_hands_back() {
-    let (ok, stdout, vehicle) = flight(&["--duration", "5", "--setpoint", "0.5,-0.5,0.2"], None);
+    let (ok, stdout, vehicle) = flight(&["--duration", "5", "--setpoint", "0.5,-0.5,0.2"], &[]);
     assert!(ok, "{stdout}");
     let v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
     assert_eq!(v["end"]["kind"], "completed", "{v}");
@@ -90,7 +90,7 @@ fn a_timed_flight_completes_and_hands_back() {
 }
 
 #[test]
-fn sigterm_hands_control_back_before_exiting() {
+fn sighup_swaps_the_bundle_and_sigterm_hands_control_back_before_exiting() {
     let (ok, stdout, vehicle) =
         flight(&["--duration", "100000"], Some(Duration::from_millis(1500)));
     assert!(ok, "{stdout}");

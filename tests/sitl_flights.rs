@@ -268,3 +268,75 @@ fn a_missing_bundle_is_a_clear_error() {
     let e = runtime().block_on(fly(&o)).err().unwrap().to_string();
     assert!(e.contains("/nonexistent/bundle"), "{e}");
 }
+
+/// Copies a bundle directory's files (not its subdirectories).
+fn copy_bundle(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let p = e.unwrap().path();
+        if p.is_file() {
+            std::fs::copy(&p, to.join(p.file_name().unwrap())).unwrap();
+        }
+    }
+}
+
+#[test]
+fn a_corrupted_bundle_is_refused_and_a_good_one_swapped_in_mid_flight() {
+    let tmp = std::env::temp_dir().join(format!("wp-swap-{}", std::process::id()));
+    let good = tmp.join("quad_x_constrained");
+    let bad = tmp.join("corrupted");
+    copy_bundle(&root().join("models/quad_x_constrained"), &good);
+    copy_bundle(&root().join("models/quad_x"), &bad);
+    let onnx = bad.join("controller.onnx");
+    let mut bytes = std::fs::read(&onnx).unwrap();
+    let k = bytes.len() / 2;
+    bytes[k] ^= 0x01;
+    std::fs::write(&onnx, bytes).unwrap();
+
+    let mut o = options("quad_x", Scenario::Hover);
+    o.duration_s = Some(3600.0);
+    let rt = runtime();
+    let (stop, shutdown) = tokio::sync::watch::channel(false);
+    let (swap, requests) = tokio::sync::mpsc::channel(4);
+    let f = rt
+        .block_on(async {
+            tokio::spawn(async move {
+                tokio::time::sleep(Duration::from_millis(500)).await;
+                swap.send(bad).await.unwrap();
+                tokio::time::sleep(Duration::from_millis(300)).await;
+                swap.send(good).await.unwrap();
+                tokio::time::sleep(Duration::from_millis(500)).await;
+                let _ = stop.send(true);
+            });
+            wrenchpilot_sitl::fly::fly_with(&o, shutdown, Some(requests)).await
+        })
+        .unwrap();
+    let r = &f.report;
+    assert_eq!(r.end, EndReason::Shutdown, "{r:?}");
+    assert_eq!(
+        (r.daemon.swaps.accepted, r.daemon.swaps.rejected),
+        (1, 1),
+        "{:?}",
+        r.daemon.swaps
+    );
+    let why = r.daemon.swaps.last_error.as_deref().unwrap();
+    assert!(
+        why.contains("controller.onnx") && why.contains("SHA-256"),
+        "{why}"
+    );
+    // Both bundles flew, the second after the first, and the vehicle kept
+    // hovering across the swap.
+    let first_new = f
+        .ticks
+        .iter()
+        .position(|k| k.model == 1)
+        .expect("no tick on the new bundle");
+    assert!(f.ticks[..first_new].iter().all(|k| k.model == 0));
+    assert!(f.ticks[first_new..].iter().all(|k| k.model == 1));
+    let errors = wrenchpilot_sitl::fly::tracking_errors(&f.ticks, &f.truth);
+    assert!(
+        errors.iter().all(|(_, e)| *e < 0.15),
+        "left the hover during the swap"
+    );
+    std::fs::remove_dir_all(&tmp).ok();
+}

@@ -8,7 +8,9 @@ use clap::{Parser, Subcommand};
 use wrenchpilot::Airframe;
 use wrenchpilot::allocation::{AllocationProblem, Allocator, Method, allocator};
 use wrenchpilot::check::AirframeReport;
-use wrenchpilot::daemon::{DaemonConfig, DaemonControl, EndReason, NoSink, validate_bundle};
+use wrenchpilot::daemon::{
+    DaemonConfig, DaemonControl, EndReason, ModelSwap, NoSink, validate_bundle,
+};
 use wrenchpilot::policy::{AllocationKind, NetAllocator};
 use wrenchpilot::wrench::Wrench;
 
@@ -98,6 +100,10 @@ struct RunArgs {
     /// Hand back after this many seconds in offboard.
     #[arg(long)]
     duration: Option<f64>,
+    /// Watch the bundle's bundle.toml and swap the bundle in (after full
+    /// validation) whenever it changes. SIGHUP always does the same.
+    #[arg(long)]
+    watch: bool,
     /// Print the report as JSON.
     #[arg(long)]
     json: bool,
@@ -293,7 +299,16 @@ fn run_daemon(args: RunArgs) -> Result<ExitCode> {
             // another request.
             std::future::pending::<()>().await;
         });
-        wrenchpilot::daemon::run(&config, step, DaemonControl { shutdown }, &mut NoSink).await
+        let (swap_tx, requests) = tokio::sync::mpsc::channel(4);
+        spawn_swap_triggers(models.clone(), args.watch, swap_tx);
+        let control = DaemonControl {
+            shutdown,
+            swap: Some(ModelSwap {
+                airframe: std::sync::Arc::new(af),
+                requests,
+            }),
+        };
+        wrenchpilot::daemon::run(&config, step, control, &mut NoSink).await
     })?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
@@ -314,6 +329,45 @@ fn run_daemon(args: RunArgs) -> Result<ExitCode> {
         EndReason::Completed | EndReason::Shutdown => ExitCode::SUCCESS,
         _ => ExitCode::FAILURE,
     })
+}
+
+/// SIGHUP, and with `watch` a change of `models/bundle.toml` (polled once
+/// a second), each ask the daemon to swap to the bundle in `models`.
+fn spawn_swap_triggers(models: PathBuf, watch: bool, tx: tokio::sync::mpsc::Sender<PathBuf>) {
+    #[cfg(unix)]
+    {
+        let (models, tx) = (models.clone(), tx.clone());
+        tokio::spawn(async move {
+            use tokio::signal::unix::{SignalKind, signal};
+            let Ok(mut hup) = signal(SignalKind::hangup()) else {
+                return;
+            };
+            while hup.recv().await.is_some() {
+                tracing::info!("SIGHUP: swapping to {}", models.display());
+                if tx.send(models.clone()).await.is_err() {
+                    return;
+                }
+            }
+        });
+    }
+    if watch {
+        tokio::spawn(async move {
+            let file = models.join(wrenchpilot::policy::BUNDLE_FILE);
+            let stamp = |f: &std::path::Path| std::fs::metadata(f).and_then(|m| m.modified()).ok();
+            let mut last = stamp(&file);
+            loop {
+                tokio::time::sleep(std::time::Duration::from_secs(1)).await;
+                let now = stamp(&file);
+                if now != last {
+                    last = now;
+                    tracing::info!("{} changed: swapping", file.display());
+                    if tx.send(models.clone()).await.is_err() {
+                        return;
+                    }
+                }
+            }
+        });
+    }
 }
 
 /// SIGINT or SIGTERM (SIGINT only where there are no Unix signals).

@@ -16,8 +16,8 @@ pub use reference::{
     LISSAJOUS_AMPLITUDE_X, LISSAJOUS_AMPLITUDE_Y, LISSAJOUS_PERIOD_S, Reference, Trajectory,
 };
 pub use run::{
-    DaemonControl, EndReason, FailsafeReason, NoSink, Percentiles, Phase, RunError, RunReport,
-    TickRecord, TickSink, run,
+    DaemonControl, EndReason, FailsafeReason, ModelSwap, NoSink, Percentiles, Phase, RunError,
+    RunReport, SwapCounts, TickRecord, TickSink, run,
 };
 pub use step::{ControlStep, MAX_MOTORS, MotorCommand, StepBuildError, StepFault};
 pub use validate::{

@@ -22,6 +22,7 @@
 //! the daemon stops commanding and leaves the mode alone.
 
 use std::io;
+use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -43,6 +44,8 @@ use super::guard::GuardCounts;
 use super::receive::{Event, LinkCounters, receive_task};
 use super::reference::{Reference, Trajectory};
 use super::step::{ControlStep, MotorCommand, StepFault};
+use super::validate::validate_bundle;
+use crate::Airframe;
 
 /// Why a flight ended.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -169,6 +172,8 @@ pub struct RunReport {
     pub compute_us: Percentiles,
     /// What the receive task counted.
     pub link: LinkCounters,
+    /// Model swaps.
+    pub swaps: SwapCounts,
 }
 
 /// Where the control loop is.
@@ -210,6 +215,8 @@ pub struct TickRecord {
     pub compute_s: f64,
     /// State frame received → setpoint frame sent, s.
     pub latency_s: f64,
+    /// Which bundle flew it: 0 the first, +1 per accepted swap.
+    pub model: u32,
 }
 
 /// Receives every tick (a recorder, or a flight log in memory).
@@ -235,6 +242,40 @@ impl TickSink for NoSink {
 pub struct DaemonControl {
     /// Becomes `true` to hand back and stop (SIGINT/SIGTERM).
     pub shutdown: watch::Receiver<bool>,
+    /// Model swaps, if the caller offers them.
+    pub swap: Option<ModelSwap>,
+}
+
+impl DaemonControl {
+    /// Shutdown only, no model swaps.
+    pub fn new(shutdown: watch::Receiver<bool>) -> Self {
+        DaemonControl {
+            shutdown,
+            swap: None,
+        }
+    }
+}
+
+/// Requests to fly another bundle: each path is validated completely
+/// ([`validate_bundle`], off the control loop) and, if it passes, replaces
+/// the running step between two ticks; if not, the running one stays and
+/// the reason is logged, counted and sent as STATUSTEXT.
+pub struct ModelSwap {
+    /// The airframe the bundles must be made for.
+    pub airframe: Arc<Airframe>,
+    /// Bundle directories to swap to.
+    pub requests: mpsc::Receiver<PathBuf>,
+}
+
+/// What happened to model swap requests.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct SwapCounts {
+    /// Bundles swapped in.
+    pub accepted: u64,
+    /// Bundles refused.
+    pub rejected: u64,
+    /// Why the last refusal happened.
+    pub last_error: Option<String>,
 }
 
 struct Outbox {
@@ -305,9 +346,40 @@ pub async fn run(
     let mut watchdog = tokio::time::interval(fl.period);
     watchdog.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let mut shutdown_seen = false;
+    let (swap_airframe, mut swap_requests) = match control.swap.take() {
+        Some(ModelSwap { airframe, requests }) => (Some(airframe), Some(requests)),
+        None => (None, None),
+    };
+    let (swap_done_tx, mut swap_done) = mpsc::channel::<(PathBuf, Result<ControlStep, String>)>(4);
+    let mut guard_before = GuardCounts::default();
     let result = loop {
         tokio::select! {
             biased;
+            Some((path, validated)) = swap_done.recv() => {
+                match validated {
+                    Ok(mut new_step) => {
+                        new_step.guard_mut().force_fallback(config.force_qp);
+                        new_step.set_feedforward(config.feedforward);
+                        let old = step.guard_counts();
+                        guard_before.net += old.net;
+                        guard_before.qp += old.qp;
+                        guard_before.pinv += old.pinv;
+                        step = new_step;
+                        fl.swapped(&path).await;
+                    }
+                    Err(e) => fl.swap_refused(&path, e).await,
+                }
+            }
+            Some(path) = next_request(&mut swap_requests) => {
+                if let Some(af) = swap_airframe.clone() {
+                    info!(bundle = %path.display(), "model swap requested: validating");
+                    let tx = swap_done_tx.clone();
+                    tokio::task::spawn_blocking(move || {
+                        let r = validate_bundle(&af, &path).map(|(s, _)| s).map_err(|e| e.to_string());
+                        let _ = tx.blocking_send((path, r));
+                    });
+                }
+            }
             changed = control.shutdown.changed(), if !shutdown_seen => {
                 // A dropped sender is no request: only `true` is.
                 if changed.is_err() {
@@ -337,13 +409,23 @@ pub async fn run(
                 None => fl.failsafe(FailsafeReason::LinkLost).await,
             },
         }
-        if let Some(report) = fl.finished(&step, &counters) {
+        if let Some(mut report) = fl.finished(&step, &counters) {
+            report.guard.net += guard_before.net;
+            report.guard.qp += guard_before.qp;
+            report.guard.pinv += guard_before.pinv;
             break Ok(report);
         }
     };
     receiver.abort();
     heartbeat.abort();
     result
+}
+
+async fn next_request(r: &mut Option<mpsc::Receiver<PathBuf>>) -> Option<PathBuf> {
+    match r {
+        Some(r) => r.recv().await,
+        None => std::future::pending().await,
+    }
 }
 
 async fn heartbeat_task(outbox: Arc<Outbox>, mut peer: watch::Receiver<Option<Peer>>) {
@@ -394,6 +476,8 @@ struct Flight<'c> {
     latencies: Vec<f64>,
     computes: Vec<f64>,
     last_fallback_log: Option<Instant>,
+    model: u32,
+    swaps: SwapCounts,
 }
 
 fn cmd_of(m: &MavMessage) -> MavCmd {
@@ -437,6 +521,8 @@ impl<'c> Flight<'c> {
             latencies: Vec::with_capacity(capacity),
             computes: Vec::with_capacity(capacity),
             last_fallback_log: None,
+            model: 0,
+            swaps: SwapCounts::default(),
         }
     }
 
@@ -645,6 +731,7 @@ impl<'c> Flight<'c> {
             command,
             compute_s: compute,
             latency_s: latency,
+            model: self.model,
         });
         if self.phase != Phase::Offboard {
             if self.phase == Phase::Prestream
@@ -678,6 +765,32 @@ impl<'c> Flight<'c> {
         if self.config.duration_s.is_some_and(|d| t >= d) {
             self.hand_back(EndReason::Completed).await;
         }
+    }
+
+    async fn swapped(&mut self, path: &std::path::Path) {
+        self.model += 1;
+        self.swaps.accepted += 1;
+        info!(bundle = %path.display(), model = self.model, "model swapped in");
+        let name = path.file_name().map_or_else(
+            || path.display().to_string(),
+            |n| n.to_string_lossy().into_owned(),
+        );
+        self.status_text(
+            MavSeverity::MAV_SEVERITY_NOTICE,
+            &format!("wrenchpilot: model swapped to {name}"),
+        )
+        .await;
+    }
+
+    async fn swap_refused(&mut self, path: &std::path::Path, error: String) {
+        self.swaps.rejected += 1;
+        warn!(bundle = %path.display(), %error, "model swap refused; the running bundle stays");
+        self.status_text(
+            MavSeverity::MAV_SEVERITY_WARNING,
+            &format!("wrenchpilot: swap refused: {error}"),
+        )
+        .await;
+        self.swaps.last_error = Some(error);
     }
 
     async fn fault(&mut self, fault: StepFault) {
@@ -795,6 +908,7 @@ impl<'c> Flight<'c> {
             latency_us: Percentiles::of(&self.latencies),
             compute_us: Percentiles::of(&self.computes),
             link,
+            swaps: self.swaps.clone(),
         })
     }
 }

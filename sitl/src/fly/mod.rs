@@ -24,8 +24,8 @@ use serde::Serialize;
 use tokio::sync::watch;
 use wrenchpilot::Airframe;
 use wrenchpilot::daemon::{
-    DaemonConfig, DaemonControl, EndReason, Percentiles, Phase, RunReport, TickRecord, Trajectory,
-    run, validate_bundle,
+    DaemonConfig, DaemonControl, EndReason, ModelSwap, Percentiles, Phase, RunReport, TickRecord,
+    Trajectory, run, validate_bundle,
 };
 use wrenchpilot::link::{Peer, udp_halves};
 
@@ -215,6 +215,16 @@ pub async fn fly_until(
     opts: &FlyOptions,
     shutdown: watch::Receiver<bool>,
 ) -> Result<Flight, FlyError> {
+    fly_with(opts, shutdown, None).await
+}
+
+/// [`fly_until`], also swapping to each bundle directory sent on `swaps`
+/// (validated first; a bad one is refused and the flight goes on).
+pub async fn fly_with(
+    opts: &FlyOptions,
+    shutdown: watch::Receiver<bool>,
+    swaps: Option<tokio::sync::mpsc::Receiver<PathBuf>>,
+) -> Result<Flight, FlyError> {
     let airframe = Airframe::load(&opts.airframe)?;
     let (step, _) = validate_bundle(&airframe, &opts.models)?;
     let daemon_addr = free_loopback()?;
@@ -240,7 +250,14 @@ pub async fn fly_until(
     let started = Instant::now();
     let mut ticks: Vec<TickRecord> =
         Vec::with_capacity((duration * config.rate_hz) as usize + 4096);
-    let result = run(&config, step, DaemonControl { shutdown }, &mut ticks).await;
+    let control = DaemonControl {
+        shutdown,
+        swap: swaps.map(|requests| ModelSwap {
+            airframe: Arc::new(airframe.clone()),
+            requests,
+        }),
+    };
+    let result = run(&config, step, control, &mut ticks).await;
     let wall_s = started.elapsed().as_secs_f64();
     // Let the vehicle answer the hand-back, then stop it.
     let _ = stop_vehicle.send(true);
