@@ -91,12 +91,19 @@ fn a_timed_flight_completes_and_hands_back() {
 
 #[test]
 fn sighup_swaps_the_bundle_and_sigterm_hands_control_back_before_exiting() {
-    let (ok, stdout, vehicle) =
-        flight(&["--duration", "100000"], Some(Duration::from_millis(1500)));
+    // SIGHUP first: the bundle is validated again and swapped in.
+    let (ok, stdout, vehicle) = flight(
+        &["--duration", "100000"],
+        &[
+            (Duration::from_millis(1000), "HUP"),
+            (Duration::from_millis(800), "TERM"),
+        ],
+    );
     assert!(ok, "{stdout}");
     let v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
     assert_eq!(v["end"]["kind"], "shutdown", "{v}");
     assert_eq!(v["handed_back"], true);
+    assert_eq!(v["swaps"]["accepted"], 1, "{v}");
     assert_eq!(vehicle.mode(), Px4Mode::Hold);
 }
 
