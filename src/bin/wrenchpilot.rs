@@ -9,7 +9,8 @@ use wrenchpilot::Airframe;
 use wrenchpilot::allocation::{AllocationProblem, Allocator, Method, allocator};
 use wrenchpilot::check::AirframeReport;
 use wrenchpilot::daemon::{
-    DaemonConfig, DaemonControl, EndReason, ModelSwap, NoSink, validate_bundle,
+    DaemonConfig, DaemonControl, EndReason, McapRecorder, ModelSwap, NoSink, RecordMeta,
+    read_recording, replay, validate_bundle,
 };
 use wrenchpilot::policy::{AllocationKind, NetAllocator};
 use wrenchpilot::wrench::Wrench;
@@ -48,6 +49,23 @@ enum Command {
     /// until the duration ends or SIGINT/SIGTERM, then hand control back to
     /// the autopilot (AUTO.LOITER). Prints the run report.
     Run(RunArgs),
+    /// Replay a flight record (MCAP, from `run --record` or `fly --record`)
+    /// through the bundle and check that every setpoint comes out
+    /// identical. Exit 1 on any difference.
+    Replay {
+        /// The MCAP file.
+        #[arg(long)]
+        record: PathBuf,
+        /// Airframe file.
+        #[arg(long)]
+        airframe: PathBuf,
+        /// The bundle that flew it.
+        #[arg(long)]
+        models: PathBuf,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// Allocate a body wrench to per-rotor thrusts.
     Allocate {
         /// Airframe file.
@@ -100,6 +118,10 @@ struct RunArgs {
     /// Hand back after this many seconds in offboard.
     #[arg(long)]
     duration: Option<f64>,
+    /// Record every tick to this MCAP file (open it in Foxglove; replay it
+    /// with `wrenchpilot replay`).
+    #[arg(long)]
+    record: Option<PathBuf>,
     /// Watch the bundle's bundle.toml and swap the bundle in (after full
     /// validation) whenever it changes. SIGHUP always does the same.
     #[arg(long)]
@@ -134,6 +156,38 @@ fn one_line(e: &anyhow::Error) -> String {
 fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
         Command::Run(args) => run_daemon(args),
+        Command::Replay {
+            record,
+            airframe,
+            models,
+            json,
+        } => {
+            let af = Airframe::load(&airframe)?;
+            let recording = read_recording(&record)?;
+            let (mut step, _) = validate_bundle(&af, &models)?;
+            let r = replay(&recording, &mut step);
+            if json {
+                println!("{}", serde_json::to_string_pretty(&r)?);
+            } else {
+                println!(
+                    "{}: {} ticks replayed, {} differ (largest control difference {:.3e}){}",
+                    record.display(),
+                    r.ticks,
+                    r.mismatches,
+                    r.max_control_diff,
+                    if r.after_swap > 0 {
+                        format!(", {} after a model swap not replayed", r.after_swap)
+                    } else {
+                        String::new()
+                    }
+                );
+            }
+            Ok(if r.mismatches == 0 && r.ticks > 0 {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::FAILURE
+            })
+        }
         Command::Check {
             airframe,
             models: Some(models),
@@ -273,6 +327,9 @@ fn run_daemon(args: RunArgs) -> Result<ExitCode> {
     if args.duration.is_some() {
         config.duration_s = args.duration;
     }
+    if args.record.is_some() {
+        config.record = args.record.clone();
+    }
     config.validate()?;
     let airframe_path = config
         .airframe
@@ -284,6 +341,7 @@ fn run_daemon(args: RunArgs) -> Result<ExitCode> {
         .context("no model bundle: give --models DIR (or `models` in --config)")?;
     let af = Airframe::load(&airframe_path)?;
     let (step, check) = validate_bundle(&af, &models)?;
+    let af_name = af.name.clone();
     tracing::info!(bundle = %models.display(), residual_max = check.residual_max, "bundle validated");
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
@@ -308,7 +366,22 @@ fn run_daemon(args: RunArgs) -> Result<ExitCode> {
                 requests,
             }),
         };
-        wrenchpilot::daemon::run(&config, step, control, &mut NoSink).await
+        match &config.record {
+            Some(path) => {
+                let meta = RecordMeta {
+                    airframe: af_name.clone(),
+                    bundle: models.display().to_string(),
+                    feedforward: config.feedforward,
+                    force_qp: config.force_qp,
+                };
+                let mut rec = McapRecorder::create(path, &meta)?;
+                let report = wrenchpilot::daemon::run(&config, step, control, &mut rec).await;
+                let (written, dropped) = rec.finish()?;
+                tracing::info!(written, dropped, file = %path.display(), "flight record closed");
+                Ok::<_, anyhow::Error>(report?)
+            }
+            None => Ok(wrenchpilot::daemon::run(&config, step, control, &mut NoSink).await?),
+        }
     })?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);

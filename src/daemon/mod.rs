@@ -4,6 +4,7 @@
 mod config;
 mod guard;
 mod receive;
+mod record;
 mod reference;
 mod run;
 mod step;
@@ -12,6 +13,10 @@ mod validate;
 pub use config::{ConfigError, DaemonConfig};
 pub use guard::{BOUND_TOLERANCE, FallbackReason, Guard, GuardCounts, GuardDecision};
 pub use receive::{Event, LinkCounters};
+pub use record::{
+    COMMAND_TOPIC, McapRecorder, REFERENCE_TOPIC, RecordError, RecordMeta, RecordedTick, Recording,
+    ReplayReport, STATE_TOPIC, TIMING_TOPIC, read_recording, replay, write_recording,
+};
 pub use reference::{
     LISSAJOUS_AMPLITUDE_X, LISSAJOUS_AMPLITUDE_Y, LISSAJOUS_PERIOD_S, Reference, Trajectory,
 };

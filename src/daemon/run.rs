@@ -177,7 +177,7 @@ pub struct RunReport {
 }
 
 /// Where the control loop is.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Phase {
     /// Waiting for the vehicle's heartbeat.

@@ -8,7 +8,7 @@ use anyhow::{Context, Result};
 use mavlink::dialects::common::MavFrame;
 use tokio::sync::watch;
 use wrenchpilot::Airframe;
-use wrenchpilot::daemon::DaemonConfig;
+use wrenchpilot::daemon::{DaemonConfig, RecordMeta, write_recording};
 use wrenchpilot::link::{LinkAddress, Peer, open, udp_halves};
 use wrenchpilot_sitl::fly::{FlyOptions, Scenario, fly, plot};
 use wrenchpilot_sitl::plant::Fidelity;
@@ -53,6 +53,10 @@ pub struct FlyArgs {
     /// Force the QP fallback on every tick.
     #[arg(long)]
     force_qp: bool,
+    /// Write every daemon tick to this MCAP file (Foxglove opens it;
+    /// `wrenchpilot replay` checks it).
+    #[arg(long)]
+    record: Option<PathBuf>,
     /// Write the flight plot here (PNG).
     #[arg(long)]
     plot: Option<PathBuf>,
@@ -93,6 +97,16 @@ pub fn fly_cmd(args: &FlyArgs) -> Result<()> {
         let af = Airframe::load(&airframe)?;
         plot(p, &flight, af.rotor_count().min(8))?;
     }
+    if let Some(p) = &args.record {
+        let af = Airframe::load(&airframe)?;
+        let meta = RecordMeta {
+            airframe: af.name.clone(),
+            bundle: models.display().to_string(),
+            feedforward: opts.daemon.feedforward,
+            force_qp: opts.daemon.force_qp,
+        };
+        write_recording(p, &meta, &flight.ticks)?;
+    }
     let r = &flight.report;
     if args.json {
         println!("{}", serde_json::to_string_pretty(r)?);
@@ -126,6 +140,9 @@ pub fn fly_cmd(args: &FlyArgs) -> Result<()> {
         );
         if let Some(p) = &args.plot {
             println!("  plot: {}", p.display());
+        }
+        if let Some(p) = &args.record {
+            println!("  record: {} ({} ticks)", p.display(), flight.ticks.len());
         }
     }
     Ok(())
