@@ -106,6 +106,8 @@ impl std::str::FromStr for Scenario {
 
 /// The set-point of the step scenario, m ENU.
 pub const STEP_SETPOINT: [f64; 3] = [1.0, -1.0, 0.5];
+/// Staleness allowed in lockstep flights, s (wall clock).
+pub const LOCKSTEP_STALE_S: f64 = 0.2;
 /// Tracking error counts from this time after engagement, s.
 pub const TRACKING_FROM_S: f64 = 1.0;
 /// The steady-state error averages this final window, s.
@@ -241,6 +243,13 @@ pub async fn fly_with(
         _ => None,
     };
     config.rate_hz = opts.vehicle.rate_hz;
+    if opts.pacing == Pacing::Lockstep {
+        // In lockstep the vehicle's time stands still while either end is
+        // descheduled, so wall-clock staleness says nothing about the
+        // flight: allow a busy machine 200 ms (a stopped stream still
+        // trips it).
+        config.stale_periods = config.stale_periods.max(LOCKSTEP_STALE_S * config.rate_hz);
+    }
 
     let vehicle = SimVehicle::new(&airframe, opts.vehicle.clone())?;
     let socket = tokio::net::UdpSocket::bind("127.0.0.1:0").await?;

@@ -124,9 +124,13 @@ pub async fn serve(
                         continue;
                     }
                     let sender = (f.header.system_id as u8, f.header.component_id);
-                    let (reply, setpoint) = vehicle.handle(&f.message, sender, now);
+                    let (reply, answers) = vehicle.handle(&f.message, sender, now);
                     wire.out.extend(reply);
-                    if setpoint && pacing == Pacing::Lockstep && vehicle.mode() == Px4Mode::Offboard {
+                    // Lockstep: one step per answer to the current state; a
+                    // late answer to a state sent twice (the kick below)
+                    // updates the command but does not step again.
+                    let current = answers == Some(vehicle.time_usec());
+                    if current && pacing == Pacing::Lockstep && vehicle.mode() == Px4Mode::Offboard {
                         if let Err(e) = vehicle.step() {
                             tracing::warn!(error = %e, "plant step failed");
                         }

@@ -240,34 +240,34 @@ impl SimVehicle {
         self.armed
     }
 
-    /// Handles one message from the daemon; returns the replies. `now` is
-    /// the wall clock; `Some(true)` in the second field means a setpoint
-    /// arrived (lockstep steps on it).
+    /// Handles one message from the daemon; returns the reply and, for a
+    /// setpoint, the state time (µs) it answers (lockstep steps only on a
+    /// setpoint that answers the current state). `now` is the wall clock.
     pub fn handle(
         &mut self,
         message: &MavMessage,
         from: (u8, u8),
         now: Instant,
-    ) -> (Option<MavMessage>, bool) {
+    ) -> (Option<MavMessage>, Option<u64>) {
         match message {
             MavMessage::SET_ACTUATOR_CONTROL_TARGET(s) => {
                 if s.group_mlx != 0
                     || (s.target_system != 0 && s.target_system != self.config.system_id)
                 {
-                    return (None, false);
+                    return (None, None);
                 }
                 self.setpoint = Some(s.controls);
                 self.last_setpoint = Some(now);
-                (None, true)
+                (None, Some(s.time_usec))
             }
             MavMessage::COMMAND_LONG(c) => {
                 if c.target_system != 0 && c.target_system != self.config.system_id {
-                    return (None, false);
+                    return (None, None);
                 }
                 let result = self.command(c, now);
-                (Some(command_ack(from, c.command, result)), false)
+                (Some(command_ack(from, c.command, result)), None)
             }
-            _ => (None, false),
+            _ => (None, None),
         }
     }
 
