@@ -90,15 +90,15 @@ fn quad_steps_to_a_set_point_and_hex_hovers() {
 fn quad_follows_the_lissajous_better_with_feedforward() {
     let with = go(&options("quad_x", Scenario::Lissajous)).report;
     assert_eq!(with.end, EndReason::Completed);
-    assert!(with.tracking_error_mean < 0.35, "{with:?}");
-    assert!(with.tracking_error_max < 0.7, "{with:?}");
+    assert!(with.tracking_error_mean < 0.2, "{with:?}");
+    assert!(with.tracking_error_max < 0.5, "{with:?}");
     let mut o = options("quad_x", Scenario::Lissajous);
     o.daemon.feedforward = false;
     let without = go(&o).report;
     assert!(without.tracking_error_mean < 0.6, "{without:?}");
-    // Measured 0.22 m with, 0.40 m without.
+    // Measured 0.125 m with, 0.40 m without.
     assert!(
-        with.tracking_error_mean < 0.75 * without.tracking_error_mean,
+        with.tracking_error_mean < 0.5 * without.tracking_error_mean,
         "feed-forward {} m vs none {} m",
         with.tracking_error_mean,
         without.tracking_error_mean

@@ -15,7 +15,9 @@ pub struct Reference {
     /// Velocity, m/s (zero for a set-point: the observation then carries the
     /// plain velocity, as in training).
     pub velocity: Vector3<f64>,
-    /// Acceleration, m/s² (the step's optional feed-forward uses it).
+    /// Acceleration to feed forward, m/s²: the trajectory's, each axis
+    /// taken a lead time ahead ([`Trajectory::at_with_lead`]; the step's
+    /// optional feed-forward uses it).
     pub acceleration: Vector3<f64>,
 }
 
@@ -84,6 +86,19 @@ impl Trajectory {
     }
 }
 
+impl Trajectory {
+    /// [`Trajectory::at`], with each axis `k` of the acceleration taken at
+    /// `t + lead[k]` (s): what a controller that lags by `lead` must be fed
+    /// now.
+    pub fn at_with_lead(self, centre: &Vector3<f64>, t: f64, lead: &Vector3<f64>) -> Reference {
+        let mut r = self.at(centre, t);
+        for k in 0..3 {
+            r.acceleration[k] = self.at(centre, t + lead[k]).acceleration[k];
+        }
+        r
+    }
+}
+
 impl fmt::Display for Trajectory {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(self.name())
@@ -138,6 +153,20 @@ mod tests {
         // A quarter loop in: x at its extreme, y back at the centre.
         let q = Trajectory::Lissajous.at(&c, LISSAJOUS_PERIOD_S / 4.0);
         assert!((q.position - (c + Vector3::new(1.0, 0.0, 0.0))).norm() < 1e-12);
+    }
+
+    #[test]
+    fn lead_shifts_only_the_acceleration_per_axis() {
+        let c = Vector3::zeros();
+        let lead = Vector3::new(0.25, 0.0, 0.1);
+        let r = Trajectory::Lissajous.at_with_lead(&c, 1.0, &lead);
+        let now = Trajectory::Lissajous.at(&c, 1.0);
+        assert_eq!((r.position, r.velocity), (now.position, now.velocity));
+        assert_eq!(
+            r.acceleration.x,
+            Trajectory::Lissajous.at(&c, 1.25).acceleration.x
+        );
+        assert_eq!(r.acceleration.y, now.acceleration.y);
     }
 
     #[test]

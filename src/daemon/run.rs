@@ -318,7 +318,12 @@ pub async fn run(
         .parse()?;
     step.guard_mut().force_fallback(config.force_qp);
     step.set_feedforward(config.feedforward);
-    info!(position_gain = ?step.position_gain().as_slice(), feedforward = config.feedforward, "control step ready");
+    info!(
+        position_gain = ?step.position_gain().as_slice(),
+        lead_s = ?step.feedforward_lead().as_slice(),
+        feedforward = config.feedforward,
+        "control step ready"
+    );
     let (rx, tx, known_peer) = open(&address).await.map_err(|source| RunError::Link {
         address: address.to_string(),
         source,
@@ -698,7 +703,12 @@ impl<'c> Flight<'c> {
             -1.0
         };
         let trajectory: Trajectory = self.config.trajectory;
-        let reference = trajectory.at(&self.centre, t.max(0.0));
+        let lead = if self.config.feedforward {
+            step.feedforward_lead()
+        } else {
+            Vector3::zeros()
+        };
+        let reference = trajectory.at_with_lead(&self.centre, t.max(0.0), &lead);
         let begin = Instant::now();
         let now = begin.duration_since(at);
         let result = step.step(&s, &reference, now);

@@ -100,6 +100,9 @@ pub struct ControlStep {
     /// The policy's identified position gain per world axis, 1/s² (infinite
     /// where it could not be identified: no feed-forward there).
     position_gain: Vector3<f64>,
+    /// How far ahead the fed-forward acceleration is taken, per world axis,
+    /// s (horizontal: the policy's tilt lag; vertical: the motor lag).
+    lead: Vector3<f64>,
     feedforward: bool,
     controller: OnnxNet,
     allocation: NetAllocator,
@@ -123,6 +126,7 @@ impl ControlStep {
         let problem = AllocationProblem::from_airframe(airframe);
         let mut step = ControlStep {
             position_gain: Vector3::repeat(f64::INFINITY),
+            lead: Vector3::zeros(),
             feedforward: false,
             guard: Guard::new(problem.clone(), bundle.meta.guard_residual_bound)?,
             problem,
@@ -133,6 +137,13 @@ impl ControlStep {
             thrusts: vec![0.0; n],
         };
         step.position_gain = step.identify_position_gain(airframe.mass);
+        let tau = airframe.rotors.iter().map(|r| r.time_constant).sum::<f64>() / n as f64;
+        let lag = step.identify_tilt_lag(&airframe.inertia, tau);
+        step.lead = Vector3::new(
+            if lag[0].is_finite() { lag[0] } else { tau },
+            if lag[1].is_finite() { lag[1] } else { tau },
+            tau,
+        );
         Ok(step)
     }
 
@@ -195,9 +206,58 @@ impl ControlStep {
         gain
     }
 
+    /// The lag from a commanded acceleration to the tilt that delivers it,
+    /// per horizontal world axis (x, y), s: the policy's attitude loop
+    /// `θ̈ = −k_θ θ − k_ω θ̇` (gains from the controller net by central
+    /// differences at hover, over the inertia about the tilt axis) lags a
+    /// slowly moving tilt command by `k_ω / k_θ`; the motors add their
+    /// time constant.
+    fn identify_tilt_lag(&mut self, inertia: &nalgebra::Matrix3<f64>, motor_tau: f64) -> [f64; 2] {
+        use nalgebra::UnitQuaternion;
+        let z = Vector3::zeros();
+        let mut torque =
+            |q: UnitQuaternion<f64>, w: Vector3<f64>, u: &Vector3<f64>| -> Option<f64> {
+                let o = observe(&z, &z, &q, &w, &z, &z);
+                self.controller.run(&o, &mut self.box_raw).ok()?;
+                let c = self.box_raw.map(|c| (c as f64).clamp(-1.0, 1.0));
+                Some(self.wrench_box.to_wrench(&c).torque().dot(u))
+            };
+        let h = 0.02;
+        let mut lag = [f64::NAN; 2];
+        for k in 0..2 {
+            let u = Vector3::z().cross(&Vector3::ith(k, 1.0));
+            let j = (inertia * u).dot(&u);
+            let tilt = |t: f64| UnitQuaternion::from_scaled_axis(u * t);
+            let kt = match (torque(tilt(h), z, &u), torque(tilt(-h), z, &u)) {
+                (Some(a), Some(b)) => -(a - b) / (2.0 * h) / j,
+                _ => continue,
+            };
+            let kw = match (
+                torque(UnitQuaternion::identity(), u * h, &u),
+                torque(UnitQuaternion::identity(), -u * h, &u),
+            ) {
+                (Some(a), Some(b)) => -(a - b) / (2.0 * h) / j,
+                _ => continue,
+            };
+            if kt > 0.0 && kw > 0.0 {
+                lag[k] = kw / kt + motor_tau;
+            }
+        }
+        lag
+    }
+
     /// The policy's identified position gain per world axis (x, y, z), 1/s².
     pub fn position_gain(&self) -> Vector3<f64> {
         self.position_gain
+    }
+
+    /// How far ahead (s, per world axis) a trajectory's acceleration should
+    /// be taken for the feed-forward: the identified tilt lag horizontally,
+    /// the motor time constant vertically. See [`Trajectory::at_with_lead`].
+    ///
+    /// [`Trajectory::at_with_lead`]: super::Trajectory::at_with_lead
+    pub fn feedforward_lead(&self) -> Vector3<f64> {
+        self.lead
     }
 
     /// Turns the acceleration feed-forward on or off (off by default). On,
