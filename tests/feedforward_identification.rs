@@ -1,0 +1,117 @@
+//! The feed-forward's identification against analytic values: a controller
+//! net built by hand as a known linear law (PD in height, a tilt law whose
+//! quasi-static tilt gives a known horizontal gain, PD attitude loop) must
+//! come out of `ControlStep` with exactly those gains and lags.
+
+use std::path::{Path, PathBuf};
+
+use nalgebra::{SVector, Vector3, Vector6};
+use wrenchpilot::Airframe;
+use wrenchpilot::airframe::GRAVITY;
+use wrenchpilot::daemon::ControlStep;
+use wrenchpilot::policy::{
+    BUNDLE_FILE, Bundle, BundleMeta, CONTROLLER_INPUT, CONTROLLER_OUTPUT, OBSERVATION_WIDTH,
+    sha256_file,
+};
+use wrenchpilot::wrench::{Axis, Wrench};
+use wrenchpilot_sitl::nn::Activation;
+use wrenchpilot_sitl::onnx::{DenseLayer, ExportSpec, write};
+
+const KZ: f64 = 10.0;
+const KPX: f64 = 3.0;
+const KPY: f64 = 5.0;
+const KTHETA: f64 = 400.0;
+const KOMEGA: f64 = 40.0;
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// The law as a body wrench, linear in the observation: W o + b.
+fn law(af: &Airframe) -> (Vec<SVector<f64, OBSERVATION_WIDTH>>, Vector6<f64>) {
+    let j = af.inertia;
+    let jyy = (j * Vector3::y()).dot(&Vector3::y());
+    let jxx = (j * Vector3::x()).dot(&Vector3::x());
+    // Rows of W per wrench axis, observation layout pe 0-2, v 3-5,
+    // r11 r21 r31 6-8, r12 r22 r32 9-11, w 12-14.
+    let mut w = vec![SVector::<f64, OBSERVATION_WIDTH>::zeros(); 6];
+    let mut b = Vector6::zeros();
+    // Height: Fz = m (g − k_z e_z).
+    w[Axis::Fz.index()][2] = -af.mass * KZ;
+    b[Axis::Fz.index()] = af.mass * GRAVITY;
+    // Pitch (tilt about +y pushes towards +x; r31 = −sin θ):
+    // τ_y = −J k_θ (sin θ + k_px e_x / g) − J k_ω ω_y.
+    w[Axis::Ty.index()][8] = jyy * KTHETA;
+    w[Axis::Ty.index()][0] = -jyy * KTHETA * KPX / GRAVITY;
+    w[Axis::Ty.index()][13] = -jyy * KOMEGA;
+    // Roll (tilt about −x pushes towards +y; r32 = sin φ about +x):
+    // τ_x = −J k_θ r32 + J k_θ k_py e_y / g − J k_ω ω_x.
+    w[Axis::Tx.index()][11] = -jxx * KTHETA;
+    w[Axis::Tx.index()][1] = jxx * KTHETA * KPY / GRAVITY;
+    w[Axis::Tx.index()][12] = -jxx * KOMEGA;
+    (w, b)
+}
+
+fn synthetic_bundle(dir: &Path, af: &Airframe) {
+    std::fs::create_dir_all(dir).unwrap();
+    let src = root().join("models/quad_x");
+    for f in ["bundle.toml", "allocation.toml", "allocation.onnx"] {
+        std::fs::copy(src.join(f), dir.join(f)).unwrap();
+    }
+    let mut meta = BundleMeta::load(&dir.join(BUNDLE_FILE)).unwrap();
+    let bx = meta.wrench_box.clone();
+    let (rows, b) = law(af);
+    // The box command is affine in the wrench, so in the observation too.
+    let to_c = |wv: Vector6<f64>| bx.to_command(&Wrench(wv));
+    let c0 = to_c(b);
+    let mut weight = vec![0f32; 6 * OBSERVATION_WIDTH];
+    for i in 0..OBSERVATION_WIDTH {
+        let col = Vector6::from_fn(|k, _| rows[k][i]);
+        let ci = to_c(b + col);
+        for k in 0..6 {
+            weight[k * OBSERVATION_WIDTH + i] = (ci[k] - c0[k]) as f32;
+        }
+    }
+    let layer = DenseLayer {
+        inputs: OBSERVATION_WIDTH,
+        outputs: 6,
+        weight,
+        bias: c0.iter().map(|&x| x as f32).collect(),
+        activation: Activation::Identity,
+    };
+    let path = dir.join("controller.onnx");
+    write(
+        &ExportSpec::new(CONTROLLER_INPUT, CONTROLLER_OUTPUT, vec![layer]),
+        &path,
+    )
+    .unwrap();
+    meta.controller_sha256 = sha256_file(&path).unwrap();
+    meta.save(&dir.join(BUNDLE_FILE)).unwrap();
+}
+
+#[test]
+fn identified_gains_and_lags_match_the_known_law() {
+    let af = Airframe::load(&root().join("params/airframes/quad_x.toml")).unwrap();
+    let dir = std::env::temp_dir().join(format!("wp-ff-{}", std::process::id()));
+    synthetic_bundle(&dir, &af);
+    let step = ControlStep::new(&af, Bundle::load(&dir, &af).unwrap()).unwrap();
+    let k = step.position_gain();
+    // f32 weights and the quasi-static tan ≈ sin of a 1° tilt: 0.5 %.
+    for (got, want, axis) in [(k.x, KPX, "x"), (k.y, KPY, "y"), (k.z, KZ, "z")] {
+        assert!(
+            (got - want).abs() < 5e-3 * want,
+            "k_p {axis}: {got} vs {want}"
+        );
+    }
+    let tau = af.rotors.iter().map(|r| r.time_constant).sum::<f64>() / af.rotor_count() as f64;
+    let lead = step.feedforward_lead();
+    let want = KOMEGA / KTHETA + tau;
+    for (got, axis) in [(lead.x, "x"), (lead.y, "y")] {
+        assert!(
+            (got - want).abs() < 5e-3 * want,
+            "lead {axis}: {got} vs {want}"
+        );
+    }
+    assert!((lead.z - tau).abs() < 1e-12);
+    std::fs::remove_dir_all(&dir).ok();
+}
