@@ -1,0 +1,73 @@
+//! The serial link end to end: the daemon and the SITL vehicle each open
+//! one end of a pseudo-terminal pair (tests/fixtures/pty_bridge.py copies
+//! bytes between them, a null-modem cable in software) and fly a lockstep
+//! hover over `serial:` addresses.
+
+use std::io::{BufRead, BufReader};
+use std::path::PathBuf;
+use std::process::{Command, Stdio};
+
+use wrenchpilot::Airframe;
+use wrenchpilot::daemon::{DaemonConfig, DaemonControl, EndReason, validate_bundle};
+use wrenchpilot::link::{LinkAddress, open};
+use wrenchpilot_sitl::serve::{Pacing, SimVehicle, VehicleConfig, serve};
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+#[test]
+fn a_hover_over_a_serial_line() {
+    let mut bridge = Command::new("python3")
+        .arg(root().join("tests/fixtures/pty_bridge.py"))
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("python3 runs the pty bridge");
+    let mut line = String::new();
+    BufReader::new(bridge.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let ends: Vec<&str> = line.split_whitespace().collect();
+    assert_eq!(ends.len(), 2, "bridge said `{line}`");
+
+    let af = Airframe::load(&root().join("params/airframes/quad_x.toml")).unwrap();
+    let (step, _) = validate_bundle(&af, &root().join("models/quad_x")).unwrap();
+    let config = DaemonConfig {
+        link: Some(format!("serial:{}:921600", ends[1])),
+        duration_s: Some(3.0),
+        stale_periods: 50.0,
+        ..DaemonConfig::default()
+    };
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    let report = rt.block_on(async {
+        let vehicle_end = LinkAddress::Serial {
+            device: ends[0].to_string(),
+            baud: 921_600,
+        };
+        let (rx, tx, peer) = open(&vehicle_end).await.unwrap();
+        let vehicle = SimVehicle::new(&af, VehicleConfig::default()).unwrap();
+        let (stop, stop_rx) = tokio::sync::watch::channel(false);
+        let task = tokio::spawn(serve(vehicle, Pacing::Lockstep, rx, tx, peer, stop_rx));
+        let (_keep, shutdown) = tokio::sync::watch::channel(false);
+        let mut ticks = Vec::new();
+        let report =
+            wrenchpilot::daemon::run(&config, step, DaemonControl::new(shutdown), &mut ticks)
+                .await
+                .unwrap();
+        let _ = stop.send(true);
+        let vehicle = task.await.unwrap();
+        (report, vehicle.state().position)
+    });
+    drop(bridge.stdin.take());
+    let _ = bridge.wait();
+    let (r, p) = report;
+    assert_eq!(r.end, EndReason::Completed, "{r:?}");
+    assert!(r.handed_back);
+    assert!(r.offboard_ticks >= 700, "{r:?}");
+    assert!(p.norm() < 0.1, "drifted to {p:?}");
+}
