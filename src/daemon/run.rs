@@ -344,7 +344,7 @@ pub async fn run(
     let heartbeat = tokio::spawn(heartbeat_task(outbox.clone(), peer_rx));
     info!(link = %address, "waiting for the vehicle's heartbeat");
 
-    let mut fl = Flight::new(config, outbox, address.to_string());
+    let mut fl = Flight::new(config, outbox);
     let started = Instant::now();
     // A persistent timer polled first: a flood of events cannot starve the
     // watchdog.
@@ -456,7 +456,6 @@ async fn heartbeat_task(outbox: Arc<Outbox>, mut peer: watch::Receiver<Option<Pe
 struct Flight<'c> {
     config: &'c DaemonConfig,
     outbox: Arc<Outbox>,
-    address: String,
     period: Duration,
     stale_after: Duration,
     deadline: f64,
@@ -493,7 +492,7 @@ fn cmd_of(m: &MavMessage) -> MavCmd {
 }
 
 impl<'c> Flight<'c> {
-    fn new(config: &'c DaemonConfig, outbox: Arc<Outbox>, address: String) -> Self {
+    fn new(config: &'c DaemonConfig, outbox: Arc<Outbox>) -> Self {
         let period = Duration::from_secs_f64(config.period_s());
         let capacity = config
             .duration_s
@@ -501,7 +500,6 @@ impl<'c> Flight<'c> {
         Flight {
             config,
             outbox,
-            address,
             period,
             stale_after: period.mul_f64(config.stale_periods),
             deadline: config.deadline_s(),
@@ -906,7 +904,6 @@ impl<'c> Flight<'c> {
             return None;
         }
         let link = counters.lock().unwrap_or_else(|p| p.into_inner()).clone();
-        let _ = &self.address;
         Some(RunReport {
             end: self.end.clone().unwrap_or(EndReason::Shutdown),
             handed_back: self.handed_back,

@@ -108,7 +108,6 @@ pub struct TruthSample {
 pub struct SimVehicle {
     config: VehicleConfig,
     plant: Plant,
-    problem: AllocationProblem,
     hold_ctrl: GeometricController,
     pinv: PinvAllocator,
     thrust_max: Vec<f64>,
@@ -153,7 +152,6 @@ impl SimVehicle {
             pinv: PinvAllocator::new(problem.clone()),
             thrust_max: problem.thrust_max().iter().copied().collect(),
             thrust_min: problem.thrust_min().iter().copied().collect(),
-            problem,
             plant,
             cmd: vec![0.0; n],
             mode: Px4Mode::Hold,
@@ -233,11 +231,6 @@ impl SimVehicle {
     /// deterministic). After offboard ends, hold runs on the wall clock.
     pub fn lockstep_waits(&self) -> bool {
         self.mode == Px4Mode::Offboard || !self.was_offboard
-    }
-
-    /// Whether the physics advances at all (a disarmed vehicle sits still).
-    pub fn moving(&self) -> bool {
-        self.armed
     }
 
     /// Handles one message from the daemon; returns the reply and, for a
@@ -460,11 +453,6 @@ impl SimVehicle {
     /// The period of one physics step.
     pub fn period(&self) -> Duration {
         Duration::from_secs_f64(1.0 / self.config.rate_hz)
-    }
-
-    /// The allocation problem of the airframe.
-    pub fn problem(&self) -> &AllocationProblem {
-        &self.problem
     }
 }
 
