@@ -24,6 +24,6 @@ pub use flyability::{Flyability, HOVER_MARGIN, HOVER_RESIDUAL_TOLERANCE};
 pub use labeler::{LABEL_CHUNK, LabelKind, LabelReport, Labeler};
 pub use pca_box::{DEGENERATE_AXIS_TOLERANCE, WrenchBox};
 pub use pinv::{MinNormAllocator, PinvAllocator};
-pub use problem::{AllocationProblem, RANK_TOLERANCE, rank};
+pub use problem::{AllocationProblem, EXACT_TOLERANCE, RANK_TOLERANCE, rank};
 pub use qp::QpExpert;
 pub use wrench_set::{MAX_HULL_ROTORS, WrenchSet, zonotope_volume};

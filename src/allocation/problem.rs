@@ -11,6 +11,10 @@ use crate::wrench::{Axis, Wrench};
 /// rank is taken.
 pub const RANK_TOLERANCE: f64 = 1e-9;
 
+/// Relative residual below which an allocation meets its wrench exactly
+/// ([`AllocationProblem::meets`]).
+pub const EXACT_TOLERANCE: f64 = 1e-6;
+
 /// Effectiveness matrix, thrust bounds, and the metric in which a wrench that
 /// cannot be met is missed.
 ///
@@ -160,6 +164,18 @@ impl AllocationProblem {
             w += self.effectiveness.column(i) * *u;
         }
         Wrench(w)
+    }
+
+    /// `‖F u − w‖₂` (N and N·m mixed): how far thrusts `u` miss `wrench`.
+    /// Allocates nothing.
+    pub fn residual(&self, thrusts: &[f64], wrench: &Wrench) -> f64 {
+        (self.achieved(thrusts).0 - wrench.0).norm()
+    }
+
+    /// Whether `u` meets `wrench` exactly, to [`EXACT_TOLERANCE`] relative
+    /// (how a QP solution tells that the wrench was admissible).
+    pub fn meets(&self, thrusts: &[f64], wrench: &Wrench) -> bool {
+        self.residual(thrusts, wrench) <= EXACT_TOLERANCE * (1.0 + wrench.0.norm())
     }
 
     /// Rank of F.

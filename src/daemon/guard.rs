@@ -167,16 +167,8 @@ impl Guard {
             }
             *t = t.clamp(lo[i], hi[i]);
         }
-        let f = self.problem.effectiveness();
-        let mut r2 = 0.0;
-        for k in 0..6 {
-            let mut a = -wrench.0[k];
-            for (i, t) in thrusts.iter().enumerate() {
-                a += f[(k, i)] * t;
-            }
-            r2 += a * a;
-        }
-        (r2.sqrt() > self.residual_bound).then_some(FallbackReason::Residual)
+        (self.problem.residual(thrusts, wrench) > self.residual_bound)
+            .then_some(FallbackReason::Residual)
     }
 
     fn fallback(

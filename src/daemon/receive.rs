@@ -75,7 +75,6 @@ fn refusal_name(r: &StateRefusal) -> &'static str {
 struct Receiver {
     lock: VehicleLock,
     events: mpsc::Sender<Event>,
-    counters: Arc<Mutex<LinkCounters>>,
     odometry_seen: bool,
     attitude: Option<ATTITUDE_QUATERNION_DATA>,
     position: Option<LOCAL_POSITION_NED_DATA>,
@@ -166,7 +165,6 @@ pub async fn receive_task(
     let mut r = Receiver {
         lock,
         events,
-        counters: counters.clone(),
         odometry_seen: false,
         attitude: None,
         position: None,
@@ -178,7 +176,6 @@ pub async fn receive_task(
         }
         let result = rx.recv(|peer, f| batch.push((peer, f))).await;
         let at = Instant::now();
-        let counters = r.counters.clone();
         let mut c = counters.lock().unwrap_or_else(|p| p.into_inner());
         for (peer, f) in batch.drain(..) {
             match f {

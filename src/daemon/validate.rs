@@ -125,14 +125,13 @@ pub fn validate_bundle(
         let c: [f64; 6] = std::array::from_fn(|_| rng.sym(1.0));
         let w = bundle.meta.wrench_box.to_wrench(&c);
         qp.allocate_into(&w, &mut u_qp)?;
-        let achieved = problem.achieved(&u_qp);
-        if (achieved.0 - w.0).norm() > 1e-6 * (1.0 + w.0.norm()) {
+        if !problem.meets(&u_qp, &w) {
             continue;
         }
         used += 1;
         let ok = bundle.allocation.allocate_into(&w, &mut u_net).is_ok();
         let r = if ok && u_net.iter().all(|u| u.is_finite()) {
-            (problem.achieved(&u_net).0 - w.0).norm()
+            problem.residual(&u_net, &w)
         } else {
             f64::INFINITY
         };

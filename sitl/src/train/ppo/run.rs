@@ -284,13 +284,12 @@ pub fn guard_residual_bound(
         let c: [f64; 6] = std::array::from_fn(|_| rng.random_range(-1.0..=1.0));
         let w = b.to_wrench(&c);
         step("guard bound", expert.allocate_into(&w, &mut uq))?;
-        let achieved = problem.achieved(&uq);
-        if (achieved.0 - w.0).norm() > 1e-6 * (1.0 + w.0.norm()) {
+        if !problem.meets(&uq, &w) {
             continue; // not admissible
         }
         used += 1;
         step("guard bound", net.allocate_into(&w, &mut u))?;
-        worst = worst.max((problem.achieved(&u).0 - w.0).norm());
+        worst = worst.max(problem.residual(&u, &w));
     }
     Ok((2.0 * worst).max(1e-3))
 }
