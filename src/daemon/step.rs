@@ -153,16 +153,26 @@ impl ControlStep {
     /// accelerates by tilting, so the quasi-static answer is found instead:
     /// the tilt towards the axis at which the commanded torque about the
     /// tilt axis vanishes (bisection), read as `a = g tan θ`.
+    /// The wrench the controller asks for at position error `pe`, attitude
+    /// `q` and body rates `w`, at rest (identification only).
+    fn policy_wrench(
+        &mut self,
+        pe: Vector3<f64>,
+        q: nalgebra::UnitQuaternion<f64>,
+        w: Vector3<f64>,
+    ) -> Option<Wrench> {
+        let z = Vector3::zeros();
+        let o = observe(&pe, &z, &q, &w, &z, &z);
+        self.controller.run(&o, &mut self.box_raw).ok()?;
+        let c = self.box_raw.map(|c| (c as f64).clamp(-1.0, 1.0));
+        let wrench = self.wrench_box.to_wrench(&c);
+        wrench.is_finite().then_some(wrench)
+    }
+
     fn identify_position_gain(&mut self, mass: f64) -> Vector3<f64> {
         use nalgebra::UnitQuaternion;
-        let mut wrench_at = |pe: Vector3<f64>, q: UnitQuaternion<f64>| -> Option<Wrench> {
-            let z = Vector3::zeros();
-            let o = observe(&pe, &z, &q, &z, &z, &z);
-            self.controller.run(&o, &mut self.box_raw).ok()?;
-            let c = self.box_raw.map(|c| (c as f64).clamp(-1.0, 1.0));
-            let w = self.wrench_box.to_wrench(&c);
-            w.is_finite().then_some(w)
-        };
+        let mut wrench_at =
+            |pe: Vector3<f64>, q: UnitQuaternion<f64>| self.policy_wrench(pe, q, Vector3::zeros());
         let g = crate::airframe::GRAVITY;
         let mut accel = |k: usize, pe: f64| -> Option<f64> {
             let e = Vector3::ith(k, pe);
@@ -215,13 +225,9 @@ impl ControlStep {
     fn identify_tilt_lag(&mut self, inertia: &nalgebra::Matrix3<f64>, motor_tau: f64) -> [f64; 2] {
         use nalgebra::UnitQuaternion;
         let z = Vector3::zeros();
-        let mut torque =
-            |q: UnitQuaternion<f64>, w: Vector3<f64>, u: &Vector3<f64>| -> Option<f64> {
-                let o = observe(&z, &z, &q, &w, &z, &z);
-                self.controller.run(&o, &mut self.box_raw).ok()?;
-                let c = self.box_raw.map(|c| (c as f64).clamp(-1.0, 1.0));
-                Some(self.wrench_box.to_wrench(&c).torque().dot(u))
-            };
+        let mut torque = |q: UnitQuaternion<f64>, w: Vector3<f64>, u: &Vector3<f64>| {
+            Some(self.policy_wrench(z, q, w)?.torque().dot(u))
+        };
         let h = 0.02;
         let mut lag = [f64::NAN; 2];
         for k in 0..2 {
