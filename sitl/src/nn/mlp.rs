@@ -6,7 +6,6 @@ use std::ops::Range;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
-use super::scalar::{Mat, gemm};
 use super::{Activation, MlpShape, NnError, Scalar};
 
 /// A dense feed-forward network `y = f_L(W_L … f_1(W_1 x + b_1) … + b_L)`.
@@ -209,16 +208,15 @@ impl<T: Scalar> Mlp<T> {
                 &before[l - 1][..batch * layer.inputs]
             };
             let y = &mut rest[0][..batch * layer.outputs];
-            for row in y.chunks_exact_mut(layer.outputs) {
-                row.copy_from_slice(layer.bias);
-            }
-            // Y[b×o] += X[b×i] · Wᵀ[i×o]
-            gemm(
-                T::ONE,
-                Mat::rows(x, batch, layer.inputs),
-                Mat::transposed(layer.weight, layer.inputs, layer.outputs),
-                T::ONE,
+            T::dense_forward(
+                x,
+                layer.weight,
+                layer.bias,
+                batch,
+                layer.inputs,
+                layer.outputs,
                 y,
+                &mut ws.scratch,
             );
             activate(layer.activation, y);
         }
@@ -266,6 +264,7 @@ impl<T: Scalar> Mlp<T> {
             acts,
             delta_a,
             delta_b,
+            scratch,
             ..
         } = ws;
         let (mut cur, mut next) = (delta_a, delta_b);
@@ -290,13 +289,7 @@ impl<T: Scalar> Mlp<T> {
             };
             let (g_w, g_b) = grads[self.offsets[l]..self.offsets[l + 1]].split_at_mut(n_o * n_i);
             // ∂L/∂W[o×i] += dZᵀ[o×b] · X[b×i]
-            gemm(
-                T::ONE,
-                Mat::transposed(dz, n_o, batch),
-                Mat::rows(x, batch, n_i),
-                T::ONE,
-                g_w,
-            );
+            T::dense_weight_grad(dz, x, batch, n_i, n_o, g_w, scratch);
             for row in dz.chunks_exact(n_o) {
                 for (g, d) in g_b.iter_mut().zip(row) {
                     *g += *d;
@@ -311,13 +304,7 @@ impl<T: Scalar> Mlp<T> {
             } else {
                 break;
             };
-            gemm(
-                T::ONE,
-                Mat::rows(dz, batch, n_o),
-                Mat::rows(layer.weight, n_o, n_i),
-                T::ZERO,
-                target,
-            );
+            T::dense_input_grad(dz, layer.weight, batch, n_i, n_o, target, scratch);
             if l > 0 {
                 let act = self.shape.layers[l - 1].activation;
                 scale_by_derivative(act, &acts[l - 1][..batch * n_i], &mut next[..batch * n_i]);
@@ -331,7 +318,7 @@ impl<T: Scalar> Mlp<T> {
 pub(crate) fn activate<T: Scalar>(act: Activation, y: &mut [T]) {
     match act {
         Activation::Identity => {}
-        Activation::Tanh => y.iter_mut().for_each(|v| *v = v.tanh()),
+        Activation::Tanh => T::tanh_in_place(y),
         Activation::LeakyRelu { alpha } => {
             let a = T::from_f64(alpha);
             for v in y.iter_mut() {
@@ -380,6 +367,8 @@ pub struct Workspace<T> {
     acts: Vec<Vec<T>>,
     delta_a: Vec<T>,
     delta_b: Vec<T>,
+    /// Free space of the layer products (weight panels, padded inputs).
+    scratch: Vec<T>,
 }
 
 impl<T: Scalar> Workspace<T> {
@@ -396,6 +385,7 @@ impl<T: Scalar> Workspace<T> {
             acts: vec![Vec::new(); shape.layers.len()],
             delta_a: Vec::new(),
             delta_b: Vec::new(),
+            scratch: Vec::new(),
         };
         ws.grow(max_batch);
         ws

@@ -23,6 +23,7 @@ mod adam;
 mod bench;
 pub mod checkpoint;
 mod error;
+mod kernel;
 mod loss;
 mod mlp;
 mod parallel;

@@ -1,5 +1,6 @@
 //! The floating-point element type of the networks (`f32` for training and
-//! inference, `f64` for gradient checks) and its GEMM dispatch to
+//! inference, `f64` for gradient checks) and the products of a dense layer
+//! for each: `f32` by our tiled kernel ([`super::kernel`]), `f64` by
 //! `matrixmultiply`.
 
 use std::fmt::{Debug, Display};
@@ -53,6 +54,49 @@ pub trait Scalar:
     /// [`Scalar::BYTES`]) into `out` (cleared first).
     fn from_le_bytes_into(bytes: &[u8], out: &mut Vec<Self>);
 
+    /// A dense layer's forward product `Y[b×o] ← 1·biasᵀ + X[b×i]·Wᵀ`
+    /// (`W` row-major `[o×i]`, `X`, `Y` row-major); `scratch` is free space
+    /// kept between calls.
+    #[doc(hidden)]
+    #[allow(clippy::too_many_arguments)]
+    fn dense_forward(
+        x: &[Self],
+        w: &[Self],
+        bias: &[Self],
+        batch: usize,
+        inputs: usize,
+        outputs: usize,
+        y: &mut [Self],
+        scratch: &mut Vec<Self>,
+    );
+    /// The input gradient of a dense layer `dX[b×i] ← dZ[b×o]·W[o×i]`.
+    #[doc(hidden)]
+    #[allow(clippy::too_many_arguments)]
+    fn dense_input_grad(
+        dz: &[Self],
+        w: &[Self],
+        batch: usize,
+        inputs: usize,
+        outputs: usize,
+        dx: &mut [Self],
+        scratch: &mut Vec<Self>,
+    );
+    /// The weight gradient of a dense layer `G[o×i] ← G + dZᵀ[o×b]·X[b×i]`.
+    #[doc(hidden)]
+    #[allow(clippy::too_many_arguments)]
+    fn dense_weight_grad(
+        dz: &[Self],
+        x: &[Self],
+        batch: usize,
+        inputs: usize,
+        outputs: usize,
+        g: &mut [Self],
+        scratch: &mut Vec<Self>,
+    );
+    /// `tanh` of every element.
+    #[doc(hidden)]
+    fn tanh_in_place(y: &mut [Self]);
+
     /// `C ← α A B + β C` with general strides (`matrixmultiply::sgemm` /
     /// `dgemm`); `A` is `m × k`, `B` is `k × n`, `C` is `m × n`.
     ///
@@ -78,51 +122,77 @@ pub trait Scalar:
     );
 }
 
+/// Numerator of the rational tanh: `x·P(x²)/Q(x²)` is the 12th convergent
+/// of Lambert's continued fraction `tanh x = x/(1 + x²/(3 + x²/(5 + …)))`
+/// (the [13/12] Padé approximant at 0), with integer coefficients from the
+/// recurrence of the convergents, lowest power first.
+const TANH_P: [f64; 7] = [
+    7_905_853_580_625.0,
+    1_159_525_191_825.0,
+    41_247_931_725.0,
+    523_783_260.0,
+    2_552_550.0,
+    4_095.0,
+    1.0,
+];
+/// Denominator of the rational tanh (see [`TANH_P`]).
+const TANH_Q: [f64; 7] = [
+    7_905_853_580_625.0,
+    3_794_809_718_700.0,
+    252_070_693_875.0,
+    5_237_832_600.0,
+    41_351_310.0,
+    120_120.0,
+    91.0,
+];
+
+/// `coefficients / TANH_Q[0]` rounded to `f32`.
+const fn tanh_coefficients(c: [f64; 7]) -> [f32; 7] {
+    let mut out = [0.0f32; 7];
+    let mut k = 0;
+    while k < 7 {
+        out[k] = (c[k] / TANH_Q[0]) as f32;
+        k += 1;
+    }
+    out
+}
+const TANH_P32: [f32; 7] = tanh_coefficients(TANH_P);
+const TANH_Q32: [f32; 7] = tanh_coefficients(TANH_Q);
+
 /// `tanh` of an `f32` in plain arithmetic, so that loops over slices
 /// vectorise (glibc's `tanhf` goes through `expm1f` and was 70 % of a PPO
-/// iteration; one `f64` exponential per element still half).
+/// iteration).
 ///
-/// - `|x| < 0.25`: the odd Taylor series to `x¹¹` (truncation below 1e-10
-///   relative);
-/// - otherwise `sign(x) (1 − t) / (1 + t)` with `t = e^{−2|x|}`, the
-///   exponential by `2^k · e^{u}`: `k` the nearest integer to `−2|x| log₂ e`
-///   (rounded with the 1.5·2²³ trick, no `floor` call), `e^u`,
-///   `|u| ≤ ln2/2`, by its Taylor polynomial of degree 7 (truncation 5e-9),
-///   `2^k` built from the exponent bits; `|x|` capped at 20.
-///
-/// Error against `f64::tanh` on a dense grid over ±24: at most 1.9e-7
-/// relative, measured (about 1.6 ulp; the test asserts 3e-7).
+/// `x` is clamped to ±9 (where `tanh` rounds to ±1 in `f32`), then
+/// `x·P(x²)/Q(x²)` ([`TANH_P`]: a Padé approximant, every coefficient
+/// positive, so Horner's rule has no cancellation), clamped to ±1: 13
+/// multiply-adds, one division. Error against `f64::tanh` on a dense grid
+/// over ±24: at most 3.5e-7 relative without fused multiply-adds, 2.9e-7
+/// with (about 3 ulp; the test asserts 4e-7). NaN stays NaN.
 #[inline(always)]
 pub fn tanh_f32(x: f32) -> f32 {
-    let ax = x.abs().min(20.0);
-    // Small |x|: Taylor.
-    let x2 = ax * ax;
-    let series = ax
-        * (1.0
-            + x2 * (-1.0 / 3.0
-                + x2 * (2.0 / 15.0
-                    + x2 * (-17.0 / 315.0 + x2 * (62.0 / 2835.0 + x2 * (-1382.0 / 155925.0))))));
-    // Large |x|: t = e^{−2|x|} = 2^k e^u.
-    let w = -2.0 * ax * std::f32::consts::LOG2_E;
-    const ROUND: f32 = 12_582_912.0; // 1.5 · 2²³
-    let k = (w + ROUND) - ROUND;
-    let u = (w - k) * std::f32::consts::LN_2;
-    let eu = 1.0
-        + u * (1.0
-            + u * (0.5
-                + u * (1.0 / 6.0
-                    + u * (1.0 / 24.0
-                        + u * (1.0 / 120.0 + u * (1.0 / 720.0 + u * (1.0 / 5040.0)))))));
-    let two_k = f32::from_bits(((k as i32 + 127) as u32) << 23);
-    let t = eu * two_k;
-    let large = (1.0 - t) / (1.0 + t);
-    let y = if ax < 0.25 { series } else { large };
-    // NaN stays NaN (`min` above would have turned it into 20).
-    if x.is_nan() { x } else { y.copysign(x) }
+    tanh_f32_with::<{ cfg!(target_arch = "aarch64") }>(x)
+}
+
+/// [`tanh_f32`] with its multiply-adds fused (`FMA`) or not.
+#[inline(always)]
+pub(crate) fn tanh_f32_with<const FMA: bool>(x: f32) -> f32 {
+    #[inline(always)]
+    fn horner<const FMA: bool>(c: &[f32; 7], y: f32) -> f32 {
+        let mut r = c[6];
+        for &ck in c[..6].iter().rev() {
+            r = if FMA { r.mul_add(y, ck) } else { r * y + ck };
+        }
+        r
+    }
+    let x = x.clamp(-9.0, 9.0);
+    let y = x * x;
+    let t = x * horner::<FMA>(&TANH_P32, y) / horner::<FMA>(&TANH_Q32, y);
+    t.clamp(-1.0, 1.0)
 }
 
 macro_rules! impl_scalar {
-    ($t:ty, $name:literal, $dtype:expr, $gemm:path, $tanh:path) => {
+    ($t:ty, $name:literal, $dtype:expr, $gemm:path, $tanh:path, $dense:ident) => {
         impl Scalar for $t {
             const ZERO: Self = 0.0;
             const ONE: Self = 1.0;
@@ -145,6 +215,44 @@ macro_rules! impl_scalar {
             #[inline]
             fn tanh(self) -> Self {
                 $tanh(self)
+            }
+
+            fn dense_forward(
+                x: &[Self],
+                w: &[Self],
+                bias: &[Self],
+                batch: usize,
+                inputs: usize,
+                outputs: usize,
+                y: &mut [Self],
+                scratch: &mut Vec<Self>,
+            ) {
+                $dense::forward(x, w, bias, batch, inputs, outputs, y, scratch)
+            }
+            fn dense_input_grad(
+                dz: &[Self],
+                w: &[Self],
+                batch: usize,
+                inputs: usize,
+                outputs: usize,
+                dx: &mut [Self],
+                scratch: &mut Vec<Self>,
+            ) {
+                $dense::input_grad(dz, w, batch, inputs, outputs, dx, scratch)
+            }
+            fn dense_weight_grad(
+                dz: &[Self],
+                x: &[Self],
+                batch: usize,
+                inputs: usize,
+                outputs: usize,
+                g: &mut [Self],
+                scratch: &mut Vec<Self>,
+            ) {
+                $dense::weight_grad(dz, x, batch, inputs, outputs, g, scratch)
+            }
+            fn tanh_in_place(y: &mut [Self]) {
+                $dense::tanh_in_place(y)
             }
 
             fn extend_le_bytes(values: &[Self], out: &mut Vec<u8>) {
@@ -185,8 +293,177 @@ macro_rules! impl_scalar {
     };
 }
 
-impl_scalar!(f32, "f32", Dtype::F32, matrixmultiply::sgemm, tanh_f32);
-impl_scalar!(f64, "f64", Dtype::F64, matrixmultiply::dgemm, f64::tanh);
+impl_scalar!(
+    f32,
+    "f32",
+    Dtype::F32,
+    matrixmultiply::sgemm,
+    tanh_f32,
+    dense_f32
+);
+impl_scalar!(
+    f64,
+    "f64",
+    Dtype::F64,
+    matrixmultiply::dgemm,
+    f64::tanh,
+    dense_gemm
+);
+
+/// The layer products in `f32` by the tiled kernel of [`super::kernel`].
+mod dense_f32 {
+    use super::super::kernel::{self, Init, Strided, as_panel, padded, transpose_into_panel};
+
+    #[allow(clippy::too_many_arguments)]
+    pub fn forward(
+        x: &[f32],
+        w: &[f32],
+        bias: &[f32],
+        batch: usize,
+        inputs: usize,
+        outputs: usize,
+        y: &mut [f32],
+        scratch: &mut Vec<f32>,
+    ) {
+        // Scratch: Wᵀ as a panel, then the bias padded to whole vectors.
+        let ld = padded(outputs);
+        transpose_into_panel(w, outputs, inputs, 1, scratch);
+        let (panel, bias_row) = scratch.split_at_mut(inputs * ld);
+        bias_row[..outputs].copy_from_slice(bias);
+        let a = Strided {
+            data: x,
+            rs: inputs,
+            cs: 1,
+        };
+        let init = Init::Bias(bias_row);
+        kernel::matmul(batch, inputs, outputs, a, panel, ld, init, y, outputs);
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    pub fn input_grad(
+        dz: &[f32],
+        w: &[f32],
+        batch: usize,
+        inputs: usize,
+        outputs: usize,
+        dx: &mut [f32],
+        scratch: &mut Vec<f32>,
+    ) {
+        let (panel, ld) = as_panel(w, outputs, inputs, scratch);
+        let a = Strided {
+            data: dz,
+            rs: outputs,
+            cs: 1,
+        };
+        kernel::matmul(batch, outputs, inputs, a, panel, ld, Init::Zero, dx, inputs);
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    pub fn weight_grad(
+        dz: &[f32],
+        x: &[f32],
+        batch: usize,
+        inputs: usize,
+        outputs: usize,
+        g: &mut [f32],
+        scratch: &mut Vec<f32>,
+    ) {
+        let (panel, ld) = as_panel(x, batch, inputs, scratch);
+        let a = Strided {
+            data: dz,
+            rs: 1,
+            cs: outputs,
+        };
+        kernel::matmul(
+            outputs,
+            batch,
+            inputs,
+            a,
+            panel,
+            ld,
+            Init::Accumulate,
+            g,
+            inputs,
+        );
+    }
+
+    pub fn tanh_in_place(y: &mut [f32]) {
+        kernel::tanh_in_place(y)
+    }
+}
+
+/// The layer products through [`gemm`] (`matrixmultiply`), for `f64`: the
+/// independent reference the `f32` kernel is tested against.
+mod dense_gemm {
+    use super::{Mat, Scalar, gemm};
+
+    #[allow(clippy::too_many_arguments)]
+    pub fn forward<T: Scalar>(
+        x: &[T],
+        w: &[T],
+        bias: &[T],
+        batch: usize,
+        inputs: usize,
+        outputs: usize,
+        y: &mut [T],
+        _scratch: &mut Vec<T>,
+    ) {
+        let y = &mut y[..batch * outputs];
+        for row in y.chunks_exact_mut(outputs) {
+            row.copy_from_slice(bias);
+        }
+        // Y[b×o] += X[b×i] · Wᵀ[i×o]
+        gemm(
+            T::ONE,
+            Mat::rows(x, batch, inputs),
+            Mat::transposed(w, inputs, outputs),
+            T::ONE,
+            y,
+        );
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    pub fn input_grad<T: Scalar>(
+        dz: &[T],
+        w: &[T],
+        batch: usize,
+        inputs: usize,
+        outputs: usize,
+        dx: &mut [T],
+        _scratch: &mut Vec<T>,
+    ) {
+        gemm(
+            T::ONE,
+            Mat::rows(dz, batch, outputs),
+            Mat::rows(w, outputs, inputs),
+            T::ZERO,
+            dx,
+        );
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    pub fn weight_grad<T: Scalar>(
+        dz: &[T],
+        x: &[T],
+        batch: usize,
+        inputs: usize,
+        outputs: usize,
+        g: &mut [T],
+        _scratch: &mut Vec<T>,
+    ) {
+        gemm(
+            T::ONE,
+            Mat::transposed(dz, outputs, batch),
+            Mat::rows(x, batch, inputs),
+            T::ONE,
+            g,
+        );
+    }
+
+    pub fn tanh_in_place<T: Scalar>(y: &mut [T]) {
+        y.iter_mut().for_each(|v| *v = v.tanh());
+    }
+}
 
 /// A strided matrix operand: `rows × cols`, element `(i, j)` at
 /// `data[i·rs + j·cs]`.
@@ -299,17 +576,24 @@ mod tests {
 
 #[cfg(test)]
 mod tanh_tests {
-    use super::tanh_f32;
+    use super::tanh_f32_with;
 
-    /// Against `f64::tanh` on a dense grid over ±24 and at special points:
-    /// relative error at most 3e-7 (2.5 f32 ulp); exact sign and saturation.
+    /// Against `f64::tanh` on a dense grid over ±24 and at special points,
+    /// with and without fused multiply-adds: relative error at most 4e-7
+    /// (3.4 f32 ulp); exact sign and saturation.
     #[test]
     fn fast_tanh_error_is_bounded() {
+        check::<false>();
+        check::<true>();
+    }
+
+    fn check<const FMA: bool>() {
+        let tanh = tanh_f32_with::<FMA>;
         let mut worst = (0.0f64, 0.0f32);
         for k in -400_000..=400_000 {
             let x = k as f32 * 6.0e-5;
             let exact = (x as f64).tanh();
-            let got = tanh_f32(x) as f64;
+            let got = tanh(x) as f64;
             let err = if exact == 0.0 {
                 got.abs()
             } else {
@@ -319,10 +603,13 @@ mod tanh_tests {
                 worst = (err, x);
             }
         }
-        println!("worst relative error {:.2e} at x = {}", worst.0, worst.1);
+        println!(
+            "fused {FMA}: worst relative error {:.2e} at x = {}",
+            worst.0, worst.1
+        );
         assert!(
-            worst.0 <= 3e-7,
-            "worst relative error {:.2e} at {}",
+            worst.0 <= 4e-7,
+            "fused {FMA}: worst relative error {:.2e} at {}",
             worst.0,
             worst.1
         );
@@ -330,14 +617,14 @@ mod tanh_tests {
             -1e3f32, -20.5, -20.0, -9.0, 9.0, 19.9, 20.0, 1e3, 1e-20, -1e-20, 0.25, -0.25,
         ] {
             let exact = (x as f64).tanh();
-            let got = tanh_f32(x) as f64;
+            let got = tanh(x) as f64;
             assert!(
-                (got - exact).abs() <= 3e-7 * exact.abs(),
-                "{x}: {got} vs {exact}"
+                (got - exact).abs() <= 4e-7 * exact.abs(),
+                "fused {FMA}: {x}: {got} vs {exact}"
             );
         }
-        assert_eq!(tanh_f32(0.0), 0.0);
-        assert!(tanh_f32(f32::INFINITY) == 1.0 && tanh_f32(f32::NEG_INFINITY) == -1.0);
-        assert!(tanh_f32(f32::NAN).is_nan());
+        assert_eq!(tanh(0.0), 0.0);
+        assert!(tanh(f32::INFINITY) == 1.0 && tanh(f32::NEG_INFINITY) == -1.0);
+        assert!(tanh(f32::NAN).is_nan());
     }
 }

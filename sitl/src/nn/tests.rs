@@ -628,3 +628,63 @@ fn checkpoint_metadata_is_readable_toml() {
         checkpoint::save(&dir.0, "big", &mlp, None, &CheckpointMeta::new(u64::MAX)).unwrap_err();
     assert!(matches!(e, CheckpointError::Unwritable { .. }), "{e}");
 }
+
+/// The `f32` passes (our tiled kernel) against the `f64` passes of the same
+/// net (`matrixmultiply`, checked against finite differences above), for
+/// every shape our code trains, at batches around the tile edges: outputs,
+/// parameter gradients and input gradients within 2e-5 of the largest
+/// magnitude of their `f64` counterpart.
+#[test]
+fn f32_kernel_passes_match_the_f64_reference() {
+    let shapes = [
+        MlpShape::dense(15, &[32, 24], TANH, 6, TANH),
+        MlpShape::dense(15, &[64, 64], TANH, 1, ID),
+        MlpShape::dense(6, &[32], ID, 4, ID),
+        MlpShape::dense(6, &[100, 100, 100], Activation::LEAKY_RELU, 6, ID),
+    ];
+    for (s, shape) in shapes.into_iter().enumerate() {
+        let reference = Mlp::<f64>::new(shape, 11 + s as u64);
+        let net = reference.cast::<f32>();
+        let reference = net.cast::<f64>();
+        for batch in [1, 3, 4, 5, 130, 512] {
+            let seed = 100 * s as u64 + batch as u64;
+            let x64: Vec<f64> = random_vec(batch * net.inputs(), seed, 1.5)
+                .iter()
+                .map(|&v| v as f32 as f64)
+                .collect();
+            let c64: Vec<f64> = random_vec(batch * net.outputs(), seed + 1, 1.0)
+                .iter()
+                .map(|&v| v as f32 as f64)
+                .collect();
+            let x32: Vec<f32> = x64.iter().map(|&v| v as f32).collect();
+            let c32: Vec<f32> = c64.iter().map(|&v| v as f32).collect();
+
+            let mut ws64 = reference.workspace(batch);
+            let y64 = reference.forward(&x64, &mut ws64).to_vec();
+            let mut g64 = reference.zero_grads();
+            let mut dx64 = vec![0.0; x64.len()];
+            reference.backward(&mut ws64, &c64, &mut g64, Some(&mut dx64));
+
+            let mut ws32 = net.workspace(batch);
+            let y32 = net.forward(&x32, &mut ws32).to_vec();
+            let mut g32 = net.zero_grads();
+            let mut dx32 = vec![0.0f32; x32.len()];
+            net.backward(&mut ws32, &c32, &mut g32, Some(&mut dx32));
+
+            for (what, got, want) in [
+                ("output", &y32, &y64),
+                ("parameter gradient", &g32, &g64),
+                ("input gradient", &dx32, &dx64),
+            ] {
+                let scale = want.iter().fold(1e-3f64, |m, v| m.max(v.abs()));
+                for (i, (g, w)) in got.iter().zip(want.iter()).enumerate() {
+                    assert!(
+                        (*g as f64 - w).abs() <= 2e-5 * scale,
+                        "{} batch {batch}: {what} {i}: {g} vs {w} (scale {scale})",
+                        net.shape()
+                    );
+                }
+            }
+        }
+    }
+}

@@ -313,7 +313,11 @@ struct Rollout {
 struct Minibatch {
     obs: Vec<f32>,
     next_obs: Vec<f32>,
-    noisy_obs: Vec<f32>,
+    /// Seed of the CAPS perturbations `ξ` of this minibatch: each gradient
+    /// chunk draws its rows' `ξ` from its own generator seeded by this and
+    /// the chunk's first row, in parallel and independent of the thread
+    /// count.
+    noise_seed: u64,
     cont: Vec<f32>,
     actions: Vec<f32>,
     logp: Vec<f32>,
@@ -607,22 +611,17 @@ impl Ppo {
         let roll = &self.roll;
         mb.obs.resize(m * OBS, 0.0);
         mb.next_obs.resize(m * OBS, 0.0);
-        mb.noisy_obs.resize(m * OBS, 0.0);
         mb.cont.resize(m, 0.0);
         mb.actions.resize(m * ACT, 0.0);
         mb.logp.resize(m, 0.0);
         mb.adv.resize(m, 0.0);
         mb.ret.resize(m, 0.0);
-        let half_width = (self.learner.config.caps_sigma * 3f64.sqrt()) as f32;
+        mb.noise_seed = rng.random();
         for (r, &k) in idx.iter().enumerate() {
             let k = k as usize;
             mb.obs[r * OBS..(r + 1) * OBS].copy_from_slice(&roll.obs[k * OBS..(k + 1) * OBS]);
             mb.next_obs[r * OBS..(r + 1) * OBS]
                 .copy_from_slice(&roll.next_obs[k * OBS..(k + 1) * OBS]);
-            for j in 0..OBS {
-                let xi: f32 = rng.random_range(-1.0f32..1.0);
-                mb.noisy_obs[r * OBS + j] = roll.obs[k * OBS + j] + half_width * xi;
-            }
             mb.cont[r] = if roll.cont[k] { 1.0 } else { 0.0 };
             mb.actions[r * ACT..(r + 1) * ACT]
                 .copy_from_slice(&roll.actions[k * ACT..(k + 1) * ACT]);
@@ -703,6 +702,7 @@ impl Ppo {
         let clip = c.clip as f32;
         let (lt, ls) = (c.caps_temporal as f32, c.caps_spatial as f32);
         let ent = c.entropy_coef as f32;
+        let half_width = (c.caps_sigma * 3f64.sqrt()) as f32;
         self.actor_chunks.compute(
             &self.learner.actor,
             m,
@@ -719,8 +719,13 @@ impl Ppo {
                     input[..cr * OBS].copy_from_slice(&mb.obs[rows.start * OBS..rows.end * OBS]);
                     input[cr * OBS..2 * cr * OBS]
                         .copy_from_slice(&mb.next_obs[rows.start * OBS..rows.end * OBS]);
-                    input[2 * cr * OBS..]
-                        .copy_from_slice(&mb.noisy_obs[rows.start * OBS..rows.end * OBS]);
+                    let (clean, noisy) = input.split_at_mut(2 * cr * OBS);
+                    let mut noise =
+                        StdRng::seed_from_u64(iteration_seed(mb.noise_seed, rows.start as u64, 3));
+                    for (n, o) in noisy.iter_mut().zip(&clean[..cr * OBS]) {
+                        let xi: f32 = noise.random_range(-1.0f32..1.0);
+                        *n = *o + half_width * xi;
+                    }
                 }
                 let (head, rest) = slot.scratch.split_at_mut(EXTRAS + 3 * cr * OBS);
                 let (extras, input) = head.split_at_mut(EXTRAS);
