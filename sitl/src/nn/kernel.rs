@@ -18,7 +18,8 @@
 //! vectors with fused multiply-adds; elsewhere with the baseline
 //! instruction set and separate multiply and add (aarch64 always fuses).
 //! Every output element is summed over `k` in increasing order, so a result
-//! does not depend on the tiling, only on whether the CPU fuses.
+//! does not depend on the tiling, only on whether the CPU fuses. A layer with
+//! a single output (a critic's value head) goes through [`matvec`] instead.
 
 /// Lanes of one vector.
 const LANES: usize = 8;
@@ -274,6 +275,70 @@ unsafe fn tile<const R: usize, const V: usize, const FMA: bool>(
     }
 }
 
+/// `y[r] ← bias + Σ_j x[r·k + j]·w[j]` for `rows` rows of `x` (row-major
+/// `rows × k`): a layer with one output, where a `B` panel would use one
+/// lane in eight. Eight partial sums per row over `j mod 8`, added in a
+/// fixed order.
+///
+/// # Panics
+/// If `x` is shorter than `rows·k`, `w` than `k` or `y` than `rows`.
+pub(crate) fn matvec(rows: usize, k: usize, x: &[f32], w: &[f32], bias: f32, y: &mut [f32]) {
+    assert!(
+        x.len() >= rows * k && w.len() >= k && y.len() >= rows,
+        "matvec: lengths"
+    );
+    #[cfg(target_arch = "x86_64")]
+    if fused_available() {
+        // SAFETY: the CPU has AVX2 and FMA (checked just above).
+        unsafe { matvec_avx2_fma(rows, k, x, w, bias, y) };
+        return;
+    }
+    matvec_rows::<{ cfg!(target_arch = "aarch64") }>(rows, k, x, w, bias, y);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx,avx2,fma")]
+unsafe fn matvec_avx2_fma(rows: usize, k: usize, x: &[f32], w: &[f32], bias: f32, y: &mut [f32]) {
+    matvec_rows::<true>(rows, k, x, w, bias, y);
+}
+
+#[inline(always)]
+fn matvec_rows<const FMA: bool>(
+    rows: usize,
+    k: usize,
+    x: &[f32],
+    w: &[f32],
+    bias: f32,
+    y: &mut [f32],
+) {
+    let w = &w[..k];
+    let whole = k - k % LANES;
+    for (yr, xr) in y[..rows].iter_mut().zip(x.chunks_exact(k)) {
+        let mut acc = [0.0f32; LANES];
+        for (xv, wv) in xr[..whole]
+            .chunks_exact(LANES)
+            .zip(w[..whole].chunks_exact(LANES))
+        {
+            for l in 0..LANES {
+                acc[l] = madd::<FMA>(xv[l], wv[l], acc[l]);
+            }
+        }
+        let mut sum = bias;
+        for (xj, wj) in xr[whole..].iter().zip(&w[whole..]) {
+            sum = madd::<FMA>(*xj, *wj, sum);
+        }
+        // Pairwise over the lanes.
+        let mut half = LANES / 2;
+        while half > 0 {
+            for l in 0..half {
+                acc[l] += acc[l + half];
+            }
+            half /= 2;
+        }
+        *yr = sum + acc[0];
+    }
+}
+
 /// `y ← tanh y` element-wise by [`tanh_f32`](super::scalar::tanh_f32),
 /// 8 lanes at a time with fused multiply-adds on AVX2 + FMA CPUs.
 pub(crate) fn tanh_in_place(y: &mut [f32]) {
@@ -440,6 +505,30 @@ mod tests {
                     }
                 }
             }
+        }
+    }
+
+    /// `matvec` against the `f64` dot product, lengths around the lane count.
+    #[test]
+    fn matvec_matches_f64_reference() {
+        let mut rng = StdRng::seed_from_u64(9);
+        for &(rows, k) in &[(1, 1), (3, 7), (5, 8), (9, 15), (513, 64), (2, 100)] {
+            let x: Vec<f32> = (0..rows * k).map(|_| rng.random_range(-2.0..2.0)).collect();
+            let w: Vec<f32> = (0..k).map(|_| rng.random_range(-2.0..2.0)).collect();
+            let mut y = vec![0.0f32; rows + 1];
+            y[rows] = 7.0;
+            matvec(rows, k, &x, &w, 0.25, &mut y);
+            for r in 0..rows {
+                let terms = (0..k).map(|j| x[r * k + j] as f64 * w[j] as f64);
+                let want = 0.25 + terms.clone().sum::<f64>();
+                let scale = 0.25 + terms.map(f64::abs).sum::<f64>();
+                assert!(
+                    (y[r] as f64 - want).abs() <= 1e-6 * scale,
+                    "{rows}×{k} row {r}: {} vs {want}",
+                    y[r]
+                );
+            }
+            assert_eq!(y[rows], 7.0, "wrote past the rows");
         }
     }
 

@@ -325,6 +325,10 @@ mod dense_f32 {
         y: &mut [f32],
         scratch: &mut Vec<f32>,
     ) {
+        if outputs == 1 {
+            kernel::matvec(batch, inputs, x, w, bias[0], y);
+            return;
+        }
         // Scratch: Wᵀ as a panel, then the bias padded to whole vectors.
         let ld = padded(outputs);
         transpose_into_panel(w, outputs, inputs, 1, scratch);
@@ -349,6 +353,15 @@ mod dense_f32 {
         dx: &mut [f32],
         scratch: &mut Vec<f32>,
     ) {
+        if outputs == 1 {
+            // An outer product: dX[b×i] = dz[b]·w[i].
+            for (row, &d) in dx[..batch * inputs].chunks_exact_mut(inputs).zip(dz) {
+                for (o, &wi) in row.iter_mut().zip(w) {
+                    *o = d * wi;
+                }
+            }
+            return;
+        }
         let (panel, ld) = as_panel(w, outputs, inputs, scratch);
         let a = Strided {
             data: dz,

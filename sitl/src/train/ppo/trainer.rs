@@ -617,14 +617,27 @@ impl Ppo {
         mb.adv.resize(m, 0.0);
         mb.ret.resize(m, 0.0);
         mb.noise_seed = rng.random();
+        // The wide rows in parallel blocks (plain copies: any split gives
+        // the same result).
+        const ROWS: usize = 512;
+        mb.obs
+            .par_chunks_mut(ROWS * OBS)
+            .zip(mb.next_obs.par_chunks_mut(ROWS * OBS))
+            .zip(mb.actions.par_chunks_mut(ROWS * ACT))
+            .zip(idx.par_chunks(ROWS))
+            .for_each(|(((obs, next_obs), actions), ids)| {
+                for (r, &k) in ids.iter().enumerate() {
+                    let k = k as usize;
+                    obs[r * OBS..(r + 1) * OBS].copy_from_slice(&roll.obs[k * OBS..(k + 1) * OBS]);
+                    next_obs[r * OBS..(r + 1) * OBS]
+                        .copy_from_slice(&roll.next_obs[k * OBS..(k + 1) * OBS]);
+                    actions[r * ACT..(r + 1) * ACT]
+                        .copy_from_slice(&roll.actions[k * ACT..(k + 1) * ACT]);
+                }
+            });
         for (r, &k) in idx.iter().enumerate() {
             let k = k as usize;
-            mb.obs[r * OBS..(r + 1) * OBS].copy_from_slice(&roll.obs[k * OBS..(k + 1) * OBS]);
-            mb.next_obs[r * OBS..(r + 1) * OBS]
-                .copy_from_slice(&roll.next_obs[k * OBS..(k + 1) * OBS]);
             mb.cont[r] = if roll.cont[k] { 1.0 } else { 0.0 };
-            mb.actions[r * ACT..(r + 1) * ACT]
-                .copy_from_slice(&roll.actions[k * ACT..(k + 1) * ACT]);
             mb.logp[r] = roll.logp[k];
             mb.adv[r] = roll.advantages[k];
             mb.ret[r] = roll.returns[k];
