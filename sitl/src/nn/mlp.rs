@@ -320,11 +320,11 @@ pub(crate) fn activate<T: Scalar>(act: Activation, y: &mut [T]) {
         Activation::Identity => {}
         Activation::Tanh => T::tanh_in_place(y),
         Activation::LeakyRelu { alpha } => {
+            // A select, not a branch: signs are random, and it vectorises.
             let a = T::from_f64(alpha);
             for v in y.iter_mut() {
-                if *v < T::ZERO {
-                    *v *= a;
-                }
+                let x = *v;
+                *v = if x < T::ZERO { x * a } else { x };
             }
         }
     }
@@ -343,9 +343,8 @@ fn scale_by_derivative<T: Scalar>(act: Activation, y: &[T], d: &mut [T]) {
             // Slope > 0 keeps the sign, so `y < 0` ⇔ `x < 0`.
             let a = T::from_f64(alpha);
             for (d, &y) in d.iter_mut().zip(y) {
-                if y < T::ZERO {
-                    *d *= a;
-                }
+                let g = *d;
+                *d = if y < T::ZERO { g * a } else { g };
             }
         }
     }

@@ -89,8 +89,9 @@ enum Command {
         /// Airframe file (default: the shipped quad_x).
         #[arg(long)]
         airframe: Option<PathBuf>,
-        /// Also train the quadrotor from scratch to 95 % success (about a
-        /// minute) and report wall time, interactions and throughput.
+        /// Also train the quadrotor from scratch to 95 % success, once per
+        /// seed 0, 1, 2 (about 40 s each), and report the median wall time,
+        /// interactions and throughput, and each seed's.
         #[arg(long)]
         train: bool,
         /// Also fly the daemon against the vehicle: control-step compute,
@@ -519,10 +520,28 @@ fn bench(quick: bool, airframe: Option<PathBuf>, train: bool, flight: bool) -> R
         )?);
     }
     if train {
-        eprintln!("training quad_x from scratch to 95 % success (about a minute) …");
+        let seeds = wrenchpilot_sitl::train::ppo::BENCH_SEEDS;
+        eprintln!(
+            "training quad_x from scratch to 95 % success, seeds {seeds:?} (about 40 s each) …"
+        );
+        let bar = ProgressBar::new_spinner();
+        bar.set_style(
+            ProgressStyle::with_template("{elapsed_precise} {spinner} {msg}").expect("template"),
+        );
         rows.extend(wrenchpilot_sitl::train::ppo::train_rows(
-            2048, 30_000_000, 0,
+            1024,
+            30_000_000,
+            &seeds,
+            |seed, p| {
+                bar.set_message(format!(
+                    "seed {seed}: {:.1} M interactions, success {:.0} %",
+                    p.env_steps as f64 / 1e6,
+                    100.0 * p.success_rate
+                ));
+                bar.tick();
+            },
         )?);
+        bar.finish_and_clear();
     }
     println!(
         "# medians over {} repeats; plant: high fidelity (given inertia, motor lag), sensor noise not drawn in step",

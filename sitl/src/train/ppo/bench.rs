@@ -6,6 +6,7 @@
 use std::path::Path;
 
 use super::run::{TrainError, TrainOptions, setup, train};
+use super::trainer::CurvePoint;
 use crate::bench::BenchRow;
 use crate::env::RewardKind;
 use crate::plant::Fidelity;
@@ -13,9 +14,24 @@ use crate::plant::Fidelity;
 /// Success rate the benchmark trains to.
 pub const BENCH_SUCCESS: f64 = 0.95;
 
-/// Runs the benchmark (about a minute on 2 cores; `max_steps` caps it) and
-/// returns its rows.
-pub fn train_rows(n_envs: usize, max_steps: u64, seed: u64) -> Result<Vec<BenchRow>, TrainError> {
+/// Seeds of the benchmark: runs differ from seed to seed by as much as
+/// 1.5× in interactions, so one seed is not a measurement.
+pub const BENCH_SEEDS: [u64; 3] = [0, 1, 2];
+
+/// One training run of the benchmark.
+#[derive(Clone, Copy, Debug)]
+struct Run {
+    reached: bool,
+    wall_s: f64,
+    env_steps: u64,
+}
+
+fn run_seed(
+    n_envs: usize,
+    max_steps: u64,
+    seed: u64,
+    on_iteration: impl FnMut(&CurvePoint),
+) -> Result<Run, TrainError> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let mut opts = TrainOptions::new(
         root.join("params/airframes/quad_x.toml"),
@@ -28,34 +44,84 @@ pub fn train_rows(n_envs: usize, max_steps: u64, seed: u64) -> Result<Vec<BenchR
     opts.target_success = Some(BENCH_SUCCESS);
     opts.seed = seed;
     let mut s = setup(&opts)?;
-    let out = train(&mut s.ppo, &opts, |_| {})?;
+    let out = train(&mut s.ppo, &opts, on_iteration)?;
+    Ok(Run {
+        reached: out.reached.is_some(),
+        wall_s: out.wall_s,
+        env_steps: out.env_steps,
+    })
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Runs the benchmark once per seed of `seeds` (about 40 s each on 2 cores;
+/// `max_steps` caps a run) and returns its rows: one line per seed, then
+/// the medians over the seeds, which carry the targets. A run that does not
+/// reach the success rate counts as infinitely slow. `on_iteration` sees the
+/// seed and every learning-curve point (for a progress display).
+pub fn train_rows(
+    n_envs: usize,
+    max_steps: u64,
+    seeds: &[u64],
+    mut on_iteration: impl FnMut(u64, &CurvePoint),
+) -> Result<Vec<BenchRow>, TrainError> {
+    assert!(!seeds.is_empty(), "train_rows: no seeds");
     let threads = rayon::current_num_threads();
-    let reached = out.reached.is_some();
-    let what = if reached {
-        "to 95 % success"
-    } else {
-        "NOT reaching 95 % success"
-    };
-    Ok(vec![
+    let mut rows = Vec::new();
+    let mut runs = Vec::new();
+    for &seed in seeds {
+        tracing::info!(seed, "training benchmark run");
+        let run = run_seed(n_envs, max_steps, seed, |p| on_iteration(seed, p))?;
+        let what = if run.reached {
+            ""
+        } else {
+            ", NOT reaching 95 %"
+        };
+        rows.push(BenchRow::new(
+            format!(
+                "  … seed {seed}: {:.2} M interactions, {:.0} k/s{what}: wall time",
+                run.env_steps as f64 / 1e6,
+                run.env_steps as f64 / run.wall_s / 1e3
+            ),
+            run.wall_s,
+            "s",
+            None,
+        ));
+        runs.push(run);
+    }
+    let wall = median(
+        runs.iter()
+            .map(|r| if r.reached { r.wall_s } else { f64::INFINITY })
+            .collect(),
+    );
+    let steps = median(runs.iter().map(|r| r.env_steps as f64).collect());
+    let rate = median(runs.iter().map(|r| r.env_steps as f64 / r.wall_s).collect());
+    let mut out = vec![
         BenchRow::at_most(
             format!(
-                "PPO quad_x from scratch {what}, low fidelity, position-only, {n_envs} envs, {threads} threads: wall time"
+                "PPO quad_x from scratch to 95 % success, low fidelity, position-only, {n_envs} envs, {threads} threads, median of {} seeds: wall time",
+                seeds.len()
             ),
-            if reached { out.wall_s } else { f64::INFINITY },
+            wall,
             "s",
             60.0,
         ),
         BenchRow::new(
-            "  … environment interactions used",
-            out.env_steps as f64 / 1e6,
+            "  … environment interactions used (median)",
+            steps / 1e6,
             "M",
             None,
         ),
         BenchRow::new(
-            "  … training throughput (interactions/s, training included)",
-            out.env_steps as f64 / out.wall_s / 1e3,
+            "  … training throughput (interactions/s, training included, median)",
+            rate / 1e3,
             "k/s",
             Some(200.0),
         ),
-    ])
+    ];
+    out.extend(rows);
+    Ok(out)
 }

@@ -11,7 +11,7 @@ mod normalizer;
 mod run;
 mod trainer;
 
-pub use bench::{BENCH_SUCCESS, train_rows};
+pub use bench::{BENCH_SEEDS, BENCH_SUCCESS, train_rows};
 pub use gae::gae;
 pub use normalizer::RunningStats;
 pub use run::{

@@ -32,6 +32,7 @@
 //! generators are reseeded from `(seed, iteration)` at each iteration, so a
 //! run resumed from a checkpoint continues bit for bit.
 
+use std::ops::Range;
 use std::time::Instant;
 
 use rand::rngs::StdRng;
@@ -45,8 +46,8 @@ use super::gae::gae;
 use super::normalizer::RunningStats;
 use crate::env::{ACTION_WIDTH, EnvError, VecEnv};
 use crate::nn::{
-    Activation, Adam, AdamConfig, ChunkedGrads, Mlp, MlpShape, Workspace, clip_global_norm,
-    tanh_f32,
+    Activation, Adam, AdamConfig, ChunkSlot, ChunkedGrads, Mlp, MlpShape, Workspace,
+    clip_global_norm, tanh_f32,
 };
 use crate::onnx::DenseLayer;
 
@@ -95,10 +96,17 @@ pub struct PpoConfig {
     pub caps_spatial: f64,
     /// CAPS spatial perturbation σ (normalized observation units).
     pub caps_sigma: f64,
+    /// Share of each minibatch the CAPS terms are estimated on, in (0, 1]:
+    /// the first `⌈f·rows⌉` rows of every gradient chunk (rows are shuffled,
+    /// so a uniform subset), each term a mean over those rows. The terms
+    /// cost two extra actor passes per row they see.
+    pub caps_fraction: f64,
     /// Actor hidden widths (the paper: 32, 24).
     pub actor_hidden: Vec<usize>,
     /// Critic hidden widths.
     pub critic_hidden: Vec<usize>,
+    /// Activation of the critic's hidden layers.
+    pub critic_activation: Activation,
     /// Rows per parallel gradient chunk.
     pub chunk_rows: usize,
 }
@@ -123,8 +131,10 @@ impl Default for PpoConfig {
             caps_temporal: 0.01,
             caps_spatial: 0.01,
             caps_sigma: 0.05,
+            caps_fraction: 0.25,
             actor_hidden: vec![32, 24],
             critic_hidden: vec![64, 64],
+            critic_activation: Activation::Tanh,
             chunk_rows: 512,
         }
     }
@@ -135,13 +145,21 @@ impl PpoConfig {
     pub fn load(path: &std::path::Path) -> Result<Self, String> {
         let text = std::fs::read_to_string(path)
             .map_err(|e| format!("{}: cannot read: {e}", path.display()))?;
-        toml::from_str(&text).map_err(|e| {
+        let config: PpoConfig = toml::from_str(&text).map_err(|e| {
             format!(
                 "{}: {}",
                 path.display(),
                 e.to_string().lines().next().unwrap_or_default()
             )
-        })
+        })?;
+        if !(config.caps_fraction > 0.0 && config.caps_fraction <= 1.0) {
+            return Err(format!(
+                "{}: caps_fraction = {} is outside (0, 1]",
+                path.display(),
+                config.caps_fraction
+            ));
+        }
+        Ok(config)
     }
 
     /// The actor's shape (identity output: the mean of the Gaussian).
@@ -160,7 +178,7 @@ impl PpoConfig {
         MlpShape::dense(
             OBS,
             &self.critic_hidden,
-            Activation::Tanh,
+            self.critic_activation,
             1,
             Activation::Identity,
         )
@@ -362,6 +380,147 @@ pub struct Ppo {
     truncated_obs: Vec<f32>,
     truncated_obs_n: Vec<f32>,
     wall_offset: f64,
+}
+
+/// The actor's objective on a gathered minibatch: the clipped surrogate
+/// (mean over the rows) plus the CAPS terms (mean over the CAPS rows), as a
+/// loss to minimise. [`ActorLoss::chunk`] is one gradient chunk's share.
+struct ActorLoss<'a> {
+    mb: &'a Minibatch,
+    log_std: &'a [f32],
+    inv_var: [f32; ACT],
+    inv_m: f32,
+    clip: f64,
+    caps_temporal: f32,
+    caps_spatial: f32,
+    half_width: f32,
+    caps_fraction: f64,
+    inv_caps: f32,
+}
+
+impl<'a> ActorLoss<'a> {
+    fn new(mb: &'a Minibatch, log_std: &'a [f32], c: &PpoConfig, chunk_rows: usize) -> Self {
+        let m = mb.logp.len();
+        let mut inv_var = [0.0f32; ACT];
+        for (v, l) in inv_var.iter_mut().zip(log_std) {
+            *v = (-2.0 * l).exp();
+        }
+        let mut loss = ActorLoss {
+            mb,
+            log_std,
+            inv_var,
+            inv_m: 1.0 / m as f32,
+            clip: c.clip,
+            caps_temporal: c.caps_temporal as f32,
+            caps_spatial: c.caps_spatial as f32,
+            half_width: (c.caps_sigma * 3f64.sqrt()) as f32,
+            caps_fraction: c.caps_fraction,
+            inv_caps: 0.0,
+        };
+        let caps_total: usize = (0..m.div_ceil(chunk_rows))
+            .map(|k| loss.caps_rows(chunk_rows.min(m - k * chunk_rows)))
+            .sum();
+        loss.inv_caps = 1.0 / caps_total as f32;
+        loss
+    }
+
+    /// CAPS rows of a chunk of `cr` rows: its first `⌈f·cr⌉`.
+    fn caps_rows(&self, cr: usize) -> usize {
+        ((cr as f64 * self.caps_fraction).ceil() as usize).clamp(1, cr)
+    }
+
+    /// The chunk `rows`' share of the loss; accumulates its parameter
+    /// gradient into `slot.grads` and, at the head of `slot.scratch`, the
+    /// log σ gradient (`ACT`), Σ KL estimate, the clipped count, the loss
+    /// and the CAPS part of it.
+    fn chunk(&self, mlp: &Mlp<f32>, rows: Range<usize>, slot: &mut ChunkSlot<f32>) -> f64 {
+        let mb = self.mb;
+        let (log_std, inv_var, inv_m) = (self.log_std, &self.inv_var, self.inv_m);
+        let (lt, ls) = (self.caps_temporal, self.caps_spatial);
+        let cr = rows.len();
+        // Rows of the pass: the chunk's observations, then the next and the
+        // perturbed observations of its first `cc` rows.
+        let cc = self.caps_rows(cr);
+        let total = cr + 2 * cc;
+        let need = EXTRAS + total * OBS + total * ACT;
+        if slot.scratch.len() < need {
+            slot.scratch.resize(need, 0.0);
+        }
+        slot.scratch[..EXTRAS].fill(0.0);
+        {
+            let input = &mut slot.scratch[EXTRAS..EXTRAS + total * OBS];
+            input[..cr * OBS].copy_from_slice(&mb.obs[rows.start * OBS..rows.end * OBS]);
+            let caps_end = rows.start + cc;
+            input[cr * OBS..(cr + cc) * OBS]
+                .copy_from_slice(&mb.next_obs[rows.start * OBS..caps_end * OBS]);
+            let (clean, noisy) = input.split_at_mut((cr + cc) * OBS);
+            let mut noise =
+                StdRng::seed_from_u64(iteration_seed(mb.noise_seed, rows.start as u64, 3));
+            for (n, o) in noisy.iter_mut().zip(&clean[..cc * OBS]) {
+                let xi: f32 = noise.random_range(-1.0f32..1.0);
+                *n = *o + self.half_width * xi;
+            }
+        }
+        let (head, rest) = slot.scratch.split_at_mut(EXTRAS + total * OBS);
+        let (extras, input) = head.split_at_mut(EXTRAS);
+        let d_out = &mut rest[..total * ACT];
+        d_out.fill(0.0);
+        let mu = mlp.forward(input, &mut slot.ws);
+        let mut loss = 0.0f64;
+        for r in 0..cr {
+            let g = rows.start + r;
+            let a = &mb.actions[g * ACT..(g + 1) * ACT];
+            let mu_r = &mu[r * ACT..(r + 1) * ACT];
+            let mut logp = 0.0f64;
+            for j in 0..ACT {
+                let d = (a[j] - mu_r[j]) as f64;
+                logp += -0.5 * d * d * inv_var[j] as f64 - log_std[j] as f64 - 0.5 * LN_2PI;
+            }
+            let log_ratio = logp - mb.logp[g] as f64;
+            let ratio = log_ratio.exp();
+            extras[ACT] += ((ratio - 1.0) - log_ratio) as f32;
+            let adv = mb.adv[g] as f64;
+            let unclipped = ratio * adv;
+            let clipped = ratio.clamp(1.0 - self.clip, 1.0 + self.clip) * adv;
+            loss -= unclipped.min(clipped) * inv_m as f64;
+            // Gradient flows only where the unclipped term is the min.
+            let active = unclipped <= clipped;
+            if !active {
+                extras[ACT + 1] += 1.0;
+            }
+            if active {
+                let dl_dlogp = (-adv * ratio) as f32 * inv_m;
+                for j in 0..ACT {
+                    let d = a[j] - mu_r[j];
+                    d_out[r * ACT + j] += dl_dlogp * d * inv_var[j];
+                    extras[j] += dl_dlogp * (d * d * inv_var[j] - 1.0);
+                }
+            }
+            if r >= cc {
+                continue;
+            }
+            // CAPS on π = tanh μ, a mean over the minibatch's CAPS rows.
+            let cont = mb.cont[g];
+            let w = self.inv_caps;
+            for j in 0..ACT {
+                let p0 = tanh_f32(mu_r[j]);
+                let pt = tanh_f32(mu[(cr + r) * ACT + j]);
+                let ps = tanh_f32(mu[(cr + cc + r) * ACT + j]);
+                let dt = (p0 - pt) * cont;
+                let ds = p0 - ps;
+                let caps = lt * dt * dt + ls * ds * ds;
+                extras[ACT + 3] += caps * w;
+                loss += (caps * w) as f64;
+                let g0 = 2.0 * w * (lt * dt + ls * ds) * (1.0 - p0 * p0);
+                d_out[r * ACT + j] += g0;
+                d_out[(cr + r) * ACT + j] -= 2.0 * w * lt * dt * (1.0 - pt * pt);
+                d_out[(cr + cc + r) * ACT + j] -= 2.0 * w * ls * ds * (1.0 - ps * ps);
+            }
+        }
+        extras[ACT + 2] += loss as f32;
+        mlp.backward(&mut slot.ws, d_out, &mut slot.grads, None);
+        loss
+    }
 }
 
 /// Rows per forward chunk during collection.
@@ -708,94 +867,18 @@ impl Ppo {
     /// clipped fraction).
     fn actor_step(&mut self, c: &PpoConfig) -> (f64, f64) {
         let m = self.mb.logp.len();
-        let mb = &self.mb;
-        let log_std = &self.learner.log_std;
-        let inv_var: Vec<f32> = log_std.iter().map(|l| (-2.0 * l).exp()).collect();
-        let inv_m = 1.0 / m as f32;
-        let clip = c.clip as f32;
-        let (lt, ls) = (c.caps_temporal as f32, c.caps_spatial as f32);
         let ent = c.entropy_coef as f32;
-        let half_width = (c.caps_sigma * 3f64.sqrt()) as f32;
+        let objective = ActorLoss::new(
+            &self.mb,
+            &self.learner.log_std,
+            c,
+            self.actor_chunks.chunk_rows(),
+        );
         self.actor_chunks.compute(
             &self.learner.actor,
             m,
             &mut self.actor_grads,
-            |mlp, rows, slot| {
-                let cr = rows.len();
-                let need = EXTRAS + 3 * cr * OBS + 3 * cr * ACT;
-                if slot.scratch.len() < need {
-                    slot.scratch.resize(need, 0.0);
-                }
-                slot.scratch[..EXTRAS].fill(0.0);
-                {
-                    let input = &mut slot.scratch[EXTRAS..EXTRAS + 3 * cr * OBS];
-                    input[..cr * OBS].copy_from_slice(&mb.obs[rows.start * OBS..rows.end * OBS]);
-                    input[cr * OBS..2 * cr * OBS]
-                        .copy_from_slice(&mb.next_obs[rows.start * OBS..rows.end * OBS]);
-                    let (clean, noisy) = input.split_at_mut(2 * cr * OBS);
-                    let mut noise =
-                        StdRng::seed_from_u64(iteration_seed(mb.noise_seed, rows.start as u64, 3));
-                    for (n, o) in noisy.iter_mut().zip(&clean[..cr * OBS]) {
-                        let xi: f32 = noise.random_range(-1.0f32..1.0);
-                        *n = *o + half_width * xi;
-                    }
-                }
-                let (head, rest) = slot.scratch.split_at_mut(EXTRAS + 3 * cr * OBS);
-                let (extras, input) = head.split_at_mut(EXTRAS);
-                let d_out = &mut rest[..3 * cr * ACT];
-                d_out.fill(0.0);
-                let mu = mlp.forward(input, &mut slot.ws);
-                let mut loss = 0.0f64;
-                for r in 0..cr {
-                    let g = rows.start + r;
-                    let a = &mb.actions[g * ACT..(g + 1) * ACT];
-                    let mu_r = &mu[r * ACT..(r + 1) * ACT];
-                    let mut logp = 0.0f64;
-                    for j in 0..ACT {
-                        let d = (a[j] - mu_r[j]) as f64;
-                        logp += -0.5 * d * d * inv_var[j] as f64 - log_std[j] as f64 - 0.5 * LN_2PI;
-                    }
-                    let log_ratio = logp - mb.logp[g] as f64;
-                    let ratio = log_ratio.exp();
-                    extras[ACT] += ((ratio - 1.0) - log_ratio) as f32;
-                    let adv = mb.adv[g] as f64;
-                    let unclipped = ratio * adv;
-                    let clipped = ratio.clamp(1.0 - clip as f64, 1.0 + clip as f64) * adv;
-                    loss -= unclipped.min(clipped) * inv_m as f64;
-                    // Gradient flows only where the unclipped term is the min.
-                    let active = unclipped <= clipped;
-                    if !active {
-                        extras[ACT + 1] += 1.0;
-                    }
-                    if active {
-                        let dl_dlogp = (-adv * ratio) as f32 * inv_m;
-                        for j in 0..ACT {
-                            let d = a[j] - mu_r[j];
-                            d_out[r * ACT + j] += dl_dlogp * d * inv_var[j];
-                            extras[j] += dl_dlogp * (d * d * inv_var[j] - 1.0);
-                        }
-                    }
-                    // CAPS on π = tanh μ.
-                    let cont = mb.cont[g];
-                    for j in 0..ACT {
-                        let p0 = tanh_f32(mu_r[j]);
-                        let pt = tanh_f32(mu[(cr + r) * ACT + j]);
-                        let ps = tanh_f32(mu[(2 * cr + r) * ACT + j]);
-                        let dt = (p0 - pt) * cont;
-                        let ds = p0 - ps;
-                        let caps = lt * dt * dt + ls * ds * ds;
-                        extras[ACT + 3] += caps * inv_m;
-                        loss += (caps * inv_m) as f64;
-                        let g0 = 2.0 * inv_m * (lt * dt + ls * ds) * (1.0 - p0 * p0);
-                        d_out[r * ACT + j] += g0;
-                        d_out[(cr + r) * ACT + j] -= 2.0 * inv_m * lt * dt * (1.0 - pt * pt);
-                        d_out[(2 * cr + r) * ACT + j] -= 2.0 * inv_m * ls * ds * (1.0 - ps * ps);
-                    }
-                }
-                extras[ACT + 2] += loss as f32;
-                mlp.backward(&mut slot.ws, d_out, &mut slot.grads, None);
-                loss
-            },
+            |mlp, rows, slot| objective.chunk(mlp, rows, slot),
         );
         // log σ gradient, KL and clip counts, reduced in chunk order.
         let mut g_log_std = [0.0f32; ACT];
@@ -854,5 +937,168 @@ impl Ppo {
             .adam_critic
             .step(self.learner.critic.params_mut(), &self.critic_grads);
         loss
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A minibatch of `m` random rows whose old log-probabilities are within
+    /// ±0.05 of the current policy's, so that no ratio is near the clip.
+    fn minibatch(actor: &Mlp<f32>, log_std: &[f32], m: usize, seed: u64) -> Minibatch {
+        let mut rng = StdRng::seed_from_u64(seed);
+        let mut u = |s: f32| rng.random_range(-s..s);
+        let obs: Vec<f32> = (0..m * OBS).map(|_| u(1.5)).collect();
+        let next_obs: Vec<f32> = obs.iter().map(|o| o + 0.3 * u(1.0)).collect();
+        let mut ws = actor.workspace(m);
+        let mu = actor.forward(&obs, &mut ws).to_vec();
+        let mut actions = vec![0.0; m * ACT];
+        let mut logp = vec![0.0; m];
+        for r in 0..m {
+            let mut lp = 0.0f64;
+            for j in 0..ACT {
+                let eps = u(1.5);
+                actions[r * ACT + j] = mu[r * ACT + j] + log_std[j].exp() * eps;
+                lp += -0.5 * (eps as f64).powi(2) - log_std[j] as f64 - 0.5 * LN_2PI;
+            }
+            logp[r] = (lp + u(0.05) as f64) as f32;
+        }
+        Minibatch {
+            obs,
+            next_obs,
+            noise_seed: 17,
+            cont: (0..m).map(|r| if r % 5 == 3 { 0.0 } else { 1.0 }).collect(),
+            actions,
+            logp,
+            // Mostly positive, so that the log σ gradient is not ~0.
+            adv: (0..m).map(|_| 0.6 + u(0.8)).collect(),
+            ret: vec![0.0; m],
+        }
+    }
+
+    fn loss_and_grads(
+        actor: &Mlp<f32>,
+        mb: &Minibatch,
+        log_std: &[f32],
+        c: &PpoConfig,
+    ) -> (f64, Vec<f32>, [f32; ACT]) {
+        let m = mb.logp.len();
+        let mut chunks = ChunkedGrads::new(c.chunk_rows);
+        let mut grads = actor.zero_grads();
+        let objective = ActorLoss::new(mb, log_std, c, c.chunk_rows);
+        let loss = chunks.compute(actor, m, &mut grads, |mlp, rows, slot| {
+            objective.chunk(mlp, rows, slot)
+        });
+        let mut g_log_std = [0.0f32; ACT];
+        for slot in chunks.last_slots() {
+            for j in 0..ACT {
+                g_log_std[j] += slot.scratch[j];
+            }
+        }
+        (loss, grads, g_log_std)
+    }
+
+    /// The actor objective's gradient (surrogate + CAPS, through the tanh
+    /// squashing and the Gaussian) against central differences of the
+    /// objective, for every parameter and every log σ, with CAPS on the
+    /// whole minibatch and on a quarter of it, over uneven chunks. The loss
+    /// is `f32` arithmetic summed in `f64`: h = 2e-3, tolerance 2 % of the
+    /// largest parameter gradient (1 % of the largest log σ gradient) plus
+    /// 1e-4.
+    #[test]
+    fn actor_gradient_matches_finite_differences() {
+        for caps_fraction in [1.0, 0.25] {
+            let c = PpoConfig {
+                caps_temporal: 0.5,
+                caps_spatial: 0.5,
+                caps_sigma: 0.3,
+                caps_fraction,
+                chunk_rows: 16,
+                actor_hidden: vec![8, 6],
+                ..PpoConfig::default()
+            };
+            let mut actor = Mlp::<f32>::new(c.actor_shape(), 5);
+            let mut log_std = vec![-0.7f32, -0.5, -0.9, -0.6, -0.8, -0.4];
+            let mb = minibatch(&actor, &log_std, 40, 9);
+            let (_, grads, g_log_std) = loss_and_grads(&actor, &mb, &log_std, &c);
+            let scale = grads.iter().fold(0.0f32, |m, g| m.max(g.abs())) as f64;
+            let scale_ls = g_log_std.iter().fold(0.0f32, |m, g| m.max(g.abs())) as f64;
+            assert!(
+                scale > 1e-3 && scale_ls > 1e-2,
+                "degenerate test: gradients {scale}, {scale_ls}"
+            );
+            let h = 2e-3f32;
+            let tol = 0.02 * scale + 1e-4;
+            let tol_ls = 0.01 * scale_ls + 1e-4;
+            for p in 0..actor.param_count() {
+                let orig = actor.params()[p];
+                actor.params_mut()[p] = orig + h;
+                let lp = loss_and_grads(&actor, &mb, &log_std, &c).0;
+                actor.params_mut()[p] = orig - h;
+                let lm = loss_and_grads(&actor, &mb, &log_std, &c).0;
+                actor.params_mut()[p] = orig;
+                let fd = (lp - lm) / (2.0 * h as f64);
+                assert!(
+                    (grads[p] as f64 - fd).abs() <= tol,
+                    "caps_fraction {caps_fraction}: parameter {p}: {} vs {fd}",
+                    grads[p]
+                );
+            }
+            for j in 0..ACT {
+                let orig = log_std[j];
+                log_std[j] = orig + h;
+                let lp = loss_and_grads(&actor, &mb, &log_std, &c).0;
+                log_std[j] = orig - h;
+                let lm = loss_and_grads(&actor, &mb, &log_std, &c).0;
+                log_std[j] = orig;
+                let fd = (lp - lm) / (2.0 * h as f64);
+                assert!(
+                    (g_log_std[j] as f64 - fd).abs() <= tol_ls,
+                    "caps_fraction {caps_fraction}: log σ {j}: {} vs {fd}",
+                    g_log_std[j]
+                );
+            }
+        }
+    }
+
+    /// With a quarter of the rows, the CAPS part of the loss is the mean
+    /// over exactly those rows: the CAPS loss changes when a row outside
+    /// the subset changes only through the surrogate, never through CAPS.
+    #[test]
+    fn caps_on_a_fraction_sees_only_its_rows() {
+        let c = PpoConfig {
+            caps_fraction: 0.25,
+            chunk_rows: 16,
+            ..PpoConfig::default()
+        };
+        let actor = Mlp::<f32>::new(c.actor_shape(), 3);
+        let log_std = vec![-0.5f32; ACT];
+        let mut mb = minibatch(&actor, &log_std, 32, 4);
+        let caps_of = |mb: &Minibatch| {
+            let mut chunks = ChunkedGrads::new(c.chunk_rows);
+            let mut grads = actor.zero_grads();
+            let objective = ActorLoss::new(mb, &log_std, &c, c.chunk_rows);
+            chunks.compute(&actor, 32, &mut grads, |mlp, rows, slot| {
+                objective.chunk(mlp, rows, slot)
+            });
+            chunks
+                .last_slots()
+                .iter()
+                .map(|s| s.scratch[ACT + 3] as f64)
+                .sum::<f64>()
+        };
+        let before = caps_of(&mb);
+        assert!(before > 0.0);
+        // Row 10 of chunk 0 (rows 0..16) is past its 4 CAPS rows.
+        for j in 0..OBS {
+            mb.next_obs[10 * OBS + j] += 1.0;
+        }
+        assert_eq!(caps_of(&mb), before);
+        // Row 2 is one of them.
+        for j in 0..OBS {
+            mb.next_obs[2 * OBS + j] += 1.0;
+        }
+        assert_ne!(caps_of(&mb), before);
     }
 }
