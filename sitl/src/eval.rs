@@ -72,7 +72,7 @@ pub fn evaluate(
         controller.run(o, &mut cmd).map_err(|e| e.to_string())?;
         Ok(std::array::from_fn(|j| cmd[j] as f64))
     };
-    fly(
+    evaluate_policy(
         airframe,
         &meta.wrench_box,
         allocation,
@@ -100,7 +100,7 @@ pub fn evaluate_baseline(
     let mut policy = |_: &[f32; OBSERVATION_WIDTH], seen: &VehicleState| {
         Ok(ctrl.command(seen, &Vector3::zeros()))
     };
-    fly(
+    evaluate_policy(
         airframe,
         &b,
         &mut bundle.allocation,
@@ -112,12 +112,18 @@ pub fn evaluate_baseline(
     )
 }
 
-/// A policy for [`fly`]: observation and measured state → box command.
-type Policy<'a> =
+/// A policy for [`evaluate_policy`]: observation and measured state → box
+/// command.
+pub type Policy<'a> =
     dyn FnMut(&[f32; OBSERVATION_WIDTH], &VehicleState) -> Result<[f64; 6], String> + 'a;
 
+/// Flies `policy` through `allocation` for `episodes` episodes of
+/// `duration_s` (≥ 5 s) seconds from the training's initial-state
+/// distribution, episode `k`'s plant seeded with `seed + k`: what
+/// [`evaluate`] and [`evaluate_baseline`] report, for any policy (the
+/// training validates its candidate iterates with it).
 #[allow(clippy::too_many_arguments)]
-fn fly(
+pub fn evaluate_policy(
     airframe: &Airframe,
     wrench_box: &WrenchBox,
     allocation: &mut NetAllocator,

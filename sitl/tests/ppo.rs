@@ -166,3 +166,109 @@ fn the_exported_controller_is_the_deterministic_policy_on_raw_observations() {
     }
     std::fs::remove_dir_all(&opts.out).ok();
 }
+
+/// The bundle's controller is the validated best iterate: the candidates
+/// are the successive new best `BEST_WINDOW`-iteration windows by mean
+/// return (recomputed here from the curve), `validation.csv` has one row per
+/// candidate and the last iterate, the exported one is the row with the
+/// highest success rate and then the lowest final error, its checkpoint is
+/// in `best_checkpoint/` when it is not the last, and `controller.onnx` is
+/// that learner's deterministic policy.
+#[test]
+fn the_bundle_exports_the_validated_best_iterate() {
+    use wrenchpilot::policy::{
+        BUNDLE_FILE, BundleMeta, CONTROLLER_INPUT, CONTROLLER_OUTPUT, NetSpec, OnnxNet,
+    };
+    let mut opts = options(64, "best");
+    opts.max_steps = 64 * 16 * 14;
+    let mut s = ppo::setup(&opts).unwrap();
+    let outcome = ppo::train(&mut s.ppo, &opts, |_| {}).unwrap();
+    let curve = &s.ppo.learner.curve;
+    assert_eq!(curve.len(), 14);
+    let w = ppo::BEST_WINDOW;
+    // Successive new bests of the window mean, as (end iteration, mean).
+    let mut bests: Vec<(u64, f64)> = Vec::new();
+    for end in w..=curve.len() {
+        let mean = curve[end - w..end]
+            .iter()
+            .map(|p| p.mean_return)
+            .sum::<f64>()
+            / w as f64;
+        if mean.is_finite() && bests.last().is_none_or(|b| mean > b.1) {
+            bests.push((end as u64, mean));
+        }
+    }
+    let kept = &bests[bests.len().saturating_sub(ppo::CANDIDATES)..];
+    assert!(!kept.is_empty());
+    assert_eq!(outcome.candidates.len(), kept.len());
+    for (c, (end, mean)) in outcome.candidates.iter().zip(kept) {
+        assert_eq!(c.point.iteration, *end);
+        assert_eq!(c.learner.iteration, *end);
+        assert!((c.window_return - mean).abs() <= 1e-9 * mean.abs());
+    }
+
+    ppo::write_outputs(&s, &opts, &outcome).unwrap();
+    let csv = std::fs::read_to_string(opts.out.join("validation.csv")).unwrap();
+    let rows: Vec<(u64, f64, f64)> = csv
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (
+                f[0].parse().unwrap(),
+                f[2].parse().unwrap(),
+                f[3].parse::<f64>().unwrap(),
+            )
+        })
+        .collect();
+    let last_it = s.ppo.learner.iteration;
+    let expected_rows = kept.len() + usize::from(kept.last().unwrap().0 != last_it);
+    assert_eq!(rows.len(), expected_rows, "{csv}");
+    let err = |e: f64| if e.is_finite() { e } else { f64::INFINITY };
+    let mut winner = rows[0];
+    for r in &rows[1..] {
+        if r.1 > winner.1 || (r.1 == winner.1 && err(r.2) < err(winner.2)) {
+            winner = *r;
+        }
+    }
+    let meta = BundleMeta::load(&opts.out.join(BUNDLE_FILE)).unwrap();
+    assert_eq!(meta.training.exported_iteration, Some(winner.0), "{csv}");
+    let best_dir = opts.out.join(ppo::BEST_CHECKPOINT);
+    let exported = match outcome
+        .candidates
+        .iter()
+        .find(|c| c.point.iteration == winner.0 && winner.0 != last_it)
+    {
+        Some(c) => {
+            let (loaded, env) = checkpoint::load(&best_dir, &opts.ppo).unwrap();
+            assert!(env.is_none());
+            assert_eq!(loaded.actor, c.learner.actor);
+            assert_eq!(loaded.iteration, winner.0);
+            &c.learner
+        }
+        None => {
+            assert!(!best_dir.exists(), "best_checkpoint/ for the last iterate");
+            &s.ppo.learner
+        }
+    };
+    let mut net = OnnxNet::load(
+        &opts.out.join("controller.onnx"),
+        &NetSpec::named(CONTROLLER_INPUT, CONTROLLER_OUTPUT, 15, 6),
+    )
+    .unwrap();
+    let raw = s.ppo.env().observations();
+    let mut normalized = vec![0.0f32; raw.len()];
+    exported.obs_stats.normalize(raw, &mut normalized);
+    let mut ws = exported.actor.workspace(1);
+    let mut out = [0.0f32; 6];
+    for e in 0..64 {
+        net.run(&raw[e * 15..(e + 1) * 15], &mut out).unwrap();
+        let mu = exported
+            .actor
+            .forward(&normalized[e * 15..(e + 1) * 15], &mut ws);
+        for j in 0..6 {
+            assert!((out[j] - mu[j].tanh()).abs() <= 1e-5, "env {e} output {j}");
+        }
+    }
+    std::fs::remove_dir_all(&opts.out).ok();
+}

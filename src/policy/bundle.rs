@@ -46,8 +46,12 @@ pub struct ControllerTraining {
     pub seed: u64,
     /// Wall time of training, s.
     pub wall_s: f64,
-    /// Success rate of the last evaluation during training (0–1).
+    /// Success rate of the exported iterate's training iteration (0–1).
     pub success_rate: f64,
+    /// Training iteration the controller is from (absent in bundles from
+    /// before the best iterate was exported: the last one).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub exported_iteration: Option<u64>,
     /// Checkpoint the run was initialized from, if any.
     pub init_from: Option<String>,
     /// Program that made it.

@@ -210,6 +210,13 @@ struct TrainArgs {
     /// (off by default).
     #[arg(long)]
     anneal: bool,
+    /// Which iterate becomes controller.onnx: `best` (the last four new
+    /// best five-iteration windows by mean return and the last iterate fly
+    /// 200 validation episodes; the highest success rate, then the lowest
+    /// final error wins; its checkpoint goes to best_checkpoint/) or
+    /// `last`.
+    #[arg(long, default_value = "best")]
+    export: wrenchpilot_sitl::train::ppo::ExportIterate,
     /// TOML file of PPO hyper-parameter overrides (any field of PpoConfig).
     #[arg(long)]
     ppo: Option<PathBuf>,
@@ -695,6 +702,7 @@ fn train_controller(args: &TrainArgs) -> Result<()> {
     opts.target_reward = args.target_reward;
     opts.target_success = args.target_success;
     opts.anneal = args.anneal;
+    opts.export = args.export;
     opts.n_envs = args.n_envs;
     if let Some(path) = &args.ppo {
         opts.ppo = ppo::PpoConfig::load(path).map_err(|e| anyhow!(e))?;
@@ -738,6 +746,12 @@ fn train_controller(args: &TrainArgs) -> Result<()> {
             "last iteration: mean return {:.2}, success rate {:.1}%",
             p.mean_return,
             100.0 * p.success_rate
+        );
+    }
+    if opts.export == ppo::ExportIterate::Best {
+        println!(
+            "exported the validated best of {} candidate iterate(s) and the last: see validation.csv and bundle.toml",
+            outcome.candidates.len()
         );
     }
     for f in written {

@@ -15,7 +15,8 @@ pub use bench::{BENCH_SEEDS, BENCH_SUCCESS, train_rows};
 pub use gae::gae;
 pub use normalizer::RunningStats;
 pub use run::{
-    CONTROLLER_CHECKPOINT, Setup, TrainError, TrainOptions, TrainOutcome, guard_residual_bound,
-    setup, train, write_outputs,
+    BEST_CHECKPOINT, BEST_WINDOW, CANDIDATES, CONTROLLER_CHECKPOINT, Candidate, ExportIterate,
+    Setup, TrainError, TrainOptions, TrainOutcome, VALIDATION_EPISODES, Validation,
+    guard_residual_bound, setup, train, write_outputs,
 };
 pub use trainer::{CurvePoint, IterationStats, Learner, Ppo, PpoConfig};

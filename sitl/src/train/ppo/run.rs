@@ -54,8 +54,98 @@ pub struct TrainOptions {
     pub n_envs: usize,
     /// PPO hyper-parameters.
     pub ppo: PpoConfig,
+    /// Which iterate the bundle's controller is.
+    pub export: ExportIterate,
     /// Output directory.
     pub out: PathBuf,
+}
+
+/// Which iterate of a run the bundle's controller (and `best_checkpoint/`)
+/// is. PPO's last iterate is not its best: a quad_x run in high fidelity
+/// reached 100 % success at 13 M interactions and was down to 1 % at 16 M.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ExportIterate {
+    /// The validated best: the run keeps the learner after each new best
+    /// window of [`BEST_WINDOW`] iterations by mean return (the last
+    /// [`CANDIDATES`] of them); at the end each candidate and the last
+    /// iterate fly [`VALIDATION_EPISODES`] episodes in the training's
+    /// fidelity (seeds unlike `eval`'s), and the one with the highest
+    /// success rate, then the lowest mean final error, is exported.
+    Best,
+    /// The learner at the end of the run.
+    Last,
+}
+
+impl ExportIterate {
+    /// `best` or `last`.
+    pub fn name(self) -> &'static str {
+        match self {
+            ExportIterate::Best => "best",
+            ExportIterate::Last => "last",
+        }
+    }
+}
+
+impl std::str::FromStr for ExportIterate {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "best" => Ok(ExportIterate::Best),
+            "last" => Ok(ExportIterate::Last),
+            other => Err(format!("unknown iterate `{other}` (expected best or last)")),
+        }
+    }
+}
+
+/// Consecutive iterations whose mean return ranks an iterate (one
+/// iteration's return is a mean over about a hundred episodes, noisy).
+pub const BEST_WINDOW: usize = 5;
+
+/// Candidate iterates kept for validation.
+pub const CANDIDATES: usize = 4;
+
+/// Episodes each candidate flies in validation (8 s each).
+pub const VALIDATION_EPISODES: usize = 200;
+
+/// Added to the run's seed for the validation episodes, so that they are
+/// not `eval`'s (which starts at seed 0).
+const VALIDATION_SEED: u64 = 0x7A11_DA7E;
+
+/// An iterate kept for validation.
+#[derive(Clone, Debug)]
+pub struct Candidate {
+    /// The last point of its window.
+    pub point: CurvePoint,
+    /// Mean return over the window.
+    pub window_return: f64,
+    /// Mean success rate over the window.
+    pub window_success: f64,
+    /// The learner after the window.
+    pub learner: Learner,
+}
+
+/// One row of `validation.csv`.
+#[derive(Clone, Debug)]
+pub struct Validation {
+    /// Iteration of the learner.
+    pub iteration: u64,
+    /// Window mean return (NaN for the last iterate if it is no candidate).
+    pub window_return: f64,
+    /// Success rate in validation.
+    pub success_rate: f64,
+    /// Mean final error of the episodes that did not crash, m.
+    pub final_error_mean: f64,
+    /// Crashed episodes.
+    pub crashes: usize,
+}
+
+/// Mean return and success rate over the last [`BEST_WINDOW`] points of
+/// `curve`, if there are that many and all are finite.
+fn window_means(curve: &[CurvePoint]) -> Option<(f64, f64)> {
+    let w = curve.get(curve.len().checked_sub(BEST_WINDOW)?..)?;
+    let ret = w.iter().map(|p| p.mean_return).sum::<f64>() / BEST_WINDOW as f64;
+    let succ = w.iter().map(|p| p.success_rate).sum::<f64>() / BEST_WINDOW as f64;
+    (ret.is_finite() && succ.is_finite()).then_some((ret, succ))
 }
 
 impl TrainOptions {
@@ -78,6 +168,7 @@ impl TrainOptions {
             anneal: false,
             n_envs: 4096,
             ppo: PpoConfig::default(),
+            export: ExportIterate::Best,
             out,
         }
     }
@@ -199,6 +290,8 @@ pub struct TrainOutcome {
     /// First point at which the success target was met, if one was given
     /// and met.
     pub reached: Option<CurvePoint>,
+    /// The candidate iterates (see [`ExportIterate::Best`]), oldest first.
+    pub candidates: Vec<Candidate>,
 }
 
 /// Trains until a stop condition; `on_iteration` sees every curve point.
@@ -209,6 +302,7 @@ pub fn train(
 ) -> Result<TrainOutcome, TrainError> {
     let start = Instant::now();
     let mut reached = None;
+    let mut candidates: Vec<Candidate> = Vec::new();
     let stopped = loop {
         if ppo.learner.env_steps >= opts.max_steps {
             break "max steps";
@@ -233,6 +327,20 @@ pub fn train(
             );
         }
         on_iteration(&p);
+        if opts.export == ExportIterate::Best
+            && let Some((ret, succ)) = window_means(&ppo.learner.curve)
+            && candidates.last().is_none_or(|b| ret > b.window_return)
+        {
+            if candidates.len() == CANDIDATES {
+                candidates.remove(0);
+            }
+            candidates.push(Candidate {
+                point: p,
+                window_return: ret,
+                window_success: succ,
+                learner: ppo.learner.clone(),
+            });
+        }
         if let Some(t) = opts.target_success
             && p.success_rate >= t
         {
@@ -252,12 +360,114 @@ pub fn train(
         wall_s: start.elapsed().as_secs_f64(),
         last: ppo.learner.curve.last().copied(),
         reached,
+        candidates,
     })
 }
 
 /// Directory of the PPO checkpoint inside a bundle written by `train` (the
-/// allocation training's own checkpoints live in `checkpoints/`).
+/// allocation training's own checkpoints live in `checkpoints/`): the last
+/// iterate, with the environments, for `--resume`.
 pub const CONTROLLER_CHECKPOINT: &str = "controller_checkpoint";
+
+/// Directory of the exported iterate's checkpoint when it is not the last
+/// (no environments: for `--init-from`).
+pub const BEST_CHECKPOINT: &str = "best_checkpoint";
+
+/// Flies each candidate and the last iterate ([`ExportIterate::Best`]);
+/// returns the chosen candidate (`None`: the last iterate won, or there
+/// were no candidates) and one row per learner flown.
+fn validate_candidates<'o>(
+    setup: &Setup,
+    opts: &TrainOptions,
+    outcome: &'o TrainOutcome,
+    net: &mut NetAllocator,
+) -> Result<(Option<&'o Candidate>, Vec<Validation>), TrainError> {
+    let last = &setup.ppo.learner;
+    let wrench_box = net.meta().wrench_box.clone();
+    let mut learners: Vec<(Option<&Candidate>, &Learner, f64)> = outcome
+        .candidates
+        .iter()
+        .map(|c| (Some(c), &c.learner, c.window_return))
+        .collect();
+    if outcome
+        .candidates
+        .last()
+        .is_none_or(|c| c.learner.iteration != last.iteration)
+    {
+        learners.push((None, last, f64::NAN));
+    }
+    let mut rows = Vec::new();
+    let mut best: Option<(usize, f64, f64)> = None;
+    for (k, (_, learner, window_return)) in learners.iter().enumerate() {
+        let mut ws = learner.actor.workspace(1);
+        let mut normalized = [0.0f32; wrenchpilot::policy::OBSERVATION_WIDTH];
+        let mut policy = |o: &[f32; wrenchpilot::policy::OBSERVATION_WIDTH],
+                          _: &crate::plant::VehicleState| {
+            learner.obs_stats.normalize(o, &mut normalized);
+            let mu = learner.actor.forward(&normalized, &mut ws);
+            Ok(std::array::from_fn(|j| crate::nn::tanh_f32(mu[j]) as f64))
+        };
+        let report = crate::eval::evaluate_policy(
+            &setup.airframe,
+            &wrench_box,
+            net,
+            &mut policy,
+            opts.fidelity,
+            VALIDATION_EPISODES,
+            8.0,
+            opts.seed.wrapping_add(VALIDATION_SEED),
+        )
+        .map_err(|message| TrainError::Step {
+            step: "validation",
+            message,
+        })?;
+        tracing::info!(
+            iteration = learner.iteration,
+            success_rate = report.success_rate,
+            final_error_mean = report.final_error_mean,
+            "validated"
+        );
+        let err = if report.final_error_mean.is_finite() {
+            report.final_error_mean
+        } else {
+            f64::INFINITY
+        };
+        if best.is_none_or(|(_, s, e)| {
+            report.success_rate > s || (report.success_rate == s && err < e)
+        }) {
+            best = Some((k, report.success_rate, err));
+        }
+        rows.push(Validation {
+            iteration: learner.iteration,
+            window_return: *window_return,
+            success_rate: report.success_rate,
+            final_error_mean: report.final_error_mean,
+            crashes: report.crashes,
+        });
+    }
+    let choice = best.and_then(|(k, _, _)| learners[k].0);
+    Ok((choice, rows))
+}
+
+fn write_validation(path: &std::path::Path, rows: &[Validation]) -> std::io::Result<()> {
+    let mut text = String::from("iteration,window_return,success_rate,final_error_mean,crashes\n");
+    for r in rows {
+        text.push_str(&format!(
+            "{},{},{},{},{}\n",
+            r.iteration, r.window_return, r.success_rate, r.final_error_mean, r.crashes
+        ));
+    }
+    std::fs::write(path, text)
+}
+
+/// A `best_checkpoint/` left by an earlier run into the same directory
+/// would not belong to this bundle's controller.
+fn remove_stale_best(out: &std::path::Path) -> std::io::Result<()> {
+    match std::fs::remove_dir_all(out.join(BEST_CHECKPOINT)) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(e),
+        _ => Ok(()),
+    }
+}
 
 /// Probe wrenches for the guard's residual bound.
 const GUARD_PROBES: usize = 2000;
@@ -327,22 +537,6 @@ pub fn write_outputs(
     let snap = setup.ppo.env().snapshot()?;
     checkpoint::save(&ck, learner, Some(&snap), &prov)?;
     written.push(ck);
-    // Controller.
-    let spec = crate::onnx::ExportSpec::new(
-        CONTROLLER_INPUT,
-        CONTROLLER_OUTPUT,
-        learner.controller_layers(),
-    )
-    .with_doc(format!(
-        "wrenchpilot position controller for {}: observation [{}] -> box command in [-1, 1]^6",
-        setup.airframe.name,
-        OBSERVATION_LAYOUT.join(", ")
-    ))
-    .with_metadata("observation", OBSERVATION_LAYOUT.join(","))
-    .with_metadata("airframe", setup.airframe.name.clone());
-    let controller = out.join(CONTROLLER_FILE);
-    step("controller export", crate::onnx::write(&spec, &controller))?;
-    written.push(controller.clone());
     // Allocation net, copied next to the controller unless it is already there.
     let meta_src = AllocationMeta::path(&setup.alloc_dir, setup.alloc_kind);
     let meta = step("allocation net", AllocationMeta::load(&meta_src))?;
@@ -359,6 +553,43 @@ pub fn write_outputs(
         "allocation net",
         NetAllocator::load(out, setup.alloc_kind, &setup.airframe),
     )?;
+    // The exported iterate, with its own checkpoint when it is not the last.
+    remove_stale_best(out).map_err(io("remove stale best checkpoint"))?;
+    let (exported, exported_point) = if opts.export == ExportIterate::Best {
+        let (choice, rows) = validate_candidates(setup, opts, outcome, &mut net)?;
+        let csv = out.join("validation.csv");
+        write_validation(&csv, &rows).map_err(io("validation.csv"))?;
+        written.push(csv);
+        match choice {
+            Some(c) => {
+                let dir = out.join(BEST_CHECKPOINT);
+                let mut prov = prov.clone();
+                prov.insert("iteration".into(), (c.point.iteration as i64).into());
+                checkpoint::save(&dir, &c.learner, None, &prov)?;
+                written.push(dir);
+                (&c.learner, Some(c.point))
+            }
+            None => (learner, outcome.last),
+        }
+    } else {
+        (learner, outcome.last)
+    };
+    // Controller.
+    let spec = crate::onnx::ExportSpec::new(
+        CONTROLLER_INPUT,
+        CONTROLLER_OUTPUT,
+        exported.controller_layers(),
+    )
+    .with_doc(format!(
+        "wrenchpilot position controller for {}: observation [{}] -> box command in [-1, 1]^6",
+        setup.airframe.name,
+        OBSERVATION_LAYOUT.join(", ")
+    ))
+    .with_metadata("observation", OBSERVATION_LAYOUT.join(","))
+    .with_metadata("airframe", setup.airframe.name.clone());
+    let controller = out.join(CONTROLLER_FILE);
+    step("controller export", crate::onnx::write(&spec, &controller))?;
+    written.push(controller.clone());
     let bound = guard_residual_bound(&setup.airframe, &mut net, opts.seed)?;
     let airframe_sha = match &setup.airframe.source {
         Some(p) => step("airframe", sha256_file(p))?,
@@ -386,7 +617,8 @@ pub fn write_outputs(
             env_steps: outcome.env_steps,
             seed: opts.seed,
             wall_s: outcome.wall_s,
-            success_rate: outcome.last.map_or(f64::NAN, |p| p.success_rate),
+            success_rate: exported_point.map_or(f64::NAN, |p| p.success_rate),
+            exported_iteration: exported_point.map(|p| p.iteration),
             init_from: opts.init_from.as_ref().map(|p| p.display().to_string()),
             created_by: concat!("wrenchpilot-sitl ", env!("CARGO_PKG_VERSION")).into(),
         },
@@ -465,4 +697,43 @@ pub fn write_outputs(
     )?;
     written.push(png);
     Ok(written)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn point(iteration: u64, mean_return: f64, success_rate: f64) -> CurvePoint {
+        CurvePoint {
+            iteration,
+            env_steps: iteration * 100,
+            mean_return,
+            success_rate,
+            episodes: 10,
+            mean_reward: 0.0,
+            lr_actor: 1e-3,
+            kl: 0.0,
+            wall_s: 0.0,
+        }
+    }
+
+    #[test]
+    fn window_means_need_a_full_finite_window() {
+        let mut curve: Vec<CurvePoint> = (1..BEST_WINDOW as u64)
+            .map(|i| point(i, i as f64, 0.5))
+            .collect();
+        assert_eq!(window_means(&curve), None, "one point short");
+        curve.push(point(BEST_WINDOW as u64, f64::NAN, 0.5));
+        assert_eq!(
+            window_means(&curve),
+            None,
+            "a NaN return (no episode ended)"
+        );
+        curve.push(point(6, 10.0, 1.0));
+        curve[BEST_WINDOW - 1].mean_return = 5.0;
+        // Window: iterations 2–6, returns 2, 3, 4, 5, 10; success 0.5 ×4, 1.
+        let (ret, succ) = window_means(&curve).unwrap();
+        assert!((ret - 24.0 / 5.0).abs() < 1e-12, "{ret}");
+        assert!((succ - 3.0 / 5.0).abs() < 1e-12, "{succ}");
+    }
 }
