@@ -277,6 +277,15 @@ struct SimulateArgs {
 }
 
 fn main() -> ExitCode {
+    // A reader that stops early (`eval --json | head`) ends this tool
+    // quietly, as it would a C tool, instead of a panic in `println!`. Not
+    // in the daemon: its stdout is journald's socket.
+    #[cfg(unix)]
+    // SAFETY: restoring a signal's default disposition at start-up, before
+    // any other thread exists.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     tracing_subscriber::fmt()
         .with_env_filter(EnvFilter::from_default_env())
         .with_writer(std::io::stderr)
