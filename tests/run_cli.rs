@@ -34,10 +34,42 @@ fn flight(extra: &[&str], signals: &[(Duration, &str)]) -> (bool, String, SimVeh
     let (rx, tx, peer) = udp_halves(Arc::new(socket), Some(Peer::Udp(addr)));
     let task = rt.spawn(serve(vehicle, Pacing::Lockstep, rx, tx, peer, stop_rx));
     let link = format!("udpin:{addr}");
+    // The shipped settings, with staleness widened as `fly` does in
+    // lockstep (LOCKSTEP_STALE_S): the vehicle waits for each setpoint, and
+    // a loaded CI machine has descheduled a process for longer than the
+    // three periods (12 ms) the real-time default allows.
+    let shipped_path = root().join("params/daemon.toml");
+    let rate = wrenchpilot::daemon::DaemonConfig::load(&shipped_path)
+        .unwrap()
+        .rate_hz;
+    let shipped = std::fs::read_to_string(&shipped_path).unwrap();
+    let stale = format!(
+        "stale_periods = {}",
+        wrenchpilot_sitl::fly::LOCKSTEP_STALE_S * rate
+    );
+    let settings: String = shipped
+        .lines()
+        .map(|l| {
+            if l.starts_with("stale_periods") {
+                stale.as_str()
+            } else {
+                l
+            }
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    assert!(
+        settings.contains(&stale),
+        "params/daemon.toml has no stale_periods"
+    );
+    let config = std::env::temp_dir()
+        .join(format!("wrenchpilot-run-cli-{}-{addr}.toml", std::process::id()).replace(':', "_"));
+    std::fs::write(&config, settings).unwrap();
+    let config_arg = config.display().to_string();
     let mut args = vec![
         "run",
         "--config",
-        "params/daemon.toml",
+        &config_arg,
         "--airframe",
         "params/airframes/quad_x.toml",
         "--models",
@@ -64,6 +96,7 @@ fn flight(extra: &[&str], signals: &[(Duration, &str)]) -> (bool, String, SimVeh
         assert!(ok);
     }
     let out = child.wait_with_output().unwrap();
+    std::fs::remove_file(&config).ok();
     let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
     if !out.status.success() {
         eprintln!("{}", String::from_utf8_lossy(&out.stderr));

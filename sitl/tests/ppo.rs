@@ -29,6 +29,38 @@ fn options(n_envs: usize, out: &str) -> TrainOptions {
     o
 }
 
+/// `controller.onnx` at `path` against `learner`'s deterministic policy
+/// `tanh μ(normalize(o))` on the raw observations `raw` (rows of 15):
+/// within 1e-5.
+fn assert_controller_is_policy(path: &Path, learner: &ppo::Learner, raw: &[f32]) {
+    use wrenchpilot::policy::{CONTROLLER_INPUT, CONTROLLER_OUTPUT, NetSpec, OnnxNet};
+    let mut net = OnnxNet::load(
+        path,
+        &NetSpec::named(CONTROLLER_INPUT, CONTROLLER_OUTPUT, 15, 6),
+    )
+    .unwrap();
+    let mut normalized = vec![0.0f32; raw.len()];
+    learner.obs_stats.normalize(raw, &mut normalized);
+    let mut ws = learner.actor.workspace(1);
+    let mut out = [0.0f32; 6];
+    for (e, (o, n)) in raw
+        .chunks_exact(15)
+        .zip(normalized.chunks_exact(15))
+        .enumerate()
+    {
+        net.run(o, &mut out).unwrap();
+        let mu = learner.actor.forward(n, &mut ws);
+        for j in 0..6 {
+            let expect = mu[j].tanh();
+            assert!(
+                (out[j] - expect).abs() <= 1e-5,
+                "row {e} output {j}: {} vs {expect}",
+                out[j]
+            );
+        }
+    }
+}
+
 #[test]
 fn a_short_run_improves_the_return() {
     let opts = options(256, "improve");
@@ -124,7 +156,7 @@ fn init_from_a_checkpoint_of_another_shape_is_a_clear_error() {
 
 #[test]
 fn the_exported_controller_is_the_deterministic_policy_on_raw_observations() {
-    use wrenchpilot::policy::{CONTROLLER_INPUT, CONTROLLER_OUTPUT, NetSpec, OnnxNet};
+    use wrenchpilot::policy::{CONTROLLER_INPUT, CONTROLLER_OUTPUT};
     let opts = options(64, "export");
     let mut s = ppo::setup(&opts).unwrap();
     for _ in 0..3 {
@@ -139,31 +171,7 @@ fn the_exported_controller_is_the_deterministic_policy_on_raw_observations() {
     std::fs::create_dir_all(&opts.out).unwrap();
     let path = opts.out.join("controller.onnx");
     wrenchpilot_sitl::onnx::write(&spec, &path).unwrap();
-    let mut net = OnnxNet::load(
-        &path,
-        &NetSpec::named(CONTROLLER_INPUT, CONTROLLER_OUTPUT, 15, 6),
-    )
-    .unwrap();
-    let raw = s.ppo.env().observations();
-    let mut normalized = vec![0.0f32; raw.len()];
-    learner.obs_stats.normalize(raw, &mut normalized);
-    let mut ws = learner.actor.workspace(1);
-    let mut out = [0.0f32; 6];
-    for e in 0..64 {
-        let o = &raw[e * 15..(e + 1) * 15];
-        net.run(o, &mut out).unwrap();
-        let mu = learner
-            .actor
-            .forward(&normalized[e * 15..(e + 1) * 15], &mut ws);
-        for j in 0..6 {
-            let expect = mu[j].tanh();
-            assert!(
-                (out[j] - expect).abs() <= 1e-5,
-                "env {e} output {j}: {} vs {expect}",
-                out[j]
-            );
-        }
-    }
+    assert_controller_is_policy(&path, learner, s.ppo.env().observations());
     std::fs::remove_dir_all(&opts.out).ok();
 }
 
@@ -176,9 +184,7 @@ fn the_exported_controller_is_the_deterministic_policy_on_raw_observations() {
 /// that learner's deterministic policy.
 #[test]
 fn the_bundle_exports_the_validated_best_iterate() {
-    use wrenchpilot::policy::{
-        BUNDLE_FILE, BundleMeta, CONTROLLER_INPUT, CONTROLLER_OUTPUT, NetSpec, OnnxNet,
-    };
+    use wrenchpilot::policy::{BUNDLE_FILE, BundleMeta};
     let mut opts = options(64, "best");
     opts.max_steps = 64 * 16 * 14;
     let mut s = ppo::setup(&opts).unwrap();
@@ -251,24 +257,10 @@ fn the_bundle_exports_the_validated_best_iterate() {
             &s.ppo.learner
         }
     };
-    let mut net = OnnxNet::load(
+    assert_controller_is_policy(
         &opts.out.join("controller.onnx"),
-        &NetSpec::named(CONTROLLER_INPUT, CONTROLLER_OUTPUT, 15, 6),
-    )
-    .unwrap();
-    let raw = s.ppo.env().observations();
-    let mut normalized = vec![0.0f32; raw.len()];
-    exported.obs_stats.normalize(raw, &mut normalized);
-    let mut ws = exported.actor.workspace(1);
-    let mut out = [0.0f32; 6];
-    for e in 0..64 {
-        net.run(&raw[e * 15..(e + 1) * 15], &mut out).unwrap();
-        let mu = exported
-            .actor
-            .forward(&normalized[e * 15..(e + 1) * 15], &mut ws);
-        for j in 0..6 {
-            assert!((out[j] - mu[j].tanh()).abs() <= 1e-5, "env {e} output {j}");
-        }
-    }
+        exported,
+        s.ppo.env().observations(),
+    );
     std::fs::remove_dir_all(&opts.out).ok();
 }

@@ -129,6 +129,10 @@ unsafe fn matmul_avx2_fma(
     unsafe { matmul_tiles::<true>(m, k, n, a, b, ldb, init, c, ldc) }
 }
 
+/// Takes the operands as slices, not as one struct of raw parts built by
+/// [`matmul`]: measured, that struct made PPO training 28 % slower (the
+/// slices carry the no-alias facts the tiles are compiled with).
+///
 /// # Safety
 /// The extents checked by [`matmul`] hold.
 #[inline(always)]
