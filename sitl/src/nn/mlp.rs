@@ -182,9 +182,9 @@ impl<T: Scalar> Mlp<T> {
 
     /// Batched forward pass. `input` is row-major `[batch × inputs]`; the
     /// returned slice is row-major `[batch × outputs]` inside `ws`, which
-    /// also keeps what [`Mlp::backward`] needs. Allocates only when `ws`
-    /// must grow to a larger batch than it has seen (see the module
-    /// documentation for `matrixmultiply`'s own packing buffer).
+    /// also keeps what [`Mlp::backward`] needs. In `f32`, allocates only
+    /// when `ws` must grow to a larger batch than it has seen (the `f64`
+    /// path's `matrixmultiply` allocates a packing buffer per layer).
     ///
     /// # Panics
     /// If `input.len()` is not a multiple of `inputs()`, or `ws` was made

@@ -5,11 +5,11 @@
 //!   (gradient checks): parameters in one flat vector, weight row-major
 //!   `[outputs × inputs]` then bias per layer (PyTorch `nn.Linear`).
 //! - [`Mlp::forward`] / [`Mlp::backward`] on row-major batches through a
-//!   reusable [`Workspace`], with `matrixmultiply` GEMMs. Our code allocates
-//!   nothing per pass once the workspace has grown to the batch; note that
-//!   `matrixmultiply` itself allocates (and frees) one packing buffer per
-//!   GEMM call — one per layer in the forward pass, two per layer (one for
-//!   the first layer without input gradient) in the backward pass.
+//!   reusable [`Workspace`]: `f32` layers through our register-tiled kernel
+//!   (`kernel.rs`), `f64` through `matrixmultiply` GEMMs (the reference in
+//!   tests). The `f32` passes allocate nothing once the workspace has grown
+//!   to the batch (`tests/nn_no_alloc.rs`); `matrixmultiply` allocates one
+//!   packing buffer per GEMM call on the `f64` path.
 //! - [`Adam`] with its moments and step as plain data ([`AdamState`]),
 //!   [`clip_global_norm`], [`mse`].
 //! - [`ChunkedGrads`]: minibatch gradients on rayon, bit-identical for any
