@@ -6,6 +6,7 @@ use std::ops::Range;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
+use super::layer_ops::LayerDims;
 use super::{Activation, MlpShape, NnError, Scalar};
 
 /// A dense feed-forward network `y = f_L(W_L … f_1(W_1 x + b_1) … + b_L)`.
@@ -208,16 +209,12 @@ impl<T: Scalar> Mlp<T> {
                 &before[l - 1][..batch * layer.inputs]
             };
             let y = &mut rest[0][..batch * layer.outputs];
-            T::dense_forward(
-                x,
-                layer.weight,
-                layer.bias,
+            let dims = LayerDims {
                 batch,
-                layer.inputs,
-                layer.outputs,
-                y,
-                &mut ws.scratch,
-            );
+                inputs: layer.inputs,
+                outputs: layer.outputs,
+            };
+            T::dense_forward(x, layer.weight, layer.bias, dims, y, &mut ws.scratch);
             activate(layer.activation, y);
         }
         ws.batch = batch;
@@ -289,7 +286,12 @@ impl<T: Scalar> Mlp<T> {
             };
             let (g_w, g_b) = grads[self.offsets[l]..self.offsets[l + 1]].split_at_mut(n_o * n_i);
             // ∂L/∂W[o×i] += dZᵀ[o×b] · X[b×i]
-            T::dense_weight_grad(dz, x, batch, n_i, n_o, g_w, scratch);
+            let dims = LayerDims {
+                batch,
+                inputs: n_i,
+                outputs: n_o,
+            };
+            T::dense_weight_grad(dz, x, dims, g_w, scratch);
             for row in dz.chunks_exact(n_o) {
                 for (g, d) in g_b.iter_mut().zip(row) {
                     *g += *d;
@@ -304,7 +306,7 @@ impl<T: Scalar> Mlp<T> {
             } else {
                 break;
             };
-            T::dense_input_grad(dz, layer.weight, batch, n_i, n_o, target, scratch);
+            T::dense_input_grad(dz, layer.weight, dims, target, scratch);
             if l > 0 {
                 let act = self.shape.layers[l - 1].activation;
                 scale_by_derivative(act, &acts[l - 1][..batch * n_i], &mut next[..batch * n_i]);

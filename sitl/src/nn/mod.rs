@@ -24,6 +24,7 @@ mod bench;
 pub mod checkpoint;
 mod error;
 mod kernel;
+mod layer_ops;
 mod loss;
 mod mlp;
 mod parallel;

@@ -1,16 +1,19 @@
 //! The floating-point element type of the networks (`f32` for training and
-//! inference, `f64` for gradient checks) and the products of a dense layer
-//! for each: `f32` by our tiled kernel ([`super::kernel`]), `f64` by
-//! `matrixmultiply`.
+//! inference, `f64` for gradient checks), its GEMM dispatch to
+//! `matrixmultiply` (the `f64` layers) and our `f32` tanh. The layer
+//! products of each type are in [`super::layer_ops`].
 
 use std::fmt::{Debug, Display};
 use std::ops::{Add, AddAssign, Div, Mul, MulAssign, Neg, Sub, SubAssign};
 
 use safetensors::Dtype;
 
+use super::layer_ops::LayerOps;
+
 /// An element type of [`Mlp`](super::Mlp): `f32` or `f64`.
 pub trait Scalar:
-    Copy
+    LayerOps
+    + Copy
     + Send
     + Sync
     + Debug
@@ -53,49 +56,6 @@ pub trait Scalar:
     /// Decodes little-endian bytes (`bytes.len()` a multiple of
     /// [`Scalar::BYTES`]) into `out` (cleared first).
     fn from_le_bytes_into(bytes: &[u8], out: &mut Vec<Self>);
-
-    /// A dense layer's forward product `Y[b×o] ← 1·biasᵀ + X[b×i]·Wᵀ`
-    /// (`W` row-major `[o×i]`, `X`, `Y` row-major); `scratch` is free space
-    /// kept between calls.
-    #[doc(hidden)]
-    #[allow(clippy::too_many_arguments)]
-    fn dense_forward(
-        x: &[Self],
-        w: &[Self],
-        bias: &[Self],
-        batch: usize,
-        inputs: usize,
-        outputs: usize,
-        y: &mut [Self],
-        scratch: &mut Vec<Self>,
-    );
-    /// The input gradient of a dense layer `dX[b×i] ← dZ[b×o]·W[o×i]`.
-    #[doc(hidden)]
-    #[allow(clippy::too_many_arguments)]
-    fn dense_input_grad(
-        dz: &[Self],
-        w: &[Self],
-        batch: usize,
-        inputs: usize,
-        outputs: usize,
-        dx: &mut [Self],
-        scratch: &mut Vec<Self>,
-    );
-    /// The weight gradient of a dense layer `G[o×i] ← G + dZᵀ[o×b]·X[b×i]`.
-    #[doc(hidden)]
-    #[allow(clippy::too_many_arguments)]
-    fn dense_weight_grad(
-        dz: &[Self],
-        x: &[Self],
-        batch: usize,
-        inputs: usize,
-        outputs: usize,
-        g: &mut [Self],
-        scratch: &mut Vec<Self>,
-    );
-    /// `tanh` of every element.
-    #[doc(hidden)]
-    fn tanh_in_place(y: &mut [Self]);
 
     /// `C ← α A B + β C` with general strides (`matrixmultiply::sgemm` /
     /// `dgemm`); `A` is `m × k`, `B` is `k × n`, `C` is `m × n`.
@@ -192,7 +152,7 @@ pub(crate) fn tanh_f32_with<const FMA: bool>(x: f32) -> f32 {
 }
 
 macro_rules! impl_scalar {
-    ($t:ty, $name:literal, $dtype:expr, $gemm:path, $tanh:path, $dense:ident) => {
+    ($t:ty, $name:literal, $dtype:expr, $gemm:path, $tanh:path) => {
         impl Scalar for $t {
             const ZERO: Self = 0.0;
             const ONE: Self = 1.0;
@@ -215,44 +175,6 @@ macro_rules! impl_scalar {
             #[inline]
             fn tanh(self) -> Self {
                 $tanh(self)
-            }
-
-            fn dense_forward(
-                x: &[Self],
-                w: &[Self],
-                bias: &[Self],
-                batch: usize,
-                inputs: usize,
-                outputs: usize,
-                y: &mut [Self],
-                scratch: &mut Vec<Self>,
-            ) {
-                $dense::forward(x, w, bias, batch, inputs, outputs, y, scratch)
-            }
-            fn dense_input_grad(
-                dz: &[Self],
-                w: &[Self],
-                batch: usize,
-                inputs: usize,
-                outputs: usize,
-                dx: &mut [Self],
-                scratch: &mut Vec<Self>,
-            ) {
-                $dense::input_grad(dz, w, batch, inputs, outputs, dx, scratch)
-            }
-            fn dense_weight_grad(
-                dz: &[Self],
-                x: &[Self],
-                batch: usize,
-                inputs: usize,
-                outputs: usize,
-                g: &mut [Self],
-                scratch: &mut Vec<Self>,
-            ) {
-                $dense::weight_grad(dz, x, batch, inputs, outputs, g, scratch)
-            }
-            fn tanh_in_place(y: &mut [Self]) {
-                $dense::tanh_in_place(y)
             }
 
             fn extend_le_bytes(values: &[Self], out: &mut Vec<u8>) {
@@ -293,190 +215,8 @@ macro_rules! impl_scalar {
     };
 }
 
-impl_scalar!(
-    f32,
-    "f32",
-    Dtype::F32,
-    matrixmultiply::sgemm,
-    tanh_f32,
-    dense_f32
-);
-impl_scalar!(
-    f64,
-    "f64",
-    Dtype::F64,
-    matrixmultiply::dgemm,
-    f64::tanh,
-    dense_gemm
-);
-
-/// The layer products in `f32` by the tiled kernel of [`super::kernel`].
-mod dense_f32 {
-    use super::super::kernel::{self, Init, Strided, as_panel, padded, transpose_into_panel};
-
-    #[allow(clippy::too_many_arguments)]
-    pub fn forward(
-        x: &[f32],
-        w: &[f32],
-        bias: &[f32],
-        batch: usize,
-        inputs: usize,
-        outputs: usize,
-        y: &mut [f32],
-        scratch: &mut Vec<f32>,
-    ) {
-        if outputs == 1 {
-            kernel::matvec(batch, inputs, x, w, bias[0], y);
-            return;
-        }
-        // Scratch: Wᵀ as a panel, then the bias padded to whole vectors.
-        let ld = padded(outputs);
-        transpose_into_panel(w, outputs, inputs, 1, scratch);
-        let (panel, bias_row) = scratch.split_at_mut(inputs * ld);
-        bias_row[..outputs].copy_from_slice(bias);
-        let a = Strided {
-            data: x,
-            rs: inputs,
-            cs: 1,
-        };
-        let init = Init::Bias(bias_row);
-        kernel::matmul(batch, inputs, outputs, a, panel, ld, init, y, outputs);
-    }
-
-    #[allow(clippy::too_many_arguments)]
-    pub fn input_grad(
-        dz: &[f32],
-        w: &[f32],
-        batch: usize,
-        inputs: usize,
-        outputs: usize,
-        dx: &mut [f32],
-        scratch: &mut Vec<f32>,
-    ) {
-        if outputs == 1 {
-            // An outer product: dX[b×i] = dz[b]·w[i].
-            for (row, &d) in dx[..batch * inputs].chunks_exact_mut(inputs).zip(dz) {
-                for (o, &wi) in row.iter_mut().zip(w) {
-                    *o = d * wi;
-                }
-            }
-            return;
-        }
-        let (panel, ld) = as_panel(w, outputs, inputs, scratch);
-        let a = Strided {
-            data: dz,
-            rs: outputs,
-            cs: 1,
-        };
-        kernel::matmul(batch, outputs, inputs, a, panel, ld, Init::Zero, dx, inputs);
-    }
-
-    #[allow(clippy::too_many_arguments)]
-    pub fn weight_grad(
-        dz: &[f32],
-        x: &[f32],
-        batch: usize,
-        inputs: usize,
-        outputs: usize,
-        g: &mut [f32],
-        scratch: &mut Vec<f32>,
-    ) {
-        let (panel, ld) = as_panel(x, batch, inputs, scratch);
-        let a = Strided {
-            data: dz,
-            rs: 1,
-            cs: outputs,
-        };
-        kernel::matmul(
-            outputs,
-            batch,
-            inputs,
-            a,
-            panel,
-            ld,
-            Init::Accumulate,
-            g,
-            inputs,
-        );
-    }
-
-    pub fn tanh_in_place(y: &mut [f32]) {
-        kernel::tanh_in_place(y)
-    }
-}
-
-/// The layer products through [`gemm`] (`matrixmultiply`), for `f64`: the
-/// independent reference the `f32` kernel is tested against.
-mod dense_gemm {
-    use super::{Mat, Scalar, gemm};
-
-    #[allow(clippy::too_many_arguments)]
-    pub fn forward<T: Scalar>(
-        x: &[T],
-        w: &[T],
-        bias: &[T],
-        batch: usize,
-        inputs: usize,
-        outputs: usize,
-        y: &mut [T],
-        _scratch: &mut Vec<T>,
-    ) {
-        let y = &mut y[..batch * outputs];
-        for row in y.chunks_exact_mut(outputs) {
-            row.copy_from_slice(bias);
-        }
-        // Y[b×o] += X[b×i] · Wᵀ[i×o]
-        gemm(
-            T::ONE,
-            Mat::rows(x, batch, inputs),
-            Mat::transposed(w, inputs, outputs),
-            T::ONE,
-            y,
-        );
-    }
-
-    #[allow(clippy::too_many_arguments)]
-    pub fn input_grad<T: Scalar>(
-        dz: &[T],
-        w: &[T],
-        batch: usize,
-        inputs: usize,
-        outputs: usize,
-        dx: &mut [T],
-        _scratch: &mut Vec<T>,
-    ) {
-        gemm(
-            T::ONE,
-            Mat::rows(dz, batch, outputs),
-            Mat::rows(w, outputs, inputs),
-            T::ZERO,
-            dx,
-        );
-    }
-
-    #[allow(clippy::too_many_arguments)]
-    pub fn weight_grad<T: Scalar>(
-        dz: &[T],
-        x: &[T],
-        batch: usize,
-        inputs: usize,
-        outputs: usize,
-        g: &mut [T],
-        _scratch: &mut Vec<T>,
-    ) {
-        gemm(
-            T::ONE,
-            Mat::transposed(dz, outputs, batch),
-            Mat::rows(x, batch, inputs),
-            T::ONE,
-            g,
-        );
-    }
-
-    pub fn tanh_in_place<T: Scalar>(y: &mut [T]) {
-        y.iter_mut().for_each(|v| *v = v.tanh());
-    }
-}
+impl_scalar!(f32, "f32", Dtype::F32, matrixmultiply::sgemm, tanh_f32);
+impl_scalar!(f64, "f64", Dtype::F64, matrixmultiply::dgemm, f64::tanh);
 
 /// A strided matrix operand: `rows × cols`, element `(i, j)` at
 /// `data[i·rs + j·cs]`.
