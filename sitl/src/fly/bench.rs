@@ -116,26 +116,22 @@ pub fn flight_rows(repo: &Path, realtime_s: f64) -> Result<Vec<BenchRow>, FlyErr
 
     // Flight quality.
     for name in ["quad_x", "hex_x"] {
-        let hover = rt
-            .block_on(fly(&FlyOptions::new(
+        let flown = |scenario| {
+            rt.block_on(fly(&FlyOptions::new(
                 &af_path(name),
                 &models(name),
-                Scenario::Hover,
-            )))?
-            .report;
+                scenario,
+            )))
+            .map(|f| f.report)
+        };
+        let hover = flown(Scenario::Hover)?;
         rows.push(BenchRow::at_most(
             format!("{name} hover steady-state error (high fidelity, lockstep)"),
             hover.steady_state_error,
             "m",
             0.05,
         ));
-        let liss = rt
-            .block_on(fly(&FlyOptions::new(
-                &af_path(name),
-                &models(name),
-                Scenario::Lissajous,
-            )))?
-            .report;
+        let liss = flown(Scenario::Lissajous)?;
         rows.push(BenchRow::at_most(
             format!("{name} Lissajous mean tracking error (5.5 s loop, from 1 s)"),
             liss.tracking_error_mean,

@@ -7,7 +7,7 @@ use std::path::Path;
 
 use super::run::{TrainError, TrainOptions, setup, train};
 use super::trainer::CurvePoint;
-use crate::bench::BenchRow;
+use crate::bench::{BenchRow, median};
 use crate::env::RewardKind;
 use crate::plant::Fidelity;
 
@@ -52,11 +52,6 @@ fn run_seed(
     })
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
-
 /// Runs the benchmark once per seed of `seeds` (about 40 s each on 2 cores;
 /// `max_steps` caps a run) and returns its rows: one line per seed, then
 /// the medians over the seeds, which carry the targets. A run that does not
@@ -93,12 +88,18 @@ pub fn train_rows(
         runs.push(run);
     }
     let wall = median(
-        runs.iter()
+        &mut runs
+            .iter()
             .map(|r| if r.reached { r.wall_s } else { f64::INFINITY })
-            .collect(),
+            .collect::<Vec<_>>(),
     );
-    let steps = median(runs.iter().map(|r| r.env_steps as f64).collect());
-    let rate = median(runs.iter().map(|r| r.env_steps as f64 / r.wall_s).collect());
+    let steps = median(&mut runs.iter().map(|r| r.env_steps as f64).collect::<Vec<_>>());
+    let rate = median(
+        &mut runs
+            .iter()
+            .map(|r| r.env_steps as f64 / r.wall_s)
+            .collect::<Vec<_>>(),
+    );
     let mut out = vec![
         BenchRow::at_most(
             format!(
