@@ -156,9 +156,20 @@ impl AirframeReport {
             self.hull_vertices,
             self.box_volume_ratio
         );
+        let scale: Vec<String> = self
+            .wrench_box
+            .scale
+            .iter()
+            .map(|v| format!("{v:>7.3}"))
+            .collect();
         let _ = writeln!(
             s,
-            "  axis  half-width  center    direction (Fx Fy Fz Tx Ty Tz)"
+            "  scale (half-range per body axis, N / N·m): {}",
+            scale.join(" ")
+        );
+        let _ = writeln!(
+            s,
+            "  axis  half-width  center    direction in scaled units (Fx Fy Fz Tx Ty Tz)"
         );
         for k in 0..6 {
             let dir: Vec<String> = self.wrench_box.axes[k]
@@ -167,8 +178,8 @@ impl AirframeReport {
                 .collect();
             let _ = writeln!(
                 s,
-                "  P{}  {:>10.5}  {:>8.5}  {}",
-                k + 1,
+                "  P{:<3} {:>10.5}  {:>8.5}  {}",
+                crate::wrench::Axis::ALL[k].name(),
                 self.wrench_box.half_width[k],
                 self.wrench_box.center[k],
                 dir.join(" ")

@@ -108,7 +108,7 @@ fn box_contains_every_corner_image_and_round_trips() {
                 );
             }
         }
-        // The box's axes are orthonormal.
+        // The box's axes are orthonormal (on scaled wrenches).
         let r = b.rotation();
         assert!(
             (r * r.transpose() - nalgebra::Matrix6::identity())
@@ -126,22 +126,213 @@ fn quad_box_is_four_dimensional_without_division_by_zero() {
     assert_eq!(b.dimension(), 4);
     let zeros = b.half_width.iter().filter(|h| **h == 0.0).count();
     assert_eq!(zeros, 2);
-    // A command on the degenerate axes changes nothing, and every command's
-    // wrench has no horizontal force (the quad cannot make one).
-    let mut c = [0.3, -0.2, 0.5, 0.1, 0.0, 0.0];
+    // A command on the degenerate axes (Fx, Fy: box axes 0 and 1) changes
+    // nothing, and every command's wrench has no horizontal force (the
+    // quad cannot make one).
+    let mut c = [0.0, 0.0, 0.3, -0.2, 0.5, 0.1];
     let w0 = b.to_wrench(&c);
-    c[4] = 1.0;
-    c[5] = -1.0;
+    c[0] = 1.0;
+    c[1] = -1.0;
     let w1 = b.to_wrench(&c);
     assert_eq!(w0, w1);
     assert!(w0[wrenchpilot::Axis::Fx].abs() < 1e-12 && w0[wrenchpilot::Axis::Fy].abs() < 1e-12);
-    // Box of the quad: Fz spans [0, 8] N around the mean 4 N.
-    let top = b.to_wrench(&[1.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
-    let bottom = b.to_wrench(&[-1.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
-    let (hi, lo) = (
-        top[wrenchpilot::Axis::Fz].max(bottom[wrenchpilot::Axis::Fz]),
-        top[wrenchpilot::Axis::Fz].min(bottom[wrenchpilot::Axis::Fz]),
-    );
-    assert!((hi - 8.0).abs() < 1e-9 && lo.abs() < 1e-9, "{lo}..{hi}");
+    // Box of the quad: Fz (box axis 2) spans [0, 8] N around the mean 4 N.
+    let top = b.to_wrench(&[0.0, 0.0, 1.0, 0.0, 0.0, 0.0]);
+    let bottom = b.to_wrench(&[0.0, 0.0, -1.0, 0.0, 0.0, 0.0]);
+    assert!((top[wrenchpilot::Axis::Fz] - 8.0).abs() < 1e-9, "{top:?}");
+    assert!(bottom[wrenchpilot::Axis::Fz].abs() < 1e-9, "{bottom:?}");
     assert!(b.to_command(&Wrench::zeros()).iter().all(|c| c.is_finite()));
+}
+
+/// A copy of `airframe` transformed by the body map `t` (a rotation or a
+/// mirror: positions and thrust axes mapped, spins flipped when `t`
+/// mirrors), with its rotors in the order `order`.
+fn transformed(
+    airframe: &wrenchpilot::Airframe,
+    t: &nalgebra::Matrix3<f64>,
+    order: &[usize],
+) -> wrenchpilot::Airframe {
+    use wrenchpilot::airframe::Spin;
+    let mirror = t.determinant() < 0.0;
+    let mut out = airframe.clone();
+    out.rotors = order
+        .iter()
+        .map(|&i| {
+            let mut r = airframe.rotors[i].clone();
+            r.position = t * r.position;
+            r.axis = t * r.axis;
+            if mirror {
+                r.spin = match r.spin {
+                    Spin::Ccw => Spin::Cw,
+                    Spin::Cw => Spin::Ccw,
+                };
+            }
+            r
+        })
+        .collect();
+    out
+}
+
+/// The wrench map of a body map `t` that sends body axis `e_k` to
+/// `sign[k] e_perm[k]`: forces map by `t`, torques (pseudovectors) by
+/// `det(t) t`.
+fn signed_permutation(t: &nalgebra::Matrix3<f64>) -> ([usize; 6], [f64; 6]) {
+    let det = t.determinant().signum();
+    let mut perm = [0; 6];
+    let mut sign = [0.0; 6];
+    for k in 0..3 {
+        let col = t.column(k);
+        let j = col.iamax();
+        assert!((col[j].abs() - 1.0).abs() < 1e-12, "not a signed permutation");
+        perm[k] = j;
+        sign[k] = col[j];
+        perm[k + 3] = j + 3;
+        sign[k + 3] = det * col[j];
+    }
+    (perm, sign)
+}
+
+#[test]
+fn canonical_box_axes_are_the_body_axes_of_symmetric_airframes() {
+    // quad_x: Fx and Fy empty, Fz, τx, τy, τz each its own box axis; hex_x
+    // alike. The variance order used to make quad_x's axis 1
+    // (−τx + τy)/√2 and hex_x's ≈ τy.
+    for name in ["quad_x", "hex_x"] {
+        let b = WrenchBox::of(&AllocationProblem::from_airframe(&common::shipped(name))).unwrap();
+        assert_eq!(b.half_width[0], 0.0, "{name}: Fx carries no command");
+        assert_eq!(b.half_width[1], 0.0, "{name}: Fy carries no command");
+        for k in 2..6 {
+            assert!(b.is_active(k), "{name}: axis {k}");
+            for j in 0..6 {
+                let expect = if j == k { 1.0 } else { 0.0 };
+                assert!(
+                    (b.axes[k][j] - expect).abs() < 1e-9,
+                    "{name}: axis {k} = {:?}",
+                    b.axes[k]
+                );
+            }
+        }
+        // Box coordinate k moves body axis k only (and positively).
+        let base = b.to_wrench(&[0.0; 6]);
+        for k in 2..6 {
+            let mut c = [0.0; 6];
+            c[k] = 0.5;
+            let d = b.to_wrench(&c).0 - base.0;
+            assert!(d[k] > 0.0, "{name}: axis {k}: {d:?}");
+            for j in (0..6).filter(|&j| j != k) {
+                assert!(d[j].abs() < 1e-12, "{name}: axis {k} moves {j}: {d:?}");
+            }
+        }
+    }
+}
+
+#[test]
+fn canonical_box_is_the_same_frame_for_permuted_rotated_and_mirrored_copies() {
+    use nalgebra::Matrix3;
+    let mut rng = StdRng::seed_from_u64(23);
+    let maps = [
+        ("identity", Matrix3::identity()),
+        // Yaw +90°: x → y, y → −x.
+        ("rotated 90°", Matrix3::new(0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0)),
+        // Mirror y → −y.
+        ("mirrored", Matrix3::new(1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 1.0)),
+        // Mirror x → −x, then yaw −90°.
+        ("mirrored and rotated", Matrix3::new(0.0, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0)),
+    ];
+    for name in common::shipped_names() {
+        let original = common::shipped(&name);
+        let b = WrenchBox::of(&AllocationProblem::from_airframe(&original)).unwrap();
+        let n = original.rotor_count();
+        for (what, t) in &maps {
+            // Rotor order shuffled as well: the box may not depend on it.
+            let mut order: Vec<usize> = (0..n).collect();
+            for i in (1..n).rev() {
+                order.swap(i, rng.random_range(0..=i));
+            }
+            let copy = transformed(&original, t, &order);
+            let b2 = WrenchBox::of(&AllocationProblem::from_airframe(&copy)).unwrap();
+            let (perm, sign) = signed_permutation(t);
+            let tag = format!("{name} {what} (rotors {order:?})");
+            for k in 0..6 {
+                let j = perm[k];
+                assert!(
+                    (b2.half_width[j] - b.half_width[k]).abs() < 1e-9,
+                    "{tag}: half-width {k}→{j}: {} vs {}",
+                    b.half_width[k],
+                    b2.half_width[j]
+                );
+                assert!((b2.scale[j] - b.scale[k]).abs() < 1e-9, "{tag}: scale {k}");
+                if b.is_active(k) {
+                    // Row j of the copy is sign_k · M (row k of the original).
+                    for i in 0..6 {
+                        let expect = sign[k] * sign[i] * b.axes[k][i];
+                        assert!(
+                            (b2.axes[j][perm[i]] - expect).abs() < 1e-7,
+                            "{tag}: axis {k}→{j}: {:?} vs {:?}",
+                            b.axes[k],
+                            b2.axes[j]
+                        );
+                    }
+                    assert!(
+                        (b2.center[j] - sign[k] * b.center[k]).abs() < 1e-9,
+                        "{tag}: centre {k}"
+                    );
+                }
+            }
+            // Box coordinate k means the same wrench direction: the mapped
+            // command gives the mapped wrench.
+            for _ in 0..50 {
+                let c: [f64; 6] = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
+                let mut c2 = [0.0; 6];
+                for k in 0..6 {
+                    c2[perm[k]] = sign[k] * c[k];
+                }
+                let w = b.to_wrench(&c);
+                let w2 = b2.to_wrench(&c2);
+                for k in 0..6 {
+                    assert!(
+                        (w2.0[perm[k]] - sign[k] * w.0[k]).abs() < 1e-7,
+                        "{tag}: wrench {k}: {w:?} vs {w2:?}"
+                    );
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn canonical_axes_of_a_covariance_with_a_rotated_degenerate_eigenspace() {
+    // A covariance whose τx/τy eigenspace is spanned by diagonal vectors
+    // (as an eigen-solver may return them) still gives τx and τy, each
+    // positive: the rotation inside the eigenspace is chosen, not taken.
+    let mut cov = nalgebra::Matrix6::zeros();
+    cov[(2, 2)] = 3.0;
+    cov[(3, 3)] = 1.0;
+    cov[(4, 4)] = 1.0;
+    cov[(5, 5)] = 0.25;
+    let r = wrenchpilot::allocation::canonical_axes(&cov);
+    for k in 0..6 {
+        for j in 0..6 {
+            let expect = if j == k { 1.0 } else { 0.0 };
+            assert!((r[(k, j)] - expect).abs() < 1e-12, "{r}");
+        }
+    }
+    // A proper rotation of that covariance by 30° in the (τx, τy) plane
+    // with distinct variances: the principal axes are the rotated ones, and
+    // they are matched to the nearer body axis.
+    let (s, c) = (30f64.to_radians().sin(), 30f64.to_radians().cos());
+    let mut rot = nalgebra::Matrix6::identity();
+    rot[(3, 3)] = c;
+    rot[(3, 4)] = -s;
+    rot[(4, 3)] = s;
+    rot[(4, 4)] = c;
+    cov[(4, 4)] = 0.5;
+    let cov2 = rot * cov * rot.transpose();
+    let r = wrenchpilot::allocation::canonical_axes(&cov2);
+    let expect_x = [0.0, 0.0, 0.0, c, s, 0.0];
+    let expect_y = [0.0, 0.0, 0.0, -s, c, 0.0];
+    for j in 0..6 {
+        assert!((r[(3, j)] - expect_x[j]).abs() < 1e-12, "{r}");
+        assert!((r[(4, j)] - expect_y[j] * expect_y[4].signum()).abs() < 1e-12, "{r}");
+    }
 }

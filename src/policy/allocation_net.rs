@@ -18,7 +18,12 @@ use crate::allocation::{AllocationError, AllocationProblem, Allocator, Method, W
 use crate::wrench::Wrench;
 
 /// Version of the metadata layout.
-pub const ALLOCATION_META_VERSION: u32 = 1;
+pub const ALLOCATION_META_VERSION: u32 = 2;
+
+/// Why a version-1 allocation metadata file is refused.
+pub const ALLOCATION_OUTDATED: &str = "it was made with the old PCA box (principal axes ordered by \
+variance, not matched to the body axes), whose box coordinates mean other wrenches; \
+regenerate it with `wrenchpilot-sitl train-alloc` (or `alloc-table`)";
 /// Name of the allocation nets' ONNX input.
 pub const ALLOCATION_INPUT: &str = "box_command";
 /// Name of the allocation nets' ONNX output.
@@ -148,15 +153,46 @@ pub fn sha256_file(path: &Path) -> Result<String, BundleError> {
 
 /// Reads a metadata TOML file (allocation or bundle metadata); a parse error
 /// names the file and gives the parser's first line.
-pub(crate) fn read_toml<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, BundleError> {
+fn parse_toml<T: serde::de::DeserializeOwned>(path: &Path, text: &str) -> Result<T, BundleError> {
+    toml::from_str(text).map_err(|e| BundleError::Invalid {
+        path: path.into(),
+        message: e.to_string().lines().next().unwrap_or_default().to_string(),
+    })
+}
+
+/// Reads a versioned metadata file: its `format_version` is checked first,
+/// from the raw table, so that a file of an older layout is refused with
+/// `outdated` (what changed and how to regenerate it) rather than with the
+/// first field the new layout misses.
+pub(crate) fn read_versioned_toml<T: serde::de::DeserializeOwned>(
+    path: &Path,
+    expected: u32,
+    outdated: &str,
+) -> Result<T, BundleError> {
     let text = std::fs::read_to_string(path).map_err(|source| PolicyError::Io {
         path: path.into(),
         source,
     })?;
-    toml::from_str(&text).map_err(|e| BundleError::Invalid {
+    let table: toml::Table = parse_toml(path, &text)?;
+    let invalid = |message: String| BundleError::Invalid {
         path: path.into(),
-        message: e.to_string().lines().next().unwrap_or_default().to_string(),
-    })
+        message,
+    };
+    match table.get("format_version").and_then(|v| v.as_integer()) {
+        None => return Err(invalid("no integer `format_version`".into())),
+        Some(v) if v < i64::from(expected) => {
+            return Err(invalid(format!(
+                "format_version {v} is older than {expected}: {outdated}"
+            )));
+        }
+        Some(v) if v != i64::from(expected) => {
+            return Err(invalid(format!(
+                "format_version {v} is newer than this program's {expected}"
+            )));
+        }
+        Some(_) => {}
+    }
+    parse_toml(path, &text)
 }
 
 /// Writes `value` as a TOML file.
@@ -181,7 +217,7 @@ impl AllocationMeta {
 
     /// Reads a metadata file.
     pub fn load(path: &Path) -> Result<Self, BundleError> {
-        read_toml(path)
+        read_versioned_toml(path, ALLOCATION_META_VERSION, ALLOCATION_OUTDATED)
     }
 
     /// Writes it as TOML.

@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use super::allocation_net::{read_toml, write_toml};
+use super::allocation_net::{read_versioned_toml, write_toml};
 use super::observation::{
     CONTROLLER_INPUT, CONTROLLER_OUTPUT, OBSERVATION_LAYOUT, OBSERVATION_WIDTH,
 };
@@ -23,7 +23,13 @@ use crate::airframe::Airframe;
 use crate::allocation::WrenchBox;
 
 /// Version of the `bundle.toml` layout.
-pub const BUNDLE_FORMAT_VERSION: u32 = 1;
+pub const BUNDLE_FORMAT_VERSION: u32 = 2;
+
+/// Why a version-1 bundle is refused.
+pub const BUNDLE_OUTDATED: &str = "it was made with the old PCA box (principal axes ordered by \
+variance, not matched to the body axes: its controller's commands mean other wrenches) and \
+trained over ±60° of yaw only; retrain it with `wrenchpilot-sitl train` on a regenerated \
+allocation net";
 
 /// Name of the bundle metadata file in a bundle directory.
 pub const BUNDLE_FILE: &str = "bundle.toml";
@@ -95,7 +101,7 @@ pub struct BundleMeta {
 impl BundleMeta {
     /// Reads `bundle.toml`.
     pub fn load(path: &Path) -> Result<Self, BundleError> {
-        read_toml(path)
+        read_versioned_toml(path, BUNDLE_FORMAT_VERSION, BUNDLE_OUTDATED)
     }
 
     /// Writes it.
