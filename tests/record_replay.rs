@@ -34,6 +34,7 @@ fn record(force_qp: bool, scenario: Scenario, name: &str) -> (PathBuf, usize) {
         airframe: "quad_x".into(),
         bundle: "models/quad_x".into(),
         feedforward: o.daemon.feedforward,
+        integral: o.daemon.integral(),
         force_qp,
     };
     let n = write_recording(&path, &meta, &f.ticks).unwrap();

@@ -183,7 +183,10 @@ fn signed_permutation(t: &nalgebra::Matrix3<f64>) -> ([usize; 6], [f64; 6]) {
     for k in 0..3 {
         let col = t.column(k);
         let j = col.iamax();
-        assert!((col[j].abs() - 1.0).abs() < 1e-12, "not a signed permutation");
+        assert!(
+            (col[j].abs() - 1.0).abs() < 1e-12,
+            "not a signed permutation"
+        );
         perm[k] = j;
         sign[k] = col[j];
         perm[k + 3] = j + 3;
@@ -233,11 +236,20 @@ fn canonical_box_is_the_same_frame_for_permuted_rotated_and_mirrored_copies() {
     let maps = [
         ("identity", Matrix3::identity()),
         // Yaw +90°: x → y, y → −x.
-        ("rotated 90°", Matrix3::new(0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0)),
+        (
+            "rotated 90°",
+            Matrix3::new(0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0),
+        ),
         // Mirror y → −y.
-        ("mirrored", Matrix3::new(1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 1.0)),
+        (
+            "mirrored",
+            Matrix3::new(1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 1.0),
+        ),
         // Mirror x → −x, then yaw −90°.
-        ("mirrored and rotated", Matrix3::new(0.0, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0)),
+        (
+            "mirrored and rotated",
+            Matrix3::new(0.0, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0),
+        ),
     ];
     for name in common::shipped_names() {
         let original = common::shipped(&name);
@@ -333,6 +345,9 @@ fn canonical_axes_of_a_covariance_with_a_rotated_degenerate_eigenspace() {
     let expect_y = [0.0, 0.0, 0.0, -s, c, 0.0];
     for j in 0..6 {
         assert!((r[(3, j)] - expect_x[j]).abs() < 1e-12, "{r}");
-        assert!((r[(4, j)] - expect_y[j] * expect_y[4].signum()).abs() < 1e-12, "{r}");
+        assert!(
+            (r[(4, j)] - expect_y[j] * expect_y[4].signum()).abs() < 1e-12,
+            "{r}"
+        );
     }
 }

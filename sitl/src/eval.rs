@@ -1,25 +1,34 @@
 //! Flying a model bundle in the plant, without MAVLink (`wrenchpilot-sitl
-//! eval`): episodes from random initial states (the training distribution),
-//! each `duration` seconds long, through exactly the runtime path the
-//! daemon uses (the bundle's ONNX controller and allocation net).
+//! eval`): episodes from random initial states at random headings over the
+//! full circle ([`fly_episodes`]), each `duration` seconds long. A bundle flies through the daemon's own
+//! [`ControlStep`] (observation, controller, box, allocation net, guard),
+//! so evaluation measures what flies; the training's in-memory policies and
+//! the geometric baseline fly through the same episode loop
+//! ([`fly_episodes`]).
 //!
 //! Per episode: the position error `e(t) = ‖p(t)‖` to the set-point at the
-//! origin. Success: the vehicle is within [`SUCCESS_RADIUS`] from 5 s to the
-//! end and never crashed ([`CrashRule`]). Settling time: the first time
-//! after which `e` stays within the radius (successful episodes only).
+//! origin. Success: the vehicle is within
+//! [`SUCCESS_RADIUS`] from 5 s to the end and never crashed ([`CrashRule`]).
+//! Settling time: the first time after which `e` stays within the radius
+//! (successful episodes only). Episode `k`'s initial state and plant noise
+//! are seeded from `seed` and `k` alone: the same seed flies the same
+//! episodes whatever flies them.
 
-use nalgebra::Vector3;
-use rand::SeedableRng;
+use std::time::Duration;
+
+use nalgebra::{UnitQuaternion, Vector3};
 use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
 use serde::Serialize;
 use wrenchpilot::Airframe;
 use wrenchpilot::allocation::WrenchBox;
 use wrenchpilot::allocation::{Allocator, Flyability};
-use wrenchpilot::policy::{Bundle, NetAllocator, OBSERVATION_WIDTH};
+use wrenchpilot::daemon::{ControlStep, IntegralAction, Reference};
+use wrenchpilot::link::VehicleEstimate;
+use wrenchpilot::policy::{Bundle, NetAllocator, OBSERVATION_WIDTH, ObservationFrame};
 
 use crate::env::{
     CrashRule, GeometricController, GeometricGains, InitDistribution, SUCCESS_RADIUS,
-    observe_set_point,
 };
 use crate::plant::{Fidelity, Plant, PlantConfig, VehicleState};
 
@@ -51,32 +60,120 @@ pub struct EvalReport {
     pub duration_s: f64,
 }
 
-/// Flies the bundle's controller and allocation net for `episodes`
-/// episodes of `duration_s` (≥ 5 s) seconds.
+/// What flies an episode: the measured state → per-rotor thrusts, N.
+pub trait EpisodeController {
+    /// A new episode begins, the set-point's heading `yaw_ref` (rad, ENU):
+    /// clear any state carried between ticks.
+    fn reset(&mut self, yaw_ref: f64);
+    /// One control period: `seen` (the measured state) at time `t` (s since
+    /// the episode began) → `thrusts` (N; the plant clamps to the bounds).
+    fn thrusts(&mut self, seen: &VehicleState, t: f64, thrusts: &mut [f64]) -> Result<(), String>;
+}
+
+/// The daemon's control step as an episode controller (set-point at the
+/// origin, heading east).
+pub struct StepController {
+    step: ControlStep,
+    yaw_ref: f64,
+}
+
+impl StepController {
+    /// Wraps a built step.
+    pub fn new(step: ControlStep) -> Self {
+        StepController { step, yaw_ref: 0.0 }
+    }
+
+    /// The step (guard counts, settings).
+    pub fn step(&self) -> &ControlStep {
+        &self.step
+    }
+}
+
+impl EpisodeController for StepController {
+    fn reset(&mut self, yaw_ref: f64) {
+        self.step.reset();
+        self.yaw_ref = yaw_ref;
+    }
+
+    fn thrusts(&mut self, seen: &VehicleState, t: f64, thrusts: &mut [f64]) -> Result<(), String> {
+        let estimate = VehicleEstimate {
+            time_usec: (t * 1e6).round() as u64,
+            position: seen.position,
+            velocity: seen.velocity,
+            attitude: seen.attitude,
+            body_rates: seen.body_rates,
+        };
+        let reference = Reference::hold(Vector3::zeros()).with_yaw(self.yaw_ref);
+        let c = self
+            .step
+            .step(&estimate, &reference, Duration::from_secs_f64(t))
+            .map_err(|e| e.to_string())?;
+        thrusts.copy_from_slice(&c.thrusts[..thrusts.len()]);
+        Ok(())
+    }
+}
+
+/// A policy for [`PolicyController`]: observation and measured state → box
+/// command.
+pub type Policy<'a> =
+    dyn FnMut(&[f32; OBSERVATION_WIDTH], &VehicleState) -> Result<[f64; 6], String> + 'a;
+
+/// A policy flown through a box and an allocation net, without the guard
+/// (the training's view of the vehicle).
+pub struct PolicyController<'a, 'p> {
+    /// Frame of the policy's observation.
+    pub frame: ObservationFrame,
+    /// The box its commands are coordinates of.
+    pub wrench_box: &'a WrenchBox,
+    /// The allocation net.
+    pub allocation: &'a mut NetAllocator,
+    /// The policy.
+    pub policy: &'a mut Policy<'p>,
+    /// The episode's set-point heading, rad ENU (set by `reset`).
+    pub yaw_ref: f64,
+}
+
+impl EpisodeController for PolicyController<'_, '_> {
+    fn reset(&mut self, yaw_ref: f64) {
+        self.yaw_ref = yaw_ref;
+    }
+
+    fn thrusts(&mut self, seen: &VehicleState, _t: f64, thrusts: &mut [f64]) -> Result<(), String> {
+        let o = self.frame.observe(
+            &seen.position,
+            &seen.velocity,
+            &seen.attitude,
+            &seen.body_rates,
+            &Vector3::zeros(),
+            &Vector3::zeros(),
+            self.yaw_ref,
+        );
+        let c = (self.policy)(&o, seen)?.map(|x| x.clamp(-1.0, 1.0));
+        let w = self.wrench_box.to_wrench(&c);
+        self.allocation
+            .allocate_into(&w, thrusts)
+            .map_err(|e| e.to_string())
+    }
+}
+
+/// Flies the bundle through the daemon's control step (guard included, the
+/// given integral action, no feed-forward: the set-point does not move)
+/// for `episodes` episodes of `duration_s` (≥ 5 s) seconds.
 pub fn evaluate(
     airframe: &Airframe,
-    bundle: &mut Bundle,
+    bundle: Bundle,
+    integral: IntegralAction,
     fidelity: Fidelity,
     episodes: usize,
     duration_s: f64,
     seed: u64,
 ) -> Result<EvalReport, String> {
-    let Bundle {
-        meta,
-        controller,
-        allocation,
-        ..
-    } = bundle;
-    let mut cmd = [0.0f32; 6];
-    let mut policy = |o: &[f32; OBSERVATION_WIDTH], _: &VehicleState| {
-        controller.run(o, &mut cmd).map_err(|e| e.to_string())?;
-        Ok(std::array::from_fn(|j| cmd[j] as f64))
-    };
-    evaluate_policy(
+    let mut step = ControlStep::new(airframe, bundle).map_err(|e| e.to_string())?;
+    step.set_integral(integral);
+    let mut controller = StepController::new(step);
+    fly_episodes(
         airframe,
-        &meta.wrench_box,
-        allocation,
-        &mut policy,
+        &mut controller,
         fidelity,
         episodes,
         duration_s,
@@ -100,11 +197,16 @@ pub fn evaluate_baseline(
     let mut policy = |_: &[f32; OBSERVATION_WIDTH], seen: &VehicleState| {
         Ok(ctrl.command(seen, &Vector3::zeros()))
     };
-    evaluate_policy(
+    let mut controller = PolicyController {
+        frame: bundle.frame,
+        wrench_box: &b,
+        allocation: &mut bundle.allocation,
+        policy: &mut policy,
+        yaw_ref: 0.0,
+    };
+    fly_episodes(
         airframe,
-        &b,
-        &mut bundle.allocation,
-        &mut policy,
+        &mut controller,
         fidelity,
         episodes,
         duration_s,
@@ -112,22 +214,21 @@ pub fn evaluate_baseline(
     )
 }
 
-/// A policy for [`evaluate_policy`]: observation and measured state → box
-/// command.
-pub type Policy<'a> =
-    dyn FnMut(&[f32; OBSERVATION_WIDTH], &VehicleState) -> Result<[f64; 6], String> + 'a;
-
-/// Flies `policy` through `allocation` for `episodes` episodes of
-/// `duration_s` (≥ 5 s) seconds from the training's initial-state
-/// distribution, episode `k`'s plant seeded with `seed + k`: what
-/// [`evaluate`] and [`evaluate_baseline`] report, for any policy (the
-/// training validates its candidate iterates with it).
-#[allow(clippy::too_many_arguments)]
-pub fn evaluate_policy(
+/// Flies `controller` for `episodes` episodes of `duration_s` (≥ 5 s)
+/// seconds, episode `k`'s plant seeded with `seed + k`: what [`evaluate`]
+/// and [`evaluate_baseline`] report, for any controller (the training
+/// validates its iterates with it).
+///
+/// Each initial state is a draw of the training's distribution for a
+/// `heading` observation (±2 m, ±60° roll, pitch and heading error, ±1 m/s,
+/// ±1 rad/s around a set-point heading east), then turned as a whole about
+/// the vertical by a heading drawn over the full circle, and the set-point
+/// heading with it: every episode starts at a random absolute heading. (A
+/// `world` controller does not see the set-point's heading: for it the
+/// absolute heading is random over the full circle.)
+pub fn fly_episodes(
     airframe: &Airframe,
-    wrench_box: &WrenchBox,
-    allocation: &mut NetAllocator,
-    policy: &mut Policy<'_>,
+    controller: &mut dyn EpisodeController,
     fidelity: Fidelity,
     episodes: usize,
     duration_s: f64,
@@ -149,22 +250,23 @@ pub fn evaluate_policy(
     for ep in 0..episodes {
         let config = PlantConfig::new(fidelity, dt).with_seed(seed.wrapping_add(ep as u64));
         let mut plant = Plant::new(airframe, config).map_err(|e| e.to_string())?;
+        let mut start = init.sample(&mut rng);
+        let heading: f64 = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
+        let turn = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), heading);
+        start.position = turn * start.position;
+        start.velocity = turn * start.velocity;
+        start.attitude = turn * start.attitude;
         plant
-            .reset_with_thrusts(init.sample(&mut rng), &hover)
+            .reset_with_thrusts(start, &hover)
             .map_err(|e| e.to_string())?;
+        controller.reset(heading);
         let mut last_outside = 0usize;
         let mut crashed = false;
         let mut err = 0.0;
         let mut last = Vector3::zeros();
         for k in 0..steps {
             let seen = plant.measured_state();
-            let o = observe_set_point(&seen);
-            let c = policy(&o, &seen)?.map(|x| x.clamp(-1.0, 1.0));
-            let w = wrench_box.to_wrench(&c);
-            allocation
-                .allocate_into(&w, &mut u)
-                .map_err(|e| e.to_string())?;
-            // The plant clamps the command to the rotors' bounds.
+            controller.thrusts(&seen, k as f64 * dt, &mut u)?;
             plant.step(&u).map_err(|e| e.to_string())?;
             let s = plant.state();
             err = s.position.norm();

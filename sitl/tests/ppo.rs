@@ -188,7 +188,7 @@ fn the_bundle_exports_the_validated_best_iterate() {
     let mut opts = options(64, "best");
     opts.max_steps = 64 * 16 * 14;
     let mut s = ppo::setup(&opts).unwrap();
-    let outcome = ppo::train(&mut s.ppo, &opts, |_| {}).unwrap();
+    let outcome = ppo::train(&mut s, &opts, |_| {}).unwrap();
     let curve = &s.ppo.learner.curve;
     assert_eq!(curve.len(), 14);
     let w = ppo::BEST_WINDOW;
@@ -213,7 +213,7 @@ fn the_bundle_exports_the_validated_best_iterate() {
         assert!((c.window_return - mean).abs() <= 1e-9 * mean.abs());
     }
 
-    ppo::write_outputs(&s, &opts, &outcome).unwrap();
+    ppo::write_outputs(&mut s, &opts, &outcome).unwrap();
     let csv = std::fs::read_to_string(opts.out.join("validation.csv")).unwrap();
     let rows: Vec<(u64, f64, f64)> = csv
         .lines()

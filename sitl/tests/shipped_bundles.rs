@@ -1,6 +1,7 @@
 //! Every shipped model bundle (`models/*/bundle.toml`) loads for its
 //! airframe with all checks, and flies: from the training's random initial
-//! states, in the high-fidelity plant, through the runtime's ONNX path.
+//! states over the full yaw circle, in the high-fidelity plant, through the
+//! daemon's control step with its default settings.
 
 use std::path::Path;
 
@@ -21,8 +22,9 @@ fn shipped_bundles_load_and_hover() {
         let meta = BundleMeta::load(&dir.join(BUNDLE_FILE)).unwrap();
         let af =
             Airframe::load(&root.join(format!("params/airframes/{}.toml", meta.airframe))).unwrap();
-        let mut bundle = Bundle::load(&dir, &af).unwrap_or_else(|e| panic!("{e}"));
-        let r = evaluate(&af, &mut bundle, Fidelity::High, 20, 8.0, 5).unwrap();
+        let bundle = Bundle::load(&dir, &af).unwrap_or_else(|e| panic!("{e}"));
+        let integral = wrenchpilot::daemon::DaemonConfig::default().integral();
+        let r = evaluate(&af, bundle, integral, Fidelity::High, 20, 8.0, 5).unwrap();
         println!(
             "{}: success {:.0}%, final error {:.3} m, settling {:.2} s",
             dir.display(),

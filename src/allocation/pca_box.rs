@@ -98,7 +98,10 @@ fn permutations() -> Vec<[usize; 6]> {
         let Some(i) = (0..5).rev().find(|&i| p[i] < p[i + 1]) else {
             return out;
         };
-        let j = (i + 1..6).rev().find(|&j| p[j] > p[i]).expect("a larger element");
+        let j = (i + 1..6)
+            .rev()
+            .find(|&j| p[j] > p[i])
+            .expect("a larger element");
         p.swap(i, j);
         p[i + 1..].reverse();
     }
@@ -242,7 +245,8 @@ impl WrenchBox {
 
     /// Box-frame coordinates (scaled) of a wrench.
     fn to_frame(&self, wrench: &Wrench) -> Vector6<f64> {
-        self.rotation() * (wrench.0 - Vector6::from(self.mean)).component_div(&Vector6::from(self.scale))
+        self.rotation()
+            * (wrench.0 - Vector6::from(self.mean)).component_div(&Vector6::from(self.scale))
     }
 
     /// Normalized command → body wrench. Components on degenerate axes are

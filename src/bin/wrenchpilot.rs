@@ -372,6 +372,7 @@ fn run_daemon(args: RunArgs) -> Result<ExitCode> {
                     airframe: af_name.clone(),
                     bundle: models.display().to_string(),
                     feedforward: config.feedforward,
+                    integral: config.integral(),
                     force_qp: config.force_qp,
                 };
                 let mut rec = McapRecorder::create(path, &meta)?;

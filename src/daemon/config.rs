@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use super::reference::Trajectory;
+use super::step::IntegralAction;
 
 /// Settings of one `wrenchpilot run`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -63,6 +64,13 @@ pub struct DaemonConfig {
     /// error is taken against `p_ref + a_ref / k_p`, with `k_p` the policy's
     /// position gain identified at start-up (see `ControlStep`).
     pub feedforward: bool,
+    /// Integral action on the position error, 1/s (0: off; see
+    /// `IntegralAction`).
+    pub integral_gain: f64,
+    /// Largest offset the integral action applies per axis, m.
+    pub integral_limit_m: f64,
+    /// Position error below which the integral action integrates, m.
+    pub integral_radius_m: f64,
     /// Substitute the QP for the allocation net on every tick (to measure
     /// the fallback).
     pub force_qp: bool,
@@ -93,7 +101,29 @@ impl Default for DaemonConfig {
             prestream_ms: 200,
             arm: true,
             feedforward: true,
+            integral_gain: DEFAULT_INTEGRAL.gain,
+            integral_limit_m: DEFAULT_INTEGRAL.limit_m,
+            integral_radius_m: DEFAULT_INTEGRAL.radius_m,
             force_qp: false,
+        }
+    }
+}
+
+/// The integral action's defaults: a 2 s time constant, at most 20 cm, only
+/// within 30 cm of the reference.
+pub const DEFAULT_INTEGRAL: IntegralAction = IntegralAction {
+    gain: 0.5,
+    limit_m: 0.2,
+    radius_m: 0.3,
+};
+
+impl DaemonConfig {
+    /// The integral action these settings ask for.
+    pub fn integral(&self) -> IntegralAction {
+        IntegralAction {
+            gain: self.integral_gain,
+            limit_m: self.integral_limit_m,
+            radius_m: self.integral_radius_m,
         }
     }
 }
@@ -184,6 +214,27 @@ impl DaemonConfig {
             && p.iter().any(|x| !x.is_finite())
         {
             return bad("setpoint", f64::NAN, "must be finite");
+        }
+        if !(self.integral_gain.is_finite() && (0.0..=5.0).contains(&self.integral_gain)) {
+            return bad(
+                "integral_gain",
+                self.integral_gain,
+                "must be within 0..=5 1/s",
+            );
+        }
+        if !(self.integral_limit_m.is_finite() && (0.0..=1.0).contains(&self.integral_limit_m)) {
+            return bad(
+                "integral_limit_m",
+                self.integral_limit_m,
+                "must be within 0..=1 m",
+            );
+        }
+        if !(self.integral_radius_m.is_finite() && (0.0..=2.0).contains(&self.integral_radius_m)) {
+            return bad(
+                "integral_radius_m",
+                self.integral_radius_m,
+                "must be within 0..=2 m",
+            );
         }
         if self.command_attempts == 0 {
             return bad("command_attempts", 0.0, "must be at least 1");

@@ -24,7 +24,10 @@ pub use run::{
     DaemonControl, EndReason, FailsafeReason, ModelSwap, NoSink, Percentiles, Phase, RunError,
     RunReport, SwapCounts, TickRecord, TickSink, run,
 };
-pub use step::{ControlStep, MAX_MOTORS, MotorCommand, StepBuildError, StepFault};
+pub use step::{
+    ControlStep, IntegralAction, MAX_INTEGRAL_DT_S, MAX_MOTORS, MotorCommand, StepBuildError,
+    StepFault,
+};
 pub use validate::{
     BundleCheck, MAX_OVER_BOUND, PROBE_STATES, PROBE_WRENCHES, ValidationError, validate_bundle,
 };

@@ -7,7 +7,7 @@
 //! - `/wrenchpilot/state`: time_usec, position, velocity (m, m/s, ENU),
 //!   attitude_wxyz (body FLU → world ENU), body_rates (rad/s, FLU);
 //! - `/wrenchpilot/reference`: t (s since offboard), position, velocity,
-//!   acceleration;
+//!   acceleration, yaw (the heading held);
 //! - `/wrenchpilot/command`: phase, model, observation, box_command, wrench,
 //!   unallocated, thrusts (N), controls (u/u_max), guard decision;
 //! - `/wrenchpilot/timing`: compute_us, latency_us.
@@ -37,6 +37,7 @@ use super::guard::{FallbackReason, GuardDecision};
 use super::reference::Reference;
 use super::run::{Phase, TickRecord, TickSink};
 use super::step::ControlStep;
+use super::step::IntegralAction;
 
 /// Topics.
 pub const STATE_TOPIC: &str = "/wrenchpilot/state";
@@ -98,6 +99,10 @@ struct ReferenceMsg {
     position: [f64; 3],
     velocity: [f64; 3],
     acceleration: [f64; 3],
+    /// Heading to hold, rad ENU (absent in records from before it existed:
+    /// east).
+    #[serde(default)]
+    yaw: f64,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -137,7 +142,7 @@ const STR: &str = "{\"type\": \"string\"}";
 
 /// What the recording run was, stored as the command channel's metadata
 /// (replay needs it).
-#[derive(Clone, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct RecordMeta {
     /// Airframe name.
     pub airframe: String,
@@ -145,6 +150,8 @@ pub struct RecordMeta {
     pub bundle: String,
     /// Feed-forward on.
     pub feedforward: bool,
+    /// The integral action (off in records from before it existed).
+    pub integral: IntegralAction,
     /// QP forced.
     pub force_qp: bool,
 }
@@ -201,6 +208,7 @@ impl McapRecorder {
                     ("position", ARR),
                     ("velocity", ARR),
                     ("acceleration", ARR),
+                    ("yaw", NUM),
                 ],
                 BTreeMap::new(),
             )?,
@@ -223,6 +231,15 @@ impl McapRecorder {
                     ("airframe".to_string(), meta.airframe.clone()),
                     ("bundle".to_string(), meta.bundle.clone()),
                     ("feedforward".to_string(), meta.feedforward.to_string()),
+                    ("integral_gain".to_string(), meta.integral.gain.to_string()),
+                    (
+                        "integral_limit_m".to_string(),
+                        meta.integral.limit_m.to_string(),
+                    ),
+                    (
+                        "integral_radius_m".to_string(),
+                        meta.integral.radius_m.to_string(),
+                    ),
                     ("force_qp".to_string(), meta.force_qp.to_string()),
                 ]),
             )?,
@@ -320,6 +337,7 @@ fn write_loop(
                 position: k.reference.position.into(),
                 velocity: k.reference.velocity.into(),
                 acceleration: k.reference.acceleration.into(),
+                yaw: k.reference.yaw,
             }),
             serde_json::to_vec(&CommandMsg {
                 phase: k.phase,
@@ -420,6 +438,11 @@ pub fn read_recording(path: &Path) -> Result<Recording, RecordError> {
                         airframe: get("airframe"),
                         bundle: get("bundle"),
                         feedforward: get("feedforward") == "true",
+                        integral: IntegralAction {
+                            gain: get("integral_gain").parse().unwrap_or(0.0),
+                            limit_m: get("integral_limit_m").parse().unwrap_or(0.0),
+                            radius_m: get("integral_radius_m").parse().unwrap_or(0.0),
+                        },
                         force_qp: get("force_qp") == "true",
                     });
                 }
@@ -446,6 +469,7 @@ pub fn read_recording(path: &Path) -> Result<Recording, RecordError> {
                 position: Vector3::from(r.position),
                 velocity: Vector3::from(r.velocity),
                 acceleration: Vector3::from(r.acceleration),
+                yaw: r.yaw,
             },
             model: c.model,
             controls: c.controls,
@@ -458,6 +482,7 @@ pub fn read_recording(path: &Path) -> Result<Recording, RecordError> {
             airframe: String::new(),
             bundle: String::new(),
             feedforward: false,
+            integral: IntegralAction::OFF,
             force_qp: false,
         }),
         ticks,
@@ -482,6 +507,7 @@ pub struct ReplayReport {
 /// with the recorded settings applied here).
 pub fn replay(recording: &Recording, step: &mut ControlStep) -> ReplayReport {
     step.set_feedforward(recording.meta.feedforward);
+    step.set_integral(recording.meta.integral);
     step.guard_mut().force_fallback(recording.meta.force_qp);
     let mut report = ReplayReport::default();
     for t in &recording.ticks {

@@ -19,16 +19,26 @@ pub struct Reference {
     /// taken a lead time ahead ([`Trajectory::at_with_lead`]; the step's
     /// optional feed-forward uses it).
     pub acceleration: Vector3<f64>,
+    /// Heading to hold, rad, ENU (counter-clockwise from east: PX4's yaw 0,
+    /// north, is π/2). A `heading` observation is taken relative to it;
+    /// the daemon holds the heading the vehicle had when it took over.
+    pub yaw: f64,
 }
 
 impl Reference {
-    /// A fixed set-point.
+    /// A fixed set-point, heading east (yaw 0).
     pub fn hold(position: Vector3<f64>) -> Self {
         Reference {
             position,
             velocity: Vector3::zeros(),
             acceleration: Vector3::zeros(),
+            yaw: 0.0,
         }
+    }
+
+    /// The same reference with heading `yaw` (rad, ENU).
+    pub fn with_yaw(self, yaw: f64) -> Self {
+        Reference { yaw, ..self }
     }
 }
 
@@ -80,6 +90,7 @@ impl Trajectory {
                         -4.0 * b * w * w * (2.0 * w * t).sin(),
                         0.0,
                     ),
+                    yaw: 0.0,
                 }
             }
         }

@@ -318,6 +318,7 @@ pub async fn run(
         .parse()?;
     step.guard_mut().force_fallback(config.force_qp);
     step.set_feedforward(config.feedforward);
+    step.set_integral(config.integral());
     info!(
         position_gain = ?step.position_gain().as_slice(),
         lead_s = ?step.feedforward_lead().as_slice(),
@@ -365,6 +366,7 @@ pub async fn run(
                     Ok(mut new_step) => {
                         new_step.guard_mut().force_fallback(config.force_qp);
                         new_step.set_feedforward(config.feedforward);
+                        new_step.set_integral(config.integral());
                         let old = step.guard_counts();
                         guard_before.net += old.net;
                         guard_before.qp += old.qp;
@@ -468,6 +470,8 @@ struct Flight<'c> {
     pending: Option<Pending>,
     prestream_until: Option<Instant>,
     centre: Vector3<f64>,
+    /// Heading held, rad ENU: the vehicle's when the state stream came up.
+    yaw_ref: f64,
     t0_usec: Option<u64>,
     offboard_s: f64,
     end: Option<EndReason>,
@@ -512,6 +516,7 @@ impl<'c> Flight<'c> {
             pending: None,
             prestream_until: None,
             centre: Vector3::zeros(),
+            yaw_ref: 0.0,
             t0_usec: None,
             offboard_s: 0.0,
             end: None,
@@ -687,9 +692,15 @@ impl<'c> Flight<'c> {
         self.last_state = Some(at);
         if self.phase == Phase::WaitState {
             self.centre = self.config.setpoint.map_or(s.position, Vector3::from);
+            self.yaw_ref = crate::policy::heading(&s.attitude);
+            step.reset();
             self.phase = Phase::Prestream;
             self.prestream_until = Some(at + Duration::from_millis(self.config.prestream_ms));
-            info!(centre = ?self.centre.as_slice(), "state stream up; streaming setpoints");
+            info!(
+                centre = ?self.centre.as_slice(),
+                heading_deg = self.yaw_ref.to_degrees(),
+                "state stream up; streaming setpoints"
+            );
         }
         if !self.commanding() {
             return;
@@ -706,7 +717,9 @@ impl<'c> Flight<'c> {
         } else {
             Vector3::zeros()
         };
-        let reference = trajectory.at_with_lead(&self.centre, t.max(0.0), &lead);
+        let reference = trajectory
+            .at_with_lead(&self.centre, t.max(0.0), &lead)
+            .with_yaw(self.yaw_ref);
         let begin = Instant::now();
         let now = begin.duration_since(at);
         let result = step.step(&s, &reference, now);

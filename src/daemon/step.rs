@@ -17,7 +17,7 @@ use nalgebra::Vector3;
 use crate::Airframe;
 use crate::allocation::{AllocationProblem, Allocator, WrenchBox};
 use crate::link::VehicleEstimate;
-use crate::policy::{Bundle, NetAllocator, OBSERVATION_WIDTH, OnnxNet, observe};
+use crate::policy::{Bundle, NetAllocator, OBSERVATION_WIDTH, ObservationFrame, OnnxNet, heading};
 use crate::wrench::Wrench;
 
 use super::guard::{Guard, GuardCounts, GuardDecision};
@@ -29,6 +29,36 @@ pub const IDENTIFY_STEP_M: f64 = 0.05;
 const MAX_IDENTIFY_TILT: f64 = 0.6;
 /// Gains below this (1/s²) count as not identified.
 const MIN_POSITION_GAIN: f64 = 0.1;
+
+/// Longest interval between two states over which the integral action
+/// integrates, s (a gap in the stream is not integrated across).
+pub const MAX_INTEGRAL_DT_S: f64 = 0.05;
+
+/// Integral action on the position error (off when `gain` is 0): the
+/// position the observation is taken against is moved by
+/// `δ̇ = −gain · (p − p_ref)` while `‖p − p_ref‖ < radius_m` (conditional
+/// integration: a large transient winds nothing up), each component of `δ`
+/// clamped to `±limit_m`. A feed-forward policy settles a few centimetres
+/// off its set-point (it has no integral action of its own); this removes
+/// that offset, at any heading, for any bundle.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct IntegralAction {
+    /// 1/s (the offset's time constant is `1/gain`).
+    pub gain: f64,
+    /// Largest offset per world axis, m.
+    pub limit_m: f64,
+    /// Error below which it integrates, m.
+    pub radius_m: f64,
+}
+
+impl IntegralAction {
+    /// No integral action.
+    pub const OFF: IntegralAction = IntegralAction {
+        gain: 0.0,
+        limit_m: 0.0,
+        radius_m: 0.0,
+    };
+}
 
 /// Most motors one setpoint message carries (SET_ACTUATOR_CONTROL_TARGET
 /// has 8 controls per group).
@@ -104,6 +134,12 @@ pub struct ControlStep {
     /// s (horizontal: the policy's tilt lag; vertical: the motor lag).
     lead: Vector3<f64>,
     feedforward: bool,
+    integral: IntegralAction,
+    /// The integral action's reference offset, m, world ENU.
+    integral_offset: Vector3<f64>,
+    /// Stamp of the last state integrated, µs (vehicle clock).
+    integral_stamp: Option<u64>,
+    frame: ObservationFrame,
     controller: OnnxNet,
     allocation: NetAllocator,
     wrench_box: WrenchBox,
@@ -128,6 +164,10 @@ impl ControlStep {
             position_gain: Vector3::repeat(f64::INFINITY),
             lead: Vector3::zeros(),
             feedforward: false,
+            integral: IntegralAction::OFF,
+            integral_offset: Vector3::zeros(),
+            integral_stamp: None,
+            frame: bundle.frame,
             guard: Guard::new(problem.clone(), bundle.meta.guard_residual_bound)?,
             problem,
             wrench_box: bundle.meta.wrench_box.clone(),
@@ -147,7 +187,8 @@ impl ControlStep {
         Ok(step)
     }
 
-    /// −∂a/∂p_e of the policy at hover, per world axis, 1/s², by central
+    /// −∂a/∂p_e of the policy at hover, heading east (so per world axis,
+    /// and per heading-frame axis: forward, left, up), 1/s², by central
     /// differences of ±[`IDENTIFY_STEP_M`]. Vertically the commanded force
     /// is read directly (level, at rest). Horizontally a multirotor
     /// accelerates by tilting, so the quasi-static answer is found instead:
@@ -162,7 +203,7 @@ impl ControlStep {
         w: Vector3<f64>,
     ) -> Option<Wrench> {
         let z = Vector3::zeros();
-        let o = observe(&pe, &z, &q, &w, &z, &z);
+        let o = self.frame.observe(&pe, &z, &q, &w, &z, &z, 0.0);
         self.controller.run(&o, &mut self.box_raw).ok()?;
         let c = self.box_raw.map(|c| (c as f64).clamp(-1.0, 1.0));
         let wrench = self.wrench_box.to_wrench(&c);
@@ -275,6 +316,71 @@ impl ControlStep {
         self.feedforward = on;
     }
 
+    /// `a_ref / k_p` per axis of the frame the gains were identified in:
+    /// world axes for a `world` observation, the vehicle's heading frame for
+    /// a `heading` one (its gains were identified heading east, where the
+    /// two agree). World ENU, m.
+    fn feedforward_shift(
+        &self,
+        state: &VehicleEstimate,
+        acceleration: &Vector3<f64>,
+    ) -> Vector3<f64> {
+        match self.frame {
+            ObservationFrame::World => acceleration.component_div(&self.position_gain),
+            ObservationFrame::Heading => {
+                let turn = nalgebra::Rotation3::from_axis_angle(
+                    &Vector3::z_axis(),
+                    heading(&state.attitude),
+                );
+                turn * (turn.inverse() * acceleration).component_div(&self.position_gain)
+            }
+        }
+    }
+
+    /// The observation frame of the bundle.
+    pub fn frame(&self) -> ObservationFrame {
+        self.frame
+    }
+
+    /// Sets the integral action ([`IntegralAction::OFF`] by default) and
+    /// clears its state.
+    pub fn set_integral(&mut self, integral: IntegralAction) {
+        self.integral = integral;
+        self.reset();
+    }
+
+    /// The integral action's current reference offset, m, world ENU.
+    pub fn integral_offset(&self) -> Vector3<f64> {
+        self.integral_offset
+    }
+
+    /// Clears what the step carries from tick to tick (the integral
+    /// action's offset): call it when control (re)starts.
+    pub fn reset(&mut self) {
+        self.integral_offset = Vector3::zeros();
+        self.integral_stamp = None;
+    }
+
+    fn integrate(&mut self, state: &VehicleEstimate, reference: &Reference) {
+        let dt = match self.integral_stamp {
+            Some(t0) if state.time_usec > t0 => {
+                ((state.time_usec - t0) as f64 * 1e-6).min(MAX_INTEGRAL_DT_S)
+            }
+            _ => 0.0,
+        };
+        self.integral_stamp = Some(state.time_usec);
+        let IntegralAction {
+            gain,
+            limit_m,
+            radius_m,
+        } = self.integral;
+        let e = state.position - reference.position;
+        if gain > 0.0 && e.norm() < radius_m {
+            self.integral_offset -= e * (gain * dt);
+            self.integral_offset = self.integral_offset.map(|d| d.clamp(-limit_m, limit_m));
+        }
+    }
+
     /// The guard (counts, forcing the fallback).
     pub fn guard_mut(&mut self) -> &mut Guard {
         &mut self.guard
@@ -299,18 +405,19 @@ impl ControlStep {
     ) -> Result<MotorCommand, StepFault> {
         check_state(state)?;
         check_reference(reference)?;
-        let target = if self.feedforward {
-            reference.position + reference.acceleration.component_div(&self.position_gain)
-        } else {
-            reference.position
-        };
-        let observation = observe(
+        self.integrate(state, reference);
+        let mut target = reference.position + self.integral_offset;
+        if self.feedforward {
+            target += self.feedforward_shift(state, &reference.acceleration);
+        }
+        let observation = self.frame.observe(
             &state.position,
             &state.velocity,
             &state.attitude,
             &state.body_rates,
             &target,
             &reference.velocity,
+            reference.yaw,
         );
         self.controller
             .run(&observation, &mut self.box_raw)
@@ -373,6 +480,9 @@ fn check_reference(r: &Reference) -> Result<(), StepFault> {
     }
     if !r.acceleration.iter().all(|x| x.is_finite()) {
         return Err(StepFault::NonFiniteReference("acceleration"));
+    }
+    if !r.yaw.is_finite() {
+        return Err(StepFault::NonFiniteReference("yaw"));
     }
     Ok(())
 }

@@ -13,7 +13,8 @@ use serde::{Deserialize, Serialize};
 
 use super::allocation_net::{read_versioned_toml, write_toml};
 use super::observation::{
-    CONTROLLER_INPUT, CONTROLLER_OUTPUT, OBSERVATION_LAYOUT, OBSERVATION_WIDTH,
+    CONTROLLER_INPUT, CONTROLLER_OUTPUT, HEADING_OBSERVATION_LAYOUT, OBSERVATION_LAYOUT,
+    OBSERVATION_WIDTH, ObservationFrame,
 };
 use super::{
     AllocationKind, AllocationMeta, BundleError, NetAllocator, NetSpec, OnnxNet, PolicyError,
@@ -74,8 +75,9 @@ pub struct BundleMeta {
     pub airframe: String,
     /// SHA-256 (hex) of the airframe file.
     pub airframe_sha256: String,
-    /// Names of the controller's inputs, in order
-    /// ([`OBSERVATION_LAYOUT`]).
+    /// Names of the controller's inputs, in order: the layout of its
+    /// observation frame ([`OBSERVATION_LAYOUT`] for `world`,
+    /// [`HEADING_OBSERVATION_LAYOUT`] for `heading`).
     pub observation: Vec<String>,
     /// Controller file, relative to the bundle directory.
     pub controller_onnx: String,
@@ -116,6 +118,8 @@ pub struct Bundle {
     pub dir: PathBuf,
     /// `bundle.toml`.
     pub meta: BundleMeta,
+    /// The frame of the controller's observation (from its recorded layout).
+    pub frame: ObservationFrame,
     /// The controller, observation → box command (single sample).
     pub controller: OnnxNet,
     /// The allocation net behind the [`crate::allocation::Allocator`] interface.
@@ -156,12 +160,13 @@ impl Bundle {
                 )));
             }
         }
-        if meta.observation != OBSERVATION_LAYOUT {
+        let Some(frame) = ObservationFrame::from_layout(&meta.observation) else {
             return Err(invalid(format!(
-                "observation layout {:?} is not the runtime's {:?}",
-                meta.observation, OBSERVATION_LAYOUT
+                "observation layout {:?} is neither the world layout {:?} nor the heading \
+                 layout {:?}",
+                meta.observation, OBSERVATION_LAYOUT, HEADING_OBSERVATION_LAYOUT
             )));
-        }
+        };
         if !(meta.guard_residual_bound.is_finite() && meta.guard_residual_bound > 0.0) {
             return Err(invalid(format!(
                 "guard_residual_bound = {} must be positive",
@@ -201,6 +206,7 @@ impl Bundle {
         }
         Ok(Bundle {
             dir: dir.to_path_buf(),
+            frame,
             meta,
             controller,
             allocation,

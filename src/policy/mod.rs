@@ -872,8 +872,8 @@ pub use bundle::{
     BUNDLE_FILE, BUNDLE_FORMAT_VERSION, Bundle, BundleMeta, CONTROLLER_FILE, ControllerTraining,
 };
 pub use observation::{
-    CONTROLLER_INPUT, CONTROLLER_OUTPUT, OBSERVATION_LAYOUT, OBSERVATION_WIDTH, observe,
-    observe_wxyz,
+    CONTROLLER_INPUT, CONTROLLER_OUTPUT, HEADING_OBSERVATION_LAYOUT, OBSERVATION_LAYOUT,
+    OBSERVATION_WIDTH, ObservationFrame, heading, heading_of_wxyz,
 };
 
 pub use dense::{DenseActivation, DenseChain, DenseLayerWeights, PARITY_TOLERANCE};

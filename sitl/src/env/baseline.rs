@@ -5,7 +5,7 @@
 //! can label states for a regression-fitted controller.
 //!
 //! `a_d = −k_p e_p − k_d v + g e₃` (world, the desired tilt limited to
-//! `max_tilt`), `b₃,d = a_d/‖a_d‖`, yaw held at 0; collective thrust
+//! `max_tilt`), `b₃,d = a_d/‖a_d‖`, yaw held at `yaw` (default 0, east); collective thrust
 //! `T = m a_d · R e₃`; torque `τ = J (−k_R e_R − k_ω ω) + ω × J ω` with
 //! `e_R = ½ (R_dᵀ R − Rᵀ R_d)^∨`. The body wrench `[0, 0, T, τ]` (a body-z
 //! thrust: it assumes rotors roughly along body z) is mapped to the box.
@@ -52,6 +52,8 @@ pub struct GeometricController {
     mass: f64,
     inertia: Matrix3<f64>,
     wrench_box: WrenchBox,
+    /// Heading held, rad ENU.
+    yaw: f64,
 }
 
 fn vee(m: &Matrix3<f64>) -> Vector3<f64> {
@@ -66,7 +68,13 @@ impl GeometricController {
             mass: airframe.mass,
             inertia: airframe.inertia,
             wrench_box,
+            yaw: 0.0,
         }
+    }
+
+    /// The same controller holding heading `yaw` (rad, ENU).
+    pub fn with_yaw(self, yaw: f64) -> Self {
+        GeometricController { yaw, ..self }
     }
 
     /// The body wrench for `state` holding the set-point `p_ref` (m, ENU).
@@ -86,7 +94,8 @@ impl GeometricController {
         let rm = r.matrix();
         let thrust = self.mass * a_d.dot(&(rm * e3));
         let b3 = a_d.normalize();
-        let b2 = b3.cross(&Vector3::x()).normalize();
+        let heading = Vector3::new(self.yaw.cos(), self.yaw.sin(), 0.0);
+        let b2 = b3.cross(&heading).normalize();
         let b1 = b2.cross(&b3);
         let rd = Matrix3::from_columns(&[b1, b2, b3]);
         let e_r = 0.5 * vee(&(rd.transpose() * rm - rm.transpose() * rd));

@@ -32,7 +32,7 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use wrenchpilot::Airframe;
 use wrenchpilot::allocation::Flyability;
-use wrenchpilot::policy::{DenseActivation, OBSERVATION_WIDTH, OnnxNet, observe};
+use wrenchpilot::policy::{DenseActivation, OBSERVATION_WIDTH, ObservationFrame, OnnxNet};
 
 use super::reward::{RewardInputs, RewardWeights};
 use crate::nn::{Activation, Mlp, MlpShape, Workspace};
@@ -48,8 +48,15 @@ pub const ACTION_WIDTH: usize = 6;
 pub struct InitDistribution {
     /// Position offset per axis, m (default 2).
     pub position: f64,
-    /// Roll, pitch and yaw each, rad (default 60°).
+    /// Roll and pitch each, rad (default 60°).
     pub attitude: f64,
+    /// Yaw relative to the set-point's heading (east, yaw 0), rad (default
+    /// 60°): the heading error a controller starts with. With the `heading`
+    /// observation the absolute heading does not change what the
+    /// controller sees, so this covers every heading; a `world`
+    /// observation sees the absolute heading and wants the full circle
+    /// ([`InitDistribution::for_frame`]).
+    pub yaw: f64,
     /// Velocity per axis, m/s (default 1).
     pub velocity: f64,
     /// Body rate per axis, rad/s (default 1).
@@ -61,6 +68,7 @@ impl Default for InitDistribution {
         InitDistribution {
             position: 2.0,
             attitude: 60f64.to_radians(),
+            yaw: 60f64.to_radians(),
             velocity: 1.0,
             body_rates: 1.0,
         }
@@ -68,6 +76,20 @@ impl Default for InitDistribution {
 }
 
 impl InitDistribution {
+    /// The default for a controller observing in `frame`: a heading error
+    /// of ±60° for `heading` (every absolute heading is the same to it),
+    /// the full circle of yaw for `world` (DESIGN.md §7).
+    pub fn for_frame(frame: ObservationFrame) -> Self {
+        let yaw = match frame {
+            ObservationFrame::Heading => 60f64.to_radians(),
+            ObservationFrame::World => std::f64::consts::PI,
+        };
+        InitDistribution {
+            yaw,
+            ..InitDistribution::default()
+        }
+    }
+
     /// One draw.
     pub fn sample<R: Rng + ?Sized>(&self, rng: &mut R) -> VehicleState {
         let mut u = |s: f64| {
@@ -78,7 +100,7 @@ impl InitDistribution {
             }
         };
         let position = Vector3::new(u(self.position), u(self.position), u(self.position));
-        let (roll, pitch, yaw) = (u(self.attitude), u(self.attitude), u(self.attitude));
+        let (roll, pitch, yaw) = (u(self.attitude), u(self.attitude), u(self.yaw));
         let velocity = Vector3::new(u(self.velocity), u(self.velocity), u(self.velocity));
         let body_rates = Vector3::new(u(self.body_rates), u(self.body_rates), u(self.body_rates));
         VehicleState {
@@ -161,6 +183,8 @@ pub struct EnvConfig {
     pub episode_steps: usize,
     /// Initial states.
     pub init: InitDistribution,
+    /// Frame of the controller's observation (default `heading`).
+    pub observation: ObservationFrame,
     /// Crash rule.
     pub crash: CrashRule,
     /// Reward weights.
@@ -187,6 +211,7 @@ impl EnvConfig {
             dt: 0.01,
             episode_steps: 500,
             init: InitDistribution::default(),
+            observation: ObservationFrame::default(),
             crash: CrashRule::default(),
             reward,
             randomization: None,
@@ -301,16 +326,20 @@ pub struct StepResult {
     pub finished_successes: usize,
 }
 
-/// The observation of a vehicle holding the set-point at the origin (what
-/// training and `eval` feed the controller).
-pub fn observe_set_point(state: &VehicleState) -> [f32; OBSERVATION_WIDTH] {
-    observe(
+/// The observation of a vehicle holding the set-point at the origin,
+/// heading east (yaw 0), in `frame`: what training feeds the controller.
+pub fn observe_set_point(
+    frame: ObservationFrame,
+    state: &VehicleState,
+) -> [f32; OBSERVATION_WIDTH] {
+    frame.observe(
         &state.position,
         &state.velocity,
         &state.attitude,
         &state.body_rates,
         &Vector3::zeros(),
         &Vector3::zeros(),
+        0.0,
     )
 }
 
@@ -581,7 +610,7 @@ impl VecEnv {
         } else {
             *state
         };
-        let o = observe_set_point(&seen);
+        let o = observe_set_point(self.config.observation, &seen);
         self.obs[e * OBSERVATION_WIDTH..(e + 1) * OBSERVATION_WIDTH].copy_from_slice(&o);
     }
 

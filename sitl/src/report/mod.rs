@@ -2,4 +2,4 @@
 
 mod plot;
 
-pub use plot::{PlotError, PlotSpec, Series, line_plot, panel_plot};
+pub use plot::{PlotError, PlotSpec, Series, grid_plot, line_plot, panel_plot};

@@ -71,6 +71,17 @@ pub fn panel_plot(
     size: (u32, u32),
     panels: &[(PlotSpec<'_>, Vec<Series<'_>>)],
 ) -> Result<(), PlotError> {
+    grid_plot(path, size, panels.len().max(1), panels)
+}
+
+/// Draws several plots into one PNG of `size` pixels, `columns` to a row
+/// (row by row).
+pub fn grid_plot(
+    path: &Path,
+    size: (u32, u32),
+    columns: usize,
+    panels: &[(PlotSpec<'_>, Vec<Series<'_>>)],
+) -> Result<(), PlotError> {
     register_font();
     let file = path.display().to_string();
     let backend_err = |e: &dyn std::fmt::Display| PlotError::Backend {
@@ -79,7 +90,9 @@ pub fn panel_plot(
     };
     let root = BitMapBackend::new(path, size).into_drawing_area();
     root.fill(&WHITE).map_err(|e| backend_err(&e))?;
-    let areas = root.split_evenly((1, panels.len().max(1)));
+    let columns = columns.clamp(1, panels.len().max(1));
+    let rows = panels.len().div_ceil(columns).max(1);
+    let areas = root.split_evenly((rows, columns));
     for (area, (spec, series)) in areas.iter().zip(panels) {
         draw_panel(area, spec, series, &file)?;
     }

@@ -65,6 +65,9 @@ pub struct VehicleConfig {
     pub system_id: u8,
     /// Where the vehicle starts, hovering in hold, m ENU.
     pub start: Vector3<f64>,
+    /// Its heading, held in hold, rad ENU (0 east; PX4's yaw 0, north, is
+    /// π/2).
+    pub start_yaw: f64,
     /// Starts armed (in the air, in hold) rather than disarmed and frozen.
     pub start_armed: bool,
     /// Frame of ODOMETRY's velocity: LOCAL_NED or BODY_FRD (PX4 has used both).
@@ -83,6 +86,7 @@ impl Default for VehicleConfig {
             seed: 1,
             system_id: 1,
             start: Vector3::zeros(),
+            start_yaw: 0.0,
             start_armed: true,
             velocity_frame: MavFrame::MAV_FRAME_BODY_FRD,
             no_odometry: false,
@@ -144,11 +148,15 @@ impl SimVehicle {
         let hover = Flyability::of(airframe)
             .map_err(|e| PlantError::Config(e.to_string()))?
             .hover_thrust;
-        plant.reset_with_thrusts(VehicleState::at_rest(config.start), &hover)?;
+        let mut start = VehicleState::at_rest(config.start);
+        start.attitude =
+            nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), config.start_yaw);
+        plant.reset_with_thrusts(start, &hover)?;
         let wrench_box = WrenchBox::of(&problem).map_err(|e| PlantError::Config(e.to_string()))?;
         let n = airframe.rotor_count();
         Ok(SimVehicle {
-            hold_ctrl: GeometricController::new(airframe, wrench_box, GeometricGains::default()),
+            hold_ctrl: GeometricController::new(airframe, wrench_box, GeometricGains::default())
+                .with_yaw(config.start_yaw),
             pinv: PinvAllocator::new(problem.clone()),
             thrust_max: problem.thrust_max().iter().copied().collect(),
             thrust_min: problem.thrust_min().iter().copied().collect(),

@@ -47,6 +47,10 @@ pub struct FlyArgs {
     /// Plant noise seed.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Initial heading of the vehicle, degrees ENU (0 east, 90 north =
+    /// PX4's yaw 0); the daemon holds the heading it takes over at.
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true, value_parser = parse_yaw)]
+    yaw: f64,
     /// Daemon settings file (params/daemon.toml format).
     #[arg(long)]
     config: Option<PathBuf>,
@@ -88,6 +92,7 @@ pub fn fly_cmd(args: &FlyArgs) -> Result<()> {
     opts.vehicle.fidelity = args.fidelity;
     opts.vehicle.rate_hz = args.rate;
     opts.vehicle.seed = args.seed;
+    opts.vehicle.start_yaw = args.yaw.to_radians();
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -103,6 +108,7 @@ pub fn fly_cmd(args: &FlyArgs) -> Result<()> {
             airframe: af.name.clone(),
             bundle: models.display().to_string(),
             feedforward: opts.daemon.feedforward,
+            integral: opts.daemon.integral(),
             force_qp: opts.daemon.force_qp,
         };
         write_recording(p, &meta, &flight.ticks)?;
@@ -169,6 +175,10 @@ pub struct ServeArgs {
     /// Plant noise seed.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Initial heading of the vehicle, degrees ENU (0 east, 90 north =
+    /// PX4's yaw 0); the daemon holds the heading it takes over at.
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true, value_parser = parse_yaw)]
+    yaw: f64,
     /// ODOMETRY velocity frame: body-frd (PX4 ≥ 1.14) or local-ned.
     #[arg(long, default_value = "body-frd")]
     velocity_frame: String,
@@ -193,6 +203,7 @@ pub fn serve_cmd(args: &ServeArgs) -> Result<()> {
         fidelity: args.fidelity,
         rate_hz: args.rate,
         seed: args.seed,
+        start_yaw: args.yaw.to_radians(),
         start_armed: !args.disarmed,
         velocity_frame,
         no_odometry: args.no_odometry,
@@ -225,4 +236,16 @@ pub fn serve_cmd(args: &ServeArgs) -> Result<()> {
         tracing::info!(steps = v.truth().len(), "vehicle stopped");
         anyhow::Ok(())
     })
+}
+
+/// `--yaw`: a finite angle in degrees, within ±360.
+fn parse_yaw(s: &str) -> Result<f64, String> {
+    let v: f64 = s
+        .parse()
+        .map_err(|_| format!("`{s}` is not a number of degrees"))?;
+    if v.is_finite() && v.abs() <= 360.0 {
+        Ok(v)
+    } else {
+        Err(format!("{v}: must be a finite angle within ±360°"))
+    }
 }

@@ -158,6 +158,10 @@ struct EvalArgs {
     /// allocation net instead of the bundle's controller.
     #[arg(long)]
     baseline: bool,
+    /// Fly the bundle without the daemon's integral action (its default
+    /// settings otherwise): the net's own steady-state offset.
+    #[arg(long)]
+    no_integral: bool,
 }
 
 #[derive(clap::Args, Debug)]
@@ -177,6 +181,11 @@ struct TrainArgs {
     /// Reward setting: paper or position-only.
     #[arg(long, default_value = "paper")]
     reward: String,
+    /// Frame of the controller's observation: heading (turns with the
+    /// vehicle: the same controller at every heading) or world (the
+    /// paper's).
+    #[arg(long, default_value = "heading", value_parser = parse_frame)]
+    observation: wrenchpilot::policy::ObservationFrame,
     /// Reward weights file (default params/reward.toml).
     #[arg(long)]
     reward_file: Option<PathBuf>,
@@ -194,7 +203,9 @@ struct TrainArgs {
     /// Stop once an iteration's mean episode return reaches this.
     #[arg(long)]
     target_reward: Option<f64>,
-    /// Stop once an iteration's success rate reaches this (0–1).
+    /// Stop once the deterministic success measure (the mean action on 100
+    /// fixed episodes over the full yaw circle, flown every 5 iterations)
+    /// reaches this (0–1).
     #[arg(long)]
     target_success: Option<f64>,
     /// Parallel environments.
@@ -699,6 +710,7 @@ fn train_controller(args: &TrainArgs) -> Result<()> {
     opts.alloc_dir = args.alloc.clone();
     opts.constrained = args.constrained;
     opts.fidelity = args.fidelity;
+    opts.observation = args.observation;
     opts.reward = args.reward.parse().map_err(|e: String| anyhow!(e))?;
     opts.reward_file = args.reward_file.clone();
     if args.fidelity == Fidelity::High {
@@ -731,18 +743,23 @@ fn train_controller(args: &TrainArgs) -> Result<()> {
         .expect("template")
         .progress_chars("=> "),
     );
-    let outcome = ppo::train(&mut setup.ppo, &opts, |p| {
+    let mut det = f64::NAN;
+    let outcome = ppo::train(&mut setup, &opts, |p| {
+        if p.det_success.is_finite() {
+            det = p.det_success;
+        }
         bar.set_position(p.env_steps);
         bar.set_message(format!(
-            "return {:.1}  success {:.0}%  lr {:.1e}  kl {:.4}",
+            "return {:.1}  success {:.0}% (deterministic {:.0}%)  lr {:.1e}  kl {:.4}",
             p.mean_return,
             100.0 * p.success_rate,
+            100.0 * det,
             p.lr_actor,
             p.kl
         ));
     })?;
     bar.finish();
-    let written = ppo::write_outputs(&setup, &opts, &outcome)?;
+    let written = ppo::write_outputs(&mut setup, &opts, &outcome)?;
     println!(
         "stopped ({}) after {} interactions in {:.1} s: {:.0} interactions/s",
         outcome.stopped,
@@ -782,19 +799,30 @@ fn eval_bundle(args: &EvalArgs) -> Result<()> {
     });
     let airframe = Airframe::load(&airframe_path)?;
     let mut bundle = Bundle::load(&args.bundle, &airframe)?;
-    let run = if args.baseline {
-        wrenchpilot_sitl::eval::evaluate_baseline
+    let report = if args.baseline {
+        wrenchpilot_sitl::eval::evaluate_baseline(
+            &airframe,
+            &mut bundle,
+            args.fidelity,
+            args.episodes,
+            args.duration,
+            args.seed,
+        )
     } else {
-        wrenchpilot_sitl::eval::evaluate
-    };
-    let report = run(
-        &airframe,
-        &mut bundle,
-        args.fidelity,
-        args.episodes,
-        args.duration,
-        args.seed,
-    )
+        let mut integral = wrenchpilot::daemon::DaemonConfig::default().integral();
+        if args.no_integral {
+            integral = wrenchpilot::daemon::IntegralAction::OFF;
+        }
+        wrenchpilot_sitl::eval::evaluate(
+            &airframe,
+            bundle,
+            integral,
+            args.fidelity,
+            args.episodes,
+            args.duration,
+            args.seed,
+        )
+    }
     .map_err(|e| anyhow!(e))?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
@@ -815,4 +843,12 @@ fn eval_bundle(args: &EvalArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+fn parse_frame(s: &str) -> Result<wrenchpilot::policy::ObservationFrame, String> {
+    use wrenchpilot::policy::ObservationFrame;
+    ObservationFrame::ALL
+        .into_iter()
+        .find(|f| f.name() == s)
+        .ok_or_else(|| format!("unknown observation frame `{s}` (expected heading or world)"))
 }

@@ -1,7 +1,9 @@
 //! The controller-training benchmark (issue numbers): the quadrotor from
-//! scratch to 95 % success, low fidelity, position-only reward, on the
-//! machine's threads; wall time, interactions used, and interactions per
-//! second with training included.
+//! scratch to 95 % deterministic success (the mean action on 100 fixed
+//! episodes over the full yaw circle, `PolicyEvaluator`), low fidelity,
+//! position-only reward, on the machine's threads; wall time (the
+//! deterministic evaluations included), interactions used, and interactions
+//! per second with training included; median and range over the seeds.
 
 use std::path::Path;
 
@@ -44,7 +46,7 @@ fn run_seed(
     opts.target_success = Some(BENCH_SUCCESS);
     opts.seed = seed;
     let mut s = setup(&opts)?;
-    let out = train(&mut s.ppo, &opts, on_iteration)?;
+    let out = train(&mut s, &opts, on_iteration)?;
     Ok(Run {
         reached: out.reached.is_some(),
         wall_s: out.wall_s,
@@ -100,15 +102,21 @@ pub fn train_rows(
             .map(|r| r.env_steps as f64 / r.wall_s)
             .collect::<Vec<_>>(),
     );
+    let finite: Vec<f64> = runs
+        .iter()
+        .map(|r| if r.reached { r.wall_s } else { f64::INFINITY })
+        .collect();
+    let lo = finite.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = finite.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     let mut out = vec![
         BenchRow::at_most(
             format!(
-                "PPO quad_x from scratch to 95 % success, low fidelity, position-only, {n_envs} envs, {threads} threads, median of {} seeds: wall time",
+                "PPO quad_x from scratch to 95 % deterministic success (full yaw circle), low fidelity, position-only, {n_envs} envs, {threads} threads, median of {} seeds (range {lo:.1}–{hi:.1} s): wall time",
                 seeds.len()
             ),
             wall,
             "s",
-            60.0,
+            20.0,
         ),
         BenchRow::new(
             "  … environment interactions used (median)",

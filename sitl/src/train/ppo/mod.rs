@@ -6,12 +6,17 @@
 
 mod bench;
 pub mod checkpoint;
+mod deterministic;
 mod gae;
 mod normalizer;
 mod run;
 mod trainer;
 
 pub use bench::{BENCH_SEEDS, BENCH_SUCCESS, train_rows};
+pub use deterministic::{
+    DETERMINISTIC_DURATION_S, DETERMINISTIC_EPISODES, DETERMINISTIC_EVERY, DETERMINISTIC_SEED,
+    PolicyEvaluator,
+};
 pub use gae::gae;
 pub use normalizer::RunningStats;
 pub use run::{

@@ -7,9 +7,10 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use wrenchpilot::Airframe;
-use wrenchpilot::policy::{AllocationKind, NetAllocator};
+use wrenchpilot::policy::{AllocationKind, NetAllocator, ObservationFrame};
 
 use super::checkpoint::{self, CheckpointError};
+use super::deterministic::{DETERMINISTIC_EVERY, PolicyEvaluator};
 use super::trainer::{CurvePoint, Learner, Ppo, PpoConfig};
 use crate::env::{
     DomainRandomization, EnvConfig, EnvError, FrozenAllocation, RewardKind, RewardTable, VecEnv,
@@ -27,6 +28,8 @@ pub struct TrainOptions {
     pub constrained: bool,
     /// Plant fidelity.
     pub fidelity: Fidelity,
+    /// Frame of the controller's observation (default `heading`).
+    pub observation: ObservationFrame,
     /// Reward setting.
     pub reward: RewardKind,
     /// Reward weights file (default `params/reward.toml`).
@@ -44,7 +47,9 @@ pub struct TrainOptions {
     pub max_steps: u64,
     /// Stop once an iteration's mean episode return reaches this.
     pub target_reward: Option<f64>,
-    /// Stop once an iteration's success rate reaches this (0–1).
+    /// Stop once the deterministic success measure (the mean action on
+    /// fixed episodes over the full yaw circle, `PolicyEvaluator`) reaches
+    /// this (0–1).
     pub target_success: Option<f64>,
     /// Lower the learning rate's cap linearly from `lr_max` to 10 % of it
     /// over `max_steps` (default off: measured on hex_x in high fidelity it
@@ -156,6 +161,7 @@ impl TrainOptions {
             alloc_dir: None,
             constrained: false,
             fidelity: Fidelity::Low,
+            observation: ObservationFrame::default(),
             reward: RewardKind::Paper,
             reward_file: None,
             randomization: None,
@@ -210,6 +216,8 @@ pub struct Setup {
     pub alloc_kind: AllocationKind,
     /// The trainer.
     pub ppo: Ppo,
+    /// Flies the learner's mean action (deterministic measure, validation).
+    pub evaluator: PolicyEvaluator,
 }
 
 /// Loads everything `opts` names and builds the trainer.
@@ -230,6 +238,7 @@ pub fn setup(opts: &TrainOptions) -> Result<Setup, TrainError> {
         NetAllocator::load(&alloc_dir, alloc_kind, &airframe),
     )?;
     let frozen = FrozenAllocation::from_onnx(net.net())?;
+    let evaluator = PolicyEvaluator::new(airframe.clone(), net, opts.observation, opts.fidelity);
     let table = match &opts.reward_file {
         Some(p) => step("reward", RewardTable::load(p))?,
         None => step("reward", RewardTable::shipped())?,
@@ -241,6 +250,8 @@ pub fn setup(opts: &TrainOptions) -> Result<Setup, TrainError> {
         opts.seed,
     );
     env_cfg.randomization = opts.randomization;
+    env_cfg.observation = opts.observation;
+    env_cfg.init = crate::env::InitDistribution::for_frame(opts.observation);
     let mut env = VecEnv::new(&airframe, frozen, env_cfg)?;
     let learner = if let Some(dir) = &opts.resume {
         let (learner, snapshot) = checkpoint::load(dir, &opts.ppo)?;
@@ -273,6 +284,7 @@ pub fn setup(opts: &TrainOptions) -> Result<Setup, TrainError> {
         alloc_dir,
         alloc_kind,
         ppo,
+        evaluator,
     })
 }
 
@@ -295,11 +307,15 @@ pub struct TrainOutcome {
 }
 
 /// Trains until a stop condition; `on_iteration` sees every curve point.
+/// Every [`DETERMINISTIC_EVERY`] iterations the deterministic success
+/// measure is flown and recorded in the curve point (`det_success`); the
+/// success target is judged on it.
 pub fn train(
-    ppo: &mut Ppo,
+    setup: &mut Setup,
     opts: &TrainOptions,
     mut on_iteration: impl FnMut(&CurvePoint),
 ) -> Result<TrainOutcome, TrainError> {
+    let Setup { ppo, evaluator, .. } = setup;
     let start = Instant::now();
     let mut reached = None;
     let mut candidates: Vec<Candidate> = Vec::new();
@@ -312,7 +328,20 @@ pub fn train(
             ppo.set_lr_cap_scale(1.0 - 0.9 * progress.min(1.0));
         }
         let stats = ppo.iterate()?;
-        let p = stats.point.expect("an iteration records a point");
+        let mut p = stats.point.expect("an iteration records a point");
+        if p.iteration % DETERMINISTIC_EVERY == 0 {
+            let report =
+                evaluator
+                    .deterministic(&ppo.learner)
+                    .map_err(|message| TrainError::Step {
+                        step: "deterministic success",
+                        message,
+                    })?;
+            p.det_success = report.success_rate;
+            if let Some(last) = ppo.learner.curve.last_mut() {
+                last.det_success = p.det_success;
+            }
+        }
         // A line every 10 iterations for headless runs (the progress bar
         // hides itself when stderr is not a terminal); RUST_LOG=info shows it.
         if p.iteration % 10 == 0 {
@@ -321,6 +350,7 @@ pub fn train(
                 env_steps = p.env_steps,
                 mean_return = p.mean_return,
                 success_rate = p.success_rate,
+                det_success = p.det_success,
                 lr = p.lr_actor,
                 kl = p.kl,
                 "ppo"
@@ -342,7 +372,7 @@ pub fn train(
             });
         }
         if let Some(t) = opts.target_success
-            && p.success_rate >= t
+            && p.det_success >= t
         {
             reached = Some(p);
             break "target success";
@@ -377,13 +407,12 @@ pub const BEST_CHECKPOINT: &str = "best_checkpoint";
 /// returns the chosen candidate (`None`: the last iterate won, or there
 /// were no candidates) and one row per learner flown.
 fn validate_candidates<'o>(
-    setup: &Setup,
+    setup: &mut Setup,
     opts: &TrainOptions,
     outcome: &'o TrainOutcome,
-    net: &mut NetAllocator,
 ) -> Result<(Option<&'o Candidate>, Vec<Validation>), TrainError> {
-    let last = &setup.ppo.learner;
-    let wrench_box = net.meta().wrench_box.clone();
+    let Setup { ppo, evaluator, .. } = setup;
+    let last = &ppo.learner;
     let mut learners: Vec<(Option<&Candidate>, &Learner, f64)> = outcome
         .candidates
         .iter()
@@ -399,28 +428,17 @@ fn validate_candidates<'o>(
     let mut rows = Vec::new();
     let mut best: Option<(usize, f64, f64)> = None;
     for (k, (_, learner, window_return)) in learners.iter().enumerate() {
-        let mut ws = learner.actor.workspace(1);
-        let mut normalized = [0.0f32; wrenchpilot::policy::OBSERVATION_WIDTH];
-        let mut policy = |o: &[f32; wrenchpilot::policy::OBSERVATION_WIDTH],
-                          _: &crate::plant::VehicleState| {
-            learner.obs_stats.normalize(o, &mut normalized);
-            let mu = learner.actor.forward(&normalized, &mut ws);
-            Ok(std::array::from_fn(|j| crate::nn::tanh_f32(mu[j]) as f64))
-        };
-        let report = crate::eval::evaluate_policy(
-            &setup.airframe,
-            &wrench_box,
-            net,
-            &mut policy,
-            opts.fidelity,
-            VALIDATION_EPISODES,
-            8.0,
-            opts.seed.wrapping_add(VALIDATION_SEED),
-        )
-        .map_err(|message| TrainError::Step {
-            step: "validation",
-            message,
-        })?;
+        let report = evaluator
+            .evaluate(
+                learner,
+                VALIDATION_EPISODES,
+                8.0,
+                opts.seed.wrapping_add(VALIDATION_SEED),
+            )
+            .map_err(|message| TrainError::Step {
+                step: "validation",
+                message,
+            })?;
         tracing::info!(
             iteration = learner.iteration,
             success_rate = report.success_rate,
@@ -509,13 +527,13 @@ pub fn guard_residual_bound(
 /// allocation net and its metadata (copied), `bundle.toml`,
 /// `learning_curve.csv` and `learning_curve.png`.
 pub fn write_outputs(
-    setup: &Setup,
+    setup: &mut Setup,
     opts: &TrainOptions,
     outcome: &TrainOutcome,
 ) -> Result<Vec<PathBuf>, TrainError> {
     use wrenchpilot::policy::{
         AllocationMeta, BUNDLE_FILE, BUNDLE_FORMAT_VERSION, BundleMeta, CONTROLLER_FILE,
-        CONTROLLER_INPUT, CONTROLLER_OUTPUT, ControllerTraining, OBSERVATION_LAYOUT, sha256_file,
+        CONTROLLER_INPUT, CONTROLLER_OUTPUT, ControllerTraining, sha256_file,
     };
     let out = &opts.out;
     let io = |what: &'static str| {
@@ -526,6 +544,13 @@ pub fn write_outputs(
     };
     std::fs::create_dir_all(out).map_err(io("output directory"))?;
     let mut written = Vec::new();
+    // Validation of the candidate iterates (before anything borrows the
+    // learner: the evaluator flies them).
+    let validated = if opts.export == ExportIterate::Best {
+        Some(validate_candidates(setup, opts, outcome)?)
+    } else {
+        None
+    };
     let learner = &setup.ppo.learner;
     // Checkpoint.
     let mut prov = toml::Table::new();
@@ -555,8 +580,7 @@ pub fn write_outputs(
     )?;
     // The exported iterate, with its own checkpoint when it is not the last.
     remove_stale_best(out).map_err(io("remove stale best checkpoint"))?;
-    let (exported, exported_point) = if opts.export == ExportIterate::Best {
-        let (choice, rows) = validate_candidates(setup, opts, outcome, &mut net)?;
+    let (exported, exported_point) = if let Some((choice, rows)) = validated {
         let csv = out.join("validation.csv");
         write_validation(&csv, &rows).map_err(io("validation.csv"))?;
         written.push(csv);
@@ -583,9 +607,9 @@ pub fn write_outputs(
     .with_doc(format!(
         "wrenchpilot position controller for {}: observation [{}] -> box command in [-1, 1]^6",
         setup.airframe.name,
-        OBSERVATION_LAYOUT.join(", ")
+        opts.observation.layout().join(", ")
     ))
-    .with_metadata("observation", OBSERVATION_LAYOUT.join(","))
+    .with_metadata("observation", opts.observation.layout().join(","))
     .with_metadata("airframe", setup.airframe.name.clone());
     let controller = out.join(CONTROLLER_FILE);
     step("controller export", crate::onnx::write(&spec, &controller))?;
@@ -599,7 +623,12 @@ pub fn write_outputs(
         format_version: BUNDLE_FORMAT_VERSION,
         airframe: setup.airframe.name.clone(),
         airframe_sha256: airframe_sha,
-        observation: OBSERVATION_LAYOUT.iter().map(|s| s.to_string()).collect(),
+        observation: opts
+            .observation
+            .layout()
+            .iter()
+            .map(|s| s.to_string())
+            .collect(),
         controller_onnx: CONTROLLER_FILE.into(),
         controller_sha256: step("controller", sha256_file(&controller))?,
         allocation_kind: setup.alloc_kind,
@@ -629,15 +658,16 @@ pub fn write_outputs(
     // Learning curve.
     let csv = out.join("learning_curve.csv");
     let mut text = String::from(
-        "iteration,env_steps,mean_return,success_rate,episodes,mean_reward,lr_actor,kl,wall_s\n",
+        "iteration,env_steps,mean_return,success_rate,det_success,episodes,mean_reward,lr_actor,kl,wall_s\n",
     );
     for p in &learner.curve {
         text.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{}\n",
+            "{},{},{},{},{},{},{},{},{},{}\n",
             p.iteration,
             p.env_steps,
             p.mean_return,
             p.success_rate,
+            p.det_success,
             p.episodes,
             p.mean_reward,
             p.lr_actor,
@@ -648,55 +678,80 @@ pub fn write_outputs(
     std::fs::write(&csv, text).map_err(io("learning curve"))?;
     written.push(csv);
     let png = out.join("learning_curve.png");
-    let ret: Vec<(f64, f64)> = learner
-        .curve
-        .iter()
-        .map(|p| (p.env_steps as f64, p.mean_return))
-        .collect();
-    let succ: Vec<(f64, f64)> = learner
-        .curve
-        .iter()
-        .map(|p| (p.env_steps as f64, 100.0 * p.success_rate))
-        .collect();
-    // Always finite, so a run too short to finish an episode still plots.
-    let per_step: Vec<(f64, f64)> = learner
-        .curve
-        .iter()
-        .map(|p| (p.env_steps as f64, p.mean_reward))
-        .collect();
     step(
         "learning curve plot",
-        crate::report::line_plot(
-            &png,
-            &crate::report::PlotSpec {
-                title: &format!(
-                    "PPO, {} ({}, {})",
-                    setup.airframe.name,
-                    opts.fidelity.name(),
-                    opts.reward.name()
-                ),
-                x_label: "environment interactions",
-                y_label: "return / success % / reward per step",
-                log_y: false,
-            },
-            &[
-                crate::report::Series {
-                    label: "mean return",
-                    points: &ret,
-                },
-                crate::report::Series {
-                    label: "success rate, %",
-                    points: &succ,
-                },
-                crate::report::Series {
-                    label: "mean reward per step",
-                    points: &per_step,
-                },
-            ],
-        ),
+        plot_curve(&png, &learner.curve, &setup.airframe.name, opts),
     )?;
     written.push(png);
     Ok(written)
+}
+
+/// `learning_curve.png`: one panel per quantity against millions of
+/// interactions (mean return, the iterations' stochastic success, the
+/// deterministic success measure, the mean reward per step); a panel with
+/// nothing to draw (no deterministic evaluation yet) is left out.
+fn plot_curve(
+    png: &Path,
+    curve: &[CurvePoint],
+    airframe: &str,
+    opts: &TrainOptions,
+) -> Result<(), crate::report::PlotError> {
+    use crate::report::{PlotSpec, Series, grid_plot};
+    let series = |f: &dyn Fn(&CurvePoint) -> f64| -> Vec<(f64, f64)> {
+        curve
+            .iter()
+            .map(|p| (p.env_steps as f64 / 1e6, f(p)))
+            .filter(|(_, y)| y.is_finite())
+            .collect()
+    };
+    let ret = series(&|p| p.mean_return);
+    let succ = series(&|p| 100.0 * p.success_rate);
+    let det = series(&|p| 100.0 * p.det_success);
+    let per_step = series(&|p| p.mean_reward);
+    let x = "environment interactions, millions";
+    let what = format!(
+        "{airframe} ({}, {} reward, {} observation)",
+        opts.fidelity.name(),
+        opts.reward.name(),
+        opts.observation.name()
+    );
+    let title_return = format!("mean episode return: {what}");
+    let panels: Vec<(PlotSpec<'_>, Vec<Series<'_>>)> = [
+        (
+            title_return.as_str(),
+            "return (sum of rewards)",
+            "mean return",
+            &ret,
+        ),
+        (
+            "success of the iteration's stochastic episodes",
+            "success, %",
+            "within 0.1 m at timeout",
+            &succ,
+        ),
+        (
+            "deterministic success (mean action, 100 fixed episodes)",
+            "success, %",
+            "within 0.1 m from 5 s to 8 s",
+            &det,
+        ),
+        ("mean reward per step", "reward", "per step", &per_step),
+    ]
+    .into_iter()
+    .filter(|(_, _, _, pts)| !pts.is_empty())
+    .map(|(title, y_label, label, pts)| {
+        (
+            PlotSpec {
+                title,
+                x_label: x,
+                y_label,
+                log_y: false,
+            },
+            vec![Series { label, points: pts }],
+        )
+    })
+    .collect();
+    grid_plot(png, (1400, 900), 2, &panels)
 }
 
 #[cfg(test)]
@@ -709,6 +764,7 @@ mod tests {
             env_steps: iteration * 100,
             mean_return,
             success_rate,
+            det_success: f64::NAN,
             episodes: 10,
             mean_reward: 0.0,
             lr_actor: 1e-3,

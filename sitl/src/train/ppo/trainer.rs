@@ -196,6 +196,10 @@ pub struct CurvePoint {
     pub mean_return: f64,
     /// Fraction of those that ended by timeout within 0.1 m (NaN if none).
     pub success_rate: f64,
+    /// Success rate of the deterministic measure after this iteration
+    /// (the mean action on fixed episodes, see `PolicyEvaluator`; NaN when
+    /// it was not evaluated at this iteration).
+    pub det_success: f64,
     /// Episodes that ended in this iteration.
     pub episodes: u64,
     /// Mean reward per step over the rollout.
@@ -636,6 +640,7 @@ impl Ppo {
             env_steps: self.learner.env_steps,
             mean_return: nan_if_none(returns.iter().sum::<f64>() / episodes.max(1) as f64),
             success_rate: nan_if_none(successes as f64 / episodes.max(1) as f64),
+            det_success: f64::NAN,
             episodes,
             mean_reward: reward_sum / steps as f64,
             lr_actor: self.learner.adam_actor.config().lr,

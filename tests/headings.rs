@@ -1,0 +1,139 @@
+//! The shipped controllers at every heading (issue #11): a vehicle can face
+//! anywhere (PX4's yaw 0 is north, ENU yaw 90°), so the hover command and
+//! the flights are checked at eight headings, through the daemon's control
+//! step and through the daemon against the SITL vehicle in lockstep.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use nalgebra::{UnitQuaternion, Vector3};
+use wrenchpilot::Airframe;
+use wrenchpilot::allocation::Flyability;
+use wrenchpilot::daemon::{ControlStep, EndReason, Reference};
+use wrenchpilot::link::VehicleEstimate;
+use wrenchpilot::policy::Bundle;
+use wrenchpilot_sitl::fly::{FlyOptions, Scenario, fly};
+
+/// Eight headings, degrees ENU (90 = north = PX4's yaw 0).
+const HEADINGS_DEG: [f64; 8] = [0.0, 45.0, 90.0, 135.0, 180.0, -135.0, -90.0, -45.0];
+
+/// Bundles flown here, with their airframes.
+const BUNDLES: [(&str, &str); 4] = [
+    ("quad_x", "quad_x"),
+    ("quad_x_constrained", "quad_x"),
+    ("hex_x", "hex_x"),
+    ("hex_random", "hex_random"),
+];
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn airframe(name: &str) -> Airframe {
+    Airframe::load(&root().join(format!("params/airframes/{name}.toml"))).unwrap()
+}
+
+#[test]
+fn hover_command_on_the_set_point_is_the_hover_thrust_at_every_heading() {
+    // Resting level on the set-point with zero velocity, heading ψ, told
+    // to hold ψ: the commanded collective is within 5 % of the hover
+    // thrust, the same at every heading.
+    for (bundle, frame) in BUNDLES {
+        let af = airframe(frame);
+        let b = Bundle::load(&root().join("models").join(bundle), &af)
+            .unwrap_or_else(|e| panic!("{bundle}: {e}"));
+        let hover: f64 = Flyability::of(&af).unwrap().hover_thrust.iter().sum();
+        let mut step = ControlStep::new(&af, b).unwrap();
+        let p = Vector3::new(3.0, -2.0, 1.5);
+        let mut collectives = Vec::new();
+        for deg in HEADINGS_DEG {
+            let yaw = f64::to_radians(deg);
+            let state = VehicleEstimate {
+                time_usec: 0,
+                position: p,
+                velocity: Vector3::zeros(),
+                attitude: UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw),
+                body_rates: Vector3::zeros(),
+            };
+            step.reset();
+            let c = step
+                .step(&state, &Reference::hold(p).with_yaw(yaw), Duration::ZERO)
+                .unwrap();
+            let total: f64 = c.thrusts[..af.rotor_count()].iter().sum();
+            let ratio = total / hover;
+            assert!(
+                (ratio - 1.0).abs() <= 0.05,
+                "{bundle} at {deg}°: collective {total:.3} N is {:.1} % of hover {hover:.3} N",
+                100.0 * ratio
+            );
+            collectives.push(total);
+        }
+        let spread = collectives.iter().copied().fold(f64::MIN, f64::max)
+            - collectives.iter().copied().fold(f64::MAX, f64::min);
+        assert!(
+            spread <= 1e-3 * hover,
+            "{bundle}: the collective changes with the heading by {spread} N"
+        );
+    }
+}
+
+fn flight(
+    bundle: &str,
+    frame: &str,
+    scenario: Scenario,
+    yaw_deg: f64,
+) -> wrenchpilot_sitl::fly::FlyReport {
+    let mut o = FlyOptions::new(
+        &root().join(format!("params/airframes/{frame}.toml")),
+        &root().join("models").join(bundle),
+        scenario,
+    );
+    o.vehicle.start_yaw = yaw_deg.to_radians();
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    rt.block_on(fly(&o))
+        .unwrap_or_else(|e| panic!("{e}"))
+        .report
+}
+
+#[test]
+fn quad_and_hex_hover_on_their_set_point_at_eight_headings() {
+    // Lockstep, high fidelity, the daemon's defaults (integral action on):
+    // the steady-state error is at most 2 cm at every heading, and the
+    // worst heading is close to the best.
+    for (bundle, frame) in [("quad_x", "quad_x"), ("hex_x", "hex_x")] {
+        let mut errors = Vec::new();
+        for deg in HEADINGS_DEG {
+            let r = flight(bundle, frame, Scenario::Hover, deg);
+            assert_eq!(r.end, EndReason::Completed, "{bundle} at {deg}°: {r:?}");
+            assert!(
+                r.steady_state_error <= 0.02,
+                "{bundle} at {deg}°: steady-state error {:.4} m",
+                r.steady_state_error
+            );
+            errors.push(r.steady_state_error);
+        }
+        let best = errors.iter().copied().fold(f64::MAX, f64::min);
+        let worst = errors.iter().copied().fold(f64::MIN, f64::max);
+        println!("{bundle}: steady-state error {best:.4}–{worst:.4} m over 8 headings");
+        // Plant noise differs between headings only in how it projects;
+        // within 5 mm of each other.
+        assert!(worst - best <= 0.005, "{bundle}: {errors:?}");
+    }
+}
+
+#[test]
+fn quad_follows_the_lissajous_at_four_headings() {
+    for deg in [0.0, 90.0, 180.0, -90.0] {
+        let r = flight("quad_x", "quad_x", Scenario::Lissajous, deg);
+        assert_eq!(r.end, EndReason::Completed, "{deg}°: {r:?}");
+        assert!(
+            r.tracking_error_mean < 0.2,
+            "{deg}°: tracking error {:.3} m",
+            r.tracking_error_mean
+        );
+    }
+}
