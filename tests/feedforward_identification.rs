@@ -1,7 +1,8 @@
-//! The feed-forward's identification against analytic values: a controller
-//! net built by hand as a known linear law (PD in height, a tilt law whose
-//! quasi-static tilt gives a known horizontal gain, PD attitude loop) must
-//! come out of `ControlStep` with exactly those gains and lags.
+//! The control step's additions to the net against analytic values, on a
+//! controller net built by hand as a known linear law (PD in height, a tilt
+//! law whose quasi-static tilt gives a known horizontal gain, PD attitude
+//! loop): the feed-forward's identification must find exactly those gains
+//! and lags, and the integral action must remove a known steady offset.
 
 use std::path::{Path, PathBuf};
 
@@ -18,6 +19,8 @@ use wrenchpilot_sitl::nn::Activation;
 use wrenchpilot_sitl::onnx::{DenseLayer, ExportSpec, write};
 
 const KZ: f64 = 10.0;
+/// Height damping, 1/s (ζ ≈ 0.95 with KZ).
+const DZ: f64 = 6.0;
 const KPX: f64 = 3.0;
 const KPY: f64 = 5.0;
 const KTHETA: f64 = 400.0;
@@ -28,7 +31,7 @@ fn root() -> PathBuf {
 }
 
 /// The law as a body wrench, linear in the observation: W o + b.
-fn law(af: &Airframe) -> (Vec<SVector<f64, OBSERVATION_WIDTH>>, Vector6<f64>) {
+fn law(af: &Airframe, fz_bias: f64) -> (Vec<SVector<f64, OBSERVATION_WIDTH>>, Vector6<f64>) {
     let j = af.inertia;
     let jyy = (j * Vector3::y()).dot(&Vector3::y());
     let jxx = (j * Vector3::x()).dot(&Vector3::x());
@@ -36,9 +39,10 @@ fn law(af: &Airframe) -> (Vec<SVector<f64, OBSERVATION_WIDTH>>, Vector6<f64>) {
     // r11 r21 r31 6-8, r12 r22 r32 9-11, w 12-14.
     let mut w = vec![SVector::<f64, OBSERVATION_WIDTH>::zeros(); 6];
     let mut b = Vector6::zeros();
-    // Height: Fz = m (g − k_z e_z).
+    // Height: Fz = m (g − k_z e_z − d_z v_z).
     w[Axis::Fz.index()][2] = -af.mass * KZ;
-    b[Axis::Fz.index()] = af.mass * GRAVITY;
+    w[Axis::Fz.index()][5] = -af.mass * DZ;
+    b[Axis::Fz.index()] = af.mass * GRAVITY + fz_bias;
     // Pitch (tilt about +y pushes towards +x; r31 = −sin θ):
     // τ_y = −J k_θ (sin θ + k_px e_x / g) − J k_ω ω_y.
     w[Axis::Ty.index()][8] = jyy * KTHETA;
@@ -52,7 +56,7 @@ fn law(af: &Airframe) -> (Vec<SVector<f64, OBSERVATION_WIDTH>>, Vector6<f64>) {
     (w, b)
 }
 
-fn synthetic_bundle(dir: &Path, af: &Airframe) {
+fn synthetic_bundle(dir: &Path, af: &Airframe, fz_bias: f64) {
     std::fs::create_dir_all(dir).unwrap();
     let src = root().join("models/quad_x");
     for f in ["bundle.toml", "allocation.toml", "allocation.onnx"] {
@@ -60,7 +64,7 @@ fn synthetic_bundle(dir: &Path, af: &Airframe) {
     }
     let mut meta = BundleMeta::load(&dir.join(BUNDLE_FILE)).unwrap();
     let bx = meta.wrench_box.clone();
-    let (rows, b) = law(af);
+    let (rows, b) = law(af, fz_bias);
     // The box command is affine in the wrench, so in the observation too.
     let to_c = |wv: Vector6<f64>| bx.to_command(&Wrench(wv));
     let c0 = to_c(b);
@@ -93,7 +97,7 @@ fn synthetic_bundle(dir: &Path, af: &Airframe) {
 fn identified_gains_and_lags_match_the_known_law() {
     let af = Airframe::load(&root().join("params/airframes/quad_x.toml")).unwrap();
     let dir = std::env::temp_dir().join(format!("wp-ff-{}", std::process::id()));
-    synthetic_bundle(&dir, &af);
+    synthetic_bundle(&dir, &af, 0.0);
     let step = ControlStep::new(&af, Bundle::load(&dir, &af).unwrap()).unwrap();
     let k = step.position_gain();
     // f32 weights and the quasi-static tan ≈ sin of a 1° tilt: 0.5 %.
@@ -113,5 +117,54 @@ fn identified_gains_and_lags_match_the_known_law() {
         );
     }
     assert!((lead.z - tau).abs() < 1e-12);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// Flies the step from rest on the set-point for `seconds` in the
+/// low-fidelity plant; the final position error, m.
+fn settle(step: ControlStep, af: &Airframe, seconds: f64) -> Vector3<f64> {
+    use wrenchpilot_sitl::eval::{EpisodeController, StepController};
+    use wrenchpilot_sitl::plant::{Fidelity, Plant, PlantConfig, VehicleState};
+    let dt = 0.01;
+    let mut plant = Plant::new(af, PlantConfig::new(Fidelity::Low, dt)).unwrap();
+    let hover = wrenchpilot::allocation::Flyability::of(af)
+        .unwrap()
+        .hover_thrust;
+    plant
+        .reset_with_thrusts(VehicleState::at_rest(Vector3::zeros()), &hover)
+        .unwrap();
+    let mut c = StepController::new(step);
+    c.reset(0.0);
+    let mut u = vec![0.0; af.rotor_count()];
+    for k in 0..(seconds / dt) as usize {
+        c.thrusts(&plant.measured_state(), k as f64 * dt, &mut u)
+            .unwrap();
+        plant.step(&u).unwrap();
+    }
+    plant.state().position
+}
+
+#[test]
+fn integral_action_removes_a_known_offset() {
+    // A law that asks 5 % of the weight too much settles where the height
+    // PD cancels it: e_z = ΔF / (m k_z) = 0.05 g / k_z (4.9 cm). The
+    // integral action (the daemon's defaults) must bring it to the
+    // set-point.
+    let af = Airframe::load(&root().join("params/airframes/quad_x.toml")).unwrap();
+    let dir = std::env::temp_dir().join(format!("wp-integral-{}", std::process::id()));
+    let bias = 0.05 * af.mass * GRAVITY;
+    synthetic_bundle(&dir, &af, bias);
+    let expected = bias / (af.mass * KZ);
+    let step = ControlStep::new(&af, Bundle::load(&dir, &af).unwrap()).unwrap();
+    let off = settle(step, &af, 20.0);
+    assert!(
+        (off.z - expected).abs() < 0.02 * expected && off.xy().norm() < 1e-4,
+        "without integral action: {off:?}, expected z {expected}"
+    );
+    let mut step = ControlStep::new(&af, Bundle::load(&dir, &af).unwrap()).unwrap();
+    step.set_integral(wrenchpilot::daemon::DaemonConfig::default().integral());
+    let on = settle(step, &af, 20.0);
+    // 20 s at gain 0.5/s is ten time constants: e^-10 of 4.9 cm.
+    assert!(on.norm() < 1e-3, "with integral action: {on:?}");
     std::fs::remove_dir_all(&dir).ok();
 }

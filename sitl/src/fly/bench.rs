@@ -7,8 +7,10 @@
 //!   (state frame received → setpoint frame sent), and missed deadlines;
 //! - lockstep speed: offboard seconds flown per wall second, both MAVLink
 //!   ends included;
-//! - flight quality: hover steady-state and Lissajous tracking error, high
-//!   fidelity, quad_x and hex_x.
+//! - flight quality: hover steady-state and Lissajous tracking error (and
+//!   the Lissajous' largest height error), high fidelity, quad_x, hex_x and
+//!   hex_random, each the worst of eight headings; the paper's setting (no
+//!   feed-forward) beside its real flights.
 
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -114,30 +116,66 @@ pub fn flight_rows(repo: &Path, realtime_s: f64) -> Result<Vec<BenchRow>, FlyErr
         Some(20.0),
     ));
 
-    // Flight quality.
-    for name in ["quad_x", "hex_x"] {
-        let flown = |scenario| {
-            rt.block_on(fly(&FlyOptions::new(
-                &af_path(name),
-                &models(name),
-                scenario,
-            )))
-            .map(|f| f.report)
+    // Flight quality, at eight headings: the worst heading is the number.
+    for name in ["quad_x", "hex_x", "hex_random"] {
+        let flown = |scenario, yaw_deg: f64, feedforward: bool| {
+            let mut o = FlyOptions::new(&af_path(name), &models(name), scenario);
+            o.vehicle.start_yaw = yaw_deg.to_radians();
+            o.daemon.feedforward = feedforward;
+            rt.block_on(fly(&o)).map(|f| f.report)
         };
-        let hover = flown(Scenario::Hover)?;
+        let mut hover = Vec::new();
+        let mut liss = Vec::new();
+        let mut height = Vec::new();
+        for yaw in HEADINGS_DEG {
+            hover.push(flown(Scenario::Hover, yaw, true)?.steady_state_error);
+            let l = flown(Scenario::Lissajous, yaw, true)?;
+            liss.push(l.tracking_error_mean);
+            height.push(l.height_error_max);
+        }
+        let worst = |v: &[f64]| v.iter().copied().fold(f64::MIN, f64::max);
+        let best = |v: &[f64]| v.iter().copied().fold(f64::MAX, f64::min);
         rows.push(BenchRow::at_most(
-            format!("{name} hover steady-state error (high fidelity, lockstep)"),
-            hover.steady_state_error,
+            format!(
+                "{name} hover steady-state error, worst of 8 headings (best {:.4} m; high fidelity, lockstep)",
+                best(&hover)
+            ),
+            worst(&hover),
             "m",
-            0.05,
+            0.02,
         ));
-        let liss = flown(Scenario::Lissajous)?;
         rows.push(BenchRow::at_most(
-            format!("{name} Lissajous mean tracking error (5.5 s loop, from 1 s)"),
-            liss.tracking_error_mean,
+            format!(
+                "{name} Lissajous mean tracking error with feed-forward, worst of 8 headings (best {:.3} m)",
+                best(&liss)
+            ),
+            worst(&liss),
             "m",
-            0.15,
+            0.10,
+        ));
+        rows.push(BenchRow::at_most(
+            format!("{name} Lissajous largest height error, worst of 8 headings"),
+            worst(&height),
+            "m",
+            0.03,
+        ));
+        let paper = flown(Scenario::Lissajous, 0.0, false)?;
+        rows.push(BenchRow::new(
+            format!(
+                "{name} Lissajous mean tracking error without feed-forward (the paper's setting; its real flights: {})",
+                match name {
+                    "quad_x" => "0.26 m",
+                    "hex_x" => "0.17 m",
+                    _ => "0.24 m, non-planar hex",
+                }
+            ),
+            paper.tracking_error_mean,
+            "m",
+            None,
         ));
     }
     Ok(rows)
 }
+
+/// The headings the flight quality is measured at, degrees ENU.
+pub const HEADINGS_DEG: [f64; 8] = [0.0, 45.0, 90.0, 135.0, 180.0, -135.0, -90.0, -45.0];

@@ -162,6 +162,8 @@ pub struct FlyReport {
     pub tracking_error_mean: f64,
     /// Largest position error from 1 s on, m.
     pub tracking_error_max: f64,
+    /// Largest height error `|z − z_ref|` from 1 s on, m.
+    pub height_error_max: f64,
     /// Ticks on which the guard replaced the allocation net.
     pub guard_fallbacks: u64,
     /// State frame received → setpoint frame sent, µs.
@@ -291,6 +293,11 @@ fn summarize(
     wall_s: f64,
 ) -> FlyReport {
     let errors = tracking_errors(ticks, truth);
+    let height_error_max = position_errors(ticks, truth)
+        .iter()
+        .filter(|(t, _)| *t >= TRACKING_FROM_S)
+        .map(|(_, e)| e.z.abs())
+        .fold(f64::NAN, f64::max);
     let flight_s = daemon.offboard_s;
     let tracked: Vec<f64> = errors
         .iter()
@@ -314,6 +321,7 @@ fn summarize(
         steady_state_error: mean(&steady),
         tracking_error_mean: mean(&tracked),
         tracking_error_max: tracked.iter().copied().fold(f64::NAN, f64::max),
+        height_error_max,
         guard_fallbacks: daemon.guard.fallbacks(),
         latency_us: daemon.latency_us,
         compute_us: daemon.compute_us,
@@ -335,6 +343,18 @@ fn summarize(
 /// `(t, ‖p_true − p_ref‖)` for every offboard tick whose state time has a
 /// truth sample.
 pub fn tracking_errors(ticks: &[TickRecord], truth: &[TruthSample]) -> Vec<(f64, f64)> {
+    position_errors(ticks, truth)
+        .into_iter()
+        .map(|(t, e)| (t, e.norm()))
+        .collect()
+}
+
+/// The true position minus the reference, m ENU, at every offboard tick
+/// (time since offboard, s).
+pub fn position_errors(
+    ticks: &[TickRecord],
+    truth: &[TruthSample],
+) -> Vec<(f64, nalgebra::Vector3<f64>)> {
     let by_time: std::collections::HashMap<u64, &TruthSample> =
         truth.iter().map(|s| (s.time_usec, s)).collect();
     ticks
@@ -342,7 +362,7 @@ pub fn tracking_errors(ticks: &[TickRecord], truth: &[TruthSample]) -> Vec<(f64,
         .filter(|k| k.phase == Phase::Offboard)
         .filter_map(|k| {
             let s = by_time.get(&k.state.time_usec)?;
-            Some((k.t, (s.state.position - k.reference.position).norm()))
+            Some((k.t, s.state.position - k.reference.position))
         })
         .collect()
 }
