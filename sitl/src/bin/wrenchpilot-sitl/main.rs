@@ -549,21 +549,26 @@ fn bench(quick: bool, airframe: Option<PathBuf>, train: bool, flight: bool) -> R
     if train {
         let seeds = wrenchpilot_sitl::train::ppo::BENCH_SEEDS;
         eprintln!(
-            "training quad_x from scratch to 95 % success, seeds {seeds:?} (about 40 s each) …"
+            "training quad_x from scratch to 95 % deterministic success, seeds {seeds:?} (about 20–60 s each) …"
         );
         let bar = ProgressBar::new_spinner();
         bar.set_style(
             ProgressStyle::with_template("{elapsed_precise} {spinner} {msg}").expect("template"),
         );
+        let mut det = f64::NAN;
         rows.extend(wrenchpilot_sitl::train::ppo::train_rows(
             1024,
             30_000_000,
             &seeds,
             |seed, p| {
+                if p.det_success.is_finite() {
+                    det = p.det_success;
+                }
                 bar.set_message(format!(
-                    "seed {seed}: {:.1} M interactions, success {:.0} %",
+                    "seed {seed}: {:.1} M interactions, success {:.0} % (deterministic {:.0} %)",
                     p.env_steps as f64 / 1e6,
-                    100.0 * p.success_rate
+                    100.0 * p.success_rate,
+                    100.0 * det
                 ));
                 bar.tick();
             },
