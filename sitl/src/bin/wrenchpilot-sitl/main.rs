@@ -162,6 +162,10 @@ struct EvalArgs {
     /// settings otherwise): the net's own steady-state offset.
     #[arg(long)]
     no_integral: bool,
+    /// Daemon settings file (params/daemon.toml format) whose integral
+    /// action to fly with (default: the daemon's defaults).
+    #[arg(long)]
+    config: Option<PathBuf>,
 }
 
 #[derive(clap::Args, Debug)]
@@ -814,7 +818,11 @@ fn eval_bundle(args: &EvalArgs) -> Result<()> {
             args.seed,
         )
     } else {
-        let mut integral = wrenchpilot::daemon::DaemonConfig::default().integral();
+        let settings = match &args.config {
+            Some(p) => wrenchpilot::daemon::DaemonConfig::load(p)?,
+            None => wrenchpilot::daemon::DaemonConfig::default(),
+        };
+        let mut integral = settings.integral();
         if args.no_integral {
             integral = wrenchpilot::daemon::IntegralAction::OFF;
         }
