@@ -296,12 +296,12 @@ mod tests {
         for _ in 0..500 {
             let p = Vector3::new(u(3.0), u(3.0), u(3.0));
             let v = Vector3::new(u(2.0), u(2.0), u(2.0));
-            let q = UnitQuaternion::from_euler_angles(u(1.2), u(1.2), u(3.14));
+            let q = UnitQuaternion::from_euler_angles(u(1.2), u(1.2), u(std::f64::consts::PI));
             let w = Vector3::new(u(2.0), u(2.0), u(2.0));
             let p_ref = Vector3::new(u(1.0), u(1.0), u(1.0));
             let v_ref = Vector3::new(u(1.0), u(1.0), 0.0);
-            let yaw_ref = u(3.14);
-            let angle = u(3.14);
+            let yaw_ref = u(std::f64::consts::PI);
+            let angle = u(std::f64::consts::PI);
             let turn = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), angle);
             let a = ObservationFrame::Heading.observe(&p, &v, &q, &w, &p_ref, &v_ref, yaw_ref);
             let b = ObservationFrame::Heading.observe(
