@@ -15,8 +15,7 @@ use wrenchpilot::policy::{
     sha256_file,
 };
 use wrenchpilot::wrench::{Axis, Wrench};
-use wrenchpilot_sitl::nn::Activation;
-use wrenchpilot_sitl::onnx::{DenseLayer, ExportSpec, write};
+use wrenchpilot_sitl::onnx::{DenseLayerWeights, ExportSpec, write};
 
 const KZ: f64 = 10.0;
 /// Height damping, 1/s (ζ ≈ 0.95 with KZ).
@@ -76,12 +75,12 @@ fn synthetic_bundle(dir: &Path, af: &Airframe, fz_bias: f64) {
             weight[k * OBSERVATION_WIDTH + i] = (ci[k] - c0[k]) as f32;
         }
     }
-    let layer = DenseLayer {
+    let layer = DenseLayerWeights {
         inputs: OBSERVATION_WIDTH,
         outputs: 6,
         weight,
         bias: c0.iter().map(|&x| x as f32).collect(),
-        activation: Activation::Identity,
+        activation: wrenchpilot::policy::DenseActivation::Identity,
     };
     let path = dir.join("controller.onnx");
     write(

@@ -6,7 +6,7 @@
 
 use wrenchpilot::policy::{Engine, NetSpec, OnnxNet};
 use wrenchpilot_sitl::nn::Activation;
-use wrenchpilot_sitl::onnx::{self, DenseLayer, ExportSpec};
+use wrenchpilot_sitl::onnx::{self, DenseLayerWeights, ExportSpec};
 use wrenchpilot_testutil::{CountingAllocator, allocations};
 
 #[global_allocator]
@@ -16,14 +16,14 @@ fn spec(widths: &[usize], hidden: Activation, last: Activation) -> ExportSpec {
     let layers = widths
         .windows(2)
         .enumerate()
-        .map(|(i, w)| DenseLayer {
+        .map(|(i, w)| DenseLayerWeights {
             inputs: w[0],
             outputs: w[1],
             weight: (0..w[0] * w[1])
                 .map(|k| ((k * 37 % 101) as f32 / 101.0 - 0.5) / (w[0] as f32).sqrt())
                 .collect(),
             bias: (0..w[1]).map(|k| (k % 7) as f32 * 0.05).collect(),
-            activation: if i + 2 == widths.len() { last } else { hidden },
+            activation: if i + 2 == widths.len() { last } else { hidden }.into(),
         })
         .collect();
     ExportSpec::new("x", "y", layers)

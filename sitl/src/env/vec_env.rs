@@ -32,7 +32,7 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use wrenchpilot::Airframe;
 use wrenchpilot::allocation::Flyability;
-use wrenchpilot::policy::{DenseActivation, OBSERVATION_WIDTH, ObservationFrame, OnnxNet};
+use wrenchpilot::policy::{OBSERVATION_WIDTH, ObservationFrame, OnnxNet};
 
 use super::reward::{RewardInputs, RewardWeights};
 use crate::nn::{Activation, Mlp, MlpShape, Workspace};
@@ -270,17 +270,7 @@ impl FrozenAllocation {
         let mut specs = Vec::new();
         let mut params = Vec::new();
         for l in layers {
-            let act = match l.activation {
-                DenseActivation::Identity => Activation::Identity,
-                DenseActivation::Tanh => Activation::Tanh,
-                DenseActivation::LeakyRelu { alpha } => Activation::LeakyRelu {
-                    alpha: alpha as f64,
-                },
-                DenseActivation::Relu => Activation::LeakyRelu { alpha: 0.0 },
-                DenseActivation::Sigmoid => {
-                    return Err(err("sigmoid layers are not supported".into()));
-                }
-            };
+            let act = Activation::try_from(l.activation).map_err(err)?;
             specs.push((l.outputs, act));
             params.extend_from_slice(&l.weight);
             params.extend_from_slice(&l.bias);

@@ -91,6 +91,39 @@ impl FromStr for Activation {
     }
 }
 
+/// The export and runtime description of the same activation (the one
+/// dense-layer type, `wrenchpilot::policy::DenseLayerWeights`, carries it).
+impl From<Activation> for wrenchpilot::policy::DenseActivation {
+    fn from(a: Activation) -> Self {
+        use wrenchpilot::policy::DenseActivation as D;
+        match a {
+            Activation::Identity => D::Identity,
+            Activation::Tanh => D::Tanh,
+            Activation::LeakyRelu { alpha } => D::LeakyRelu {
+                alpha: alpha as f32,
+            },
+        }
+    }
+}
+
+/// The training library's activation for a runtime one: ReLU is LeakyReLU
+/// with slope 0; a sigmoid has no counterpart here.
+impl TryFrom<wrenchpilot::policy::DenseActivation> for Activation {
+    type Error = String;
+    fn try_from(a: wrenchpilot::policy::DenseActivation) -> Result<Self, String> {
+        use wrenchpilot::policy::DenseActivation as D;
+        Ok(match a {
+            D::Identity => Activation::Identity,
+            D::Tanh => Activation::Tanh,
+            D::LeakyRelu { alpha } => Activation::LeakyRelu {
+                alpha: f64::from(alpha),
+            },
+            D::Relu => Activation::LeakyRelu { alpha: 0.0 },
+            D::Sigmoid => return Err("sigmoid layers are not supported".into()),
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -3,7 +3,7 @@
 //! export path.
 //!
 //! The input is a plain description of the network, [`ExportSpec`], made of
-//! [`DenseLayer`]s (`y = f(W x + b)`, `W` row-major `[outputs × inputs]` as
+//! [`DenseLayerWeights`]s (`y = f(W x + b)`, `W` row-major `[outputs × inputs]` as
 //! in PyTorch's `nn.Linear`). It is independent of the MLP library, which
 //! converts itself into one.
 //!
@@ -35,8 +35,6 @@ use tract_onnx::pb::{
     TensorProto, TensorShapeProto, TypeProto, ValueInfoProto,
 };
 
-use crate::nn::Activation;
-
 /// Operator set of the default ONNX domain the exported models import.
 pub const OPSET: i64 = 17;
 
@@ -49,19 +47,26 @@ pub const BATCH_DIM: &str = "batch";
 /// `producer_name` of the exported models.
 pub const PRODUCER: &str = "wrenchpilot";
 
-/// One dense layer, `y = f(W x + b)`.
-#[derive(Clone, Debug, PartialEq)]
-pub struct DenseLayer {
-    /// Width of `x`.
-    pub inputs: usize,
-    /// Width of `y`.
-    pub outputs: usize,
-    /// `W`, row-major `[outputs × inputs]` (PyTorch's `nn.Linear.weight`).
-    pub weight: Vec<f32>,
-    /// `b`, `[outputs]`.
-    pub bias: Vec<f32>,
-    /// `f`, applied element-wise.
-    pub activation: Activation,
+/// One dense layer, `y = f(W x + b)`, `W` row-major `[outputs × inputs]`
+/// (PyTorch's `nn.Linear.weight`): the runtime's own type, so what is
+/// written here is what the loader reads back.
+pub use wrenchpilot::policy::{DenseActivation, DenseLayerWeights};
+
+/// The layers of an [`Mlp`](crate::nn::Mlp) as export layers (the one
+/// conversion from the training library to the export description).
+pub fn layers_of(mlp: &crate::nn::Mlp<f32>) -> Vec<DenseLayerWeights> {
+    (0..mlp.layer_count())
+        .map(|i| {
+            let l = mlp.layer(i);
+            DenseLayerWeights {
+                inputs: l.inputs,
+                outputs: l.outputs,
+                weight: l.weight.to_vec(),
+                bias: l.bias.to_vec(),
+                activation: l.activation.into(),
+            }
+        })
+        .collect()
 }
 
 /// A network to export: layers in order, the names of its input and output,
@@ -73,7 +78,7 @@ pub struct ExportSpec {
     /// Name of the graph output (e.g. `thrust`).
     pub output_name: String,
     /// The layers, input side first.
-    pub layers: Vec<DenseLayer>,
+    pub layers: Vec<DenseLayerWeights>,
     /// Free text stored as the model's `doc_string`.
     pub doc: String,
     /// Key-values stored as `metadata_props` (observation layout, kind, ...);
@@ -86,7 +91,7 @@ impl ExportSpec {
     pub fn new(
         input_name: impl Into<String>,
         output_name: impl Into<String>,
-        layers: Vec<DenseLayer>,
+        layers: Vec<DenseLayerWeights>,
     ) -> ExportSpec {
         ExportSpec {
             input_name: input_name.into(),
@@ -186,10 +191,13 @@ impl ExportSpec {
                     });
                 }
             }
-            if let Activation::LeakyRelu { alpha } = layer.activation
-                && !(alpha as f32).is_finite()
+            if let DenseActivation::LeakyRelu { alpha } = layer.activation
+                && !alpha.is_finite()
             {
-                return Err(ExportError::BadSlope { layer: i, alpha });
+                return Err(ExportError::BadSlope {
+                    layer: i,
+                    alpha: f64::from(alpha),
+                });
             }
         }
         let mut keys = HashSet::new();
@@ -405,7 +413,7 @@ pub fn to_model_proto(spec: &ExportSpec) -> Result<ModelProto, ExportError> {
             &layer.bias,
         ));
         let is_last = i == last;
-        let linear_out = if is_last && layer.activation == Activation::Identity {
+        let linear_out = if is_last && layer.activation == DenseActivation::Identity {
             spec.output_name.clone()
         } else {
             format!("layer{i}.linear")
@@ -431,19 +439,22 @@ pub fn to_model_proto(spec: &ExportSpec) -> Result<ModelProto, ExportError> {
                 format!("layer{i}.{op}")
             }
         };
+        let mut plain = |op: &str, name: &str| {
+            let out = activated(name);
+            nodes.push(node(
+                op,
+                format!("layer{i}.{name}_op"),
+                vec![current.clone()],
+                out.clone(),
+            ));
+            out
+        };
         match layer.activation {
-            Activation::Identity => {}
-            Activation::Tanh => {
-                let out = activated("tanh");
-                nodes.push(node(
-                    "Tanh",
-                    format!("layer{i}.tanh_op"),
-                    vec![current],
-                    out.clone(),
-                ));
-                current = out;
-            }
-            Activation::LeakyRelu { alpha } => {
+            DenseActivation::Identity => {}
+            DenseActivation::Tanh => current = plain("Tanh", "tanh"),
+            DenseActivation::Relu => current = plain("Relu", "relu"),
+            DenseActivation::Sigmoid => current = plain("Sigmoid", "sigmoid"),
+            DenseActivation::LeakyRelu { alpha } => {
                 let out = activated("leaky_relu");
                 let mut n = node(
                     "LeakyRelu",
@@ -451,7 +462,7 @@ pub fn to_model_proto(spec: &ExportSpec) -> Result<ModelProto, ExportError> {
                     vec![current],
                     out.clone(),
                 );
-                n.attribute = vec![attribute_float("alpha", alpha as f32)];
+                n.attribute = vec![attribute_float("alpha", alpha)];
                 nodes.push(n);
                 current = out;
             }
@@ -514,8 +525,8 @@ pub fn write(spec: &ExportSpec, path: impl AsRef<Path>) -> Result<(), ExportErro
 }
 
 /// Evaluates the spec on a batch laid out row-major `[batch × input width]`
-/// and returns `[batch × output width]`. Accumulates in f64; LeakyReLU uses
-/// the slope rounded to f32, as stored in the file.
+/// and returns `[batch × output width]`. Accumulates in f64, with the f32
+/// slope of LeakyReLU as stored in the file.
 pub fn forward_reference(spec: &ExportSpec, input: &[f32]) -> Result<Vec<f32>, ExportError> {
     spec.validate()?;
     let width = spec.input_width();
@@ -533,12 +544,6 @@ pub fn forward_reference(spec: &ExportSpec, input: &[f32]) -> Result<Vec<f32>, E
         x.clear();
         x.extend(row.iter().map(|&v| f64::from(v)));
         for layer in &spec.layers {
-            let activation = match layer.activation {
-                Activation::LeakyRelu { alpha } => Activation::LeakyRelu {
-                    alpha: f64::from(alpha as f32),
-                },
-                other => other,
-            };
             y.clear();
             for o in 0..layer.outputs {
                 let w = &layer.weight[o * layer.inputs..(o + 1) * layer.inputs];
@@ -547,7 +552,7 @@ pub fn forward_reference(spec: &ExportSpec, input: &[f32]) -> Result<Vec<f32>, E
                         .zip(&x)
                         .map(|(&w, &x)| f64::from(w) * x)
                         .sum::<f64>();
-                y.push(activation.apply(s));
+                y.push(apply_f64(layer.activation, s));
             }
             std::mem::swap(&mut x, &mut y);
         }
@@ -556,19 +561,37 @@ pub fn forward_reference(spec: &ExportSpec, input: &[f32]) -> Result<Vec<f32>, E
     Ok(out)
 }
 
+/// `f(x)` in f64, for the reference forward pass.
+fn apply_f64(a: DenseActivation, x: f64) -> f64 {
+    match a {
+        DenseActivation::Identity => x,
+        DenseActivation::Tanh => x.tanh(),
+        DenseActivation::Relu => x.max(0.0),
+        DenseActivation::LeakyRelu { alpha } => {
+            if x >= 0.0 {
+                x
+            } else {
+                f64::from(alpha) * x
+            }
+        }
+        DenseActivation::Sigmoid => 1.0 / (1.0 + (-x).exp()),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::nn::Activation;
 
-    fn layer(inputs: usize, outputs: usize, activation: Activation) -> DenseLayer {
-        DenseLayer {
+    fn layer(inputs: usize, outputs: usize, activation: Activation) -> DenseLayerWeights {
+        DenseLayerWeights {
             inputs,
             outputs,
             weight: (0..inputs * outputs)
                 .map(|k| (k as f32 * 0.37).sin())
                 .collect(),
             bias: (0..outputs).map(|k| (k as f32 * 0.11).cos()).collect(),
-            activation,
+            activation: activation.into(),
         }
     }
 
@@ -663,12 +686,12 @@ mod tests {
         let spec = ExportSpec::new(
             "x",
             "y",
-            vec![DenseLayer {
+            vec![DenseLayerWeights {
                 inputs: 2,
                 outputs: 2,
                 weight: vec![1.0, 2.0, -3.0, 0.5],
                 bias: vec![0.5, -1.0],
-                activation: Activation::LeakyRelu { alpha: 0.1 },
+                activation: DenseActivation::LeakyRelu { alpha: 0.1 },
             }],
         );
         // Row 1: [1·1 + 2·1 + 0.5, -3·1 + 0.5·1 - 1] = [3.5, -3.5] → [3.5, -0.35].

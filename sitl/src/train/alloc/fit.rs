@@ -11,6 +11,7 @@
 use nalgebra::{DMatrix, DVector};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
+use wrenchpilot::policy::{DenseActivation, DenseLayerWeights};
 
 use super::dataset::{ALLOC_INPUTS, AllocDataset};
 
@@ -22,9 +23,6 @@ pub struct AffineFit {
     /// `a`, n.
     pub offset: DVector<f64>,
 }
-
-/// One linear layer as `(weight row-major [outputs × inputs], bias)`, f32.
-pub type LinearLayer = (Vec<f32>, Vec<f32>);
 
 /// Why a fit failed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -83,9 +81,13 @@ impl AffineFit {
         }
     }
 
-    /// The two linear layers `(W₁ [hidden×6], b₁, W₂ [n×hidden], b₂)`,
-    /// row-major f32, that compute this map.
-    pub fn to_two_layers(&self, hidden: usize, seed: u64) -> Result<[LinearLayer; 2], FitError> {
+    /// The two linear (identity) layers, `W₁ [hidden×6], b₁` and
+    /// `W₂ [n×hidden], b₂`, row-major f32, that compute this map.
+    pub fn to_two_layers(
+        &self,
+        hidden: usize,
+        seed: u64,
+    ) -> Result<[DenseLayerWeights; 2], FitError> {
         if hidden < ALLOC_INPUTS {
             return Err(FitError::HiddenTooNarrow { hidden });
         }
@@ -98,12 +100,16 @@ impl AffineFit {
                 .flat_map(|r| (0..m.ncols()).map(move |c| m[(r, c)] as f32))
                 .collect()
         };
+        let linear = |w: &DMatrix<f64>, bias: Vec<f32>| DenseLayerWeights {
+            inputs: w.ncols(),
+            outputs: w.nrows(),
+            weight: row_major(w),
+            bias,
+            activation: DenseActivation::Identity,
+        };
         Ok([
-            (row_major(&w1), vec![0.0; hidden]),
-            (
-                row_major(&w2),
-                self.offset.iter().map(|v| *v as f32).collect(),
-            ),
+            linear(&w1, vec![0.0; hidden]),
+            linear(&w2, self.offset.iter().map(|v| *v as f32).collect()),
         ])
     }
 }
@@ -140,7 +146,8 @@ mod tests {
             let exact = Accuracy::measure(&pred, &fresh.targets_f64, n);
             assert!(exact.max_abs < 1e-9, "{name}: {exact:?}");
             // Written into two f32 linear layers it stays at float precision.
-            let [(w1, b1), (w2, b2)] = fit.to_two_layers(32, 3).unwrap();
+            let [l1, l2] = fit.to_two_layers(32, 3).unwrap();
+            let (w1, b1, w2, b2) = (l1.weight, l1.bias, l2.weight, l2.bias);
             let mut pred32 = vec![0.0; fresh.len() * n];
             for s in 0..fresh.len() {
                 let c: Vec<f32> = fresh.inputs[s * 6..(s + 1) * 6].to_vec();

@@ -8,9 +8,9 @@ mod trainer;
 
 pub use accuracy::{Accuracy, ErrorPair, PAPER_TABLE_II, TABLE_II_AIRFRAMES};
 pub use dataset::{ALLOC_INPUTS, AllocDataset, sample_dataset};
-pub use fit::{AffineFit, FitError, LinearLayer};
+pub use fit::{AffineFit, FitError};
 pub use pipeline::{
-    LinearFit, PipelineError, TrainAllocOptions, TrainAllocOutcome, export_layers, train_allocation,
+    LinearFit, PipelineError, TrainAllocOptions, TrainAllocOutcome, train_allocation,
 };
 pub use trainer::{
     CHUNK_ROWS, EpochRecord, SupervisedConfig, adam_for, constrained_shape, predict,

@@ -27,7 +27,7 @@ use super::{
     sample_dataset, train_supervised, unconstrained_shape,
 };
 use crate::nn::{Mlp, checkpoint};
-use crate::onnx::{DenseLayer, ExportSpec};
+use crate::onnx::ExportSpec;
 use crate::report::{PlotSpec, Series, line_plot};
 
 /// How the unconstrained net is fitted.
@@ -118,22 +118,6 @@ fn step<T, E: std::fmt::Display>(what: &'static str, r: Result<T, E>) -> Result<
     })
 }
 
-/// The layers of an [`Mlp`] for export.
-pub fn export_layers(mlp: &Mlp<f32>) -> Vec<DenseLayer> {
-    (0..mlp.layer_count())
-        .map(|i| {
-            let l = mlp.layer(i);
-            DenseLayer {
-                inputs: l.inputs,
-                outputs: l.outputs,
-                weight: l.weight.to_vec(),
-                bias: l.bias.to_vec(),
-                activation: l.activation,
-            }
-        })
-        .collect()
-}
-
 /// Runs the whole pipeline; `log` receives one line per event (labelling
 /// done, each epoch, files written) for the progress display.
 pub fn train_allocation(
@@ -197,12 +181,12 @@ pub fn train_allocation(
     let mut curve = Vec::new();
     let method = if !opts.constrained && opts.linear_fit == LinearFit::LeastSquares {
         let fit = step("least-squares fit", AffineFit::fit(&train))?;
-        let [(w1, b1), (w2, b2)] = step("least-squares fit", fit.to_two_layers(32, opts.seed))?;
+        let layers = step("least-squares fit", fit.to_two_layers(32, opts.seed))?;
         let mut params = Vec::with_capacity(mlp.param_count());
-        params.extend(w1);
-        params.extend(b1);
-        params.extend(w2);
-        params.extend(b2);
+        for l in layers {
+            params.extend(l.weight);
+            params.extend(l.bias);
+        }
         mlp = step(
             "least-squares fit",
             Mlp::from_params(mlp.shape().clone(), params),
@@ -232,7 +216,7 @@ pub fn train_allocation(
 
     let stem = kind.stem();
     let onnx_path = opts.out.join(format!("{stem}.onnx"));
-    let spec = ExportSpec::new(ALLOCATION_INPUT, ALLOCATION_OUTPUT, export_layers(&mlp))
+    let spec = ExportSpec::new(ALLOCATION_INPUT, ALLOCATION_OUTPUT, crate::onnx::layers_of(&mlp))
         .with_doc(format!("wrenchpilot {kind} allocation net for `{}`: PCA-box coordinates → thrusts normalized to [thrust_min, thrust_max]", airframe.name))
         .with_metadata("kind", kind.name())
         .with_metadata("airframe", airframe.name.clone());

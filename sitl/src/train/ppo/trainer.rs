@@ -49,7 +49,7 @@ use crate::nn::{
     Activation, Adam, AdamConfig, ChunkSlot, ChunkedGrads, Mlp, MlpShape, Workspace,
     clip_global_norm, tanh_f32,
 };
-use crate::onnx::DenseLayer;
+use crate::onnx::DenseLayerWeights;
 
 const OBS: usize = OBSERVATION_WIDTH;
 const ACT: usize = ACTION_WIDTH;
@@ -282,19 +282,8 @@ impl Learner {
 
     /// The deterministic controller as exported layers: normalization folded
     /// into the first layer, tanh on the output.
-    pub fn controller_layers(&self) -> Vec<DenseLayer> {
-        let mut layers: Vec<DenseLayer> = (0..self.actor.layer_count())
-            .map(|i| {
-                let l = self.actor.layer(i);
-                DenseLayer {
-                    inputs: l.inputs,
-                    outputs: l.outputs,
-                    weight: l.weight.to_vec(),
-                    bias: l.bias.to_vec(),
-                    activation: l.activation,
-                }
-            })
-            .collect();
+    pub fn controller_layers(&self) -> Vec<DenseLayerWeights> {
+        let mut layers = crate::onnx::layers_of(&self.actor);
         // x_n = clip((x − m) s): W x_n + b = (W diag(s)) x + (b − W diag(s) m).
         // The clip at ±10σ is dropped: states that far out are outside
         // anything the controller was trained on anyway.
@@ -310,7 +299,7 @@ impl Learner {
             first.bias[o] = (first.bias[o] as f64 - shift) as f32;
         }
         let last = layers.len() - 1;
-        layers[last].activation = Activation::Tanh;
+        layers[last].activation = wrenchpilot::policy::DenseActivation::Tanh;
         layers
     }
 }
