@@ -61,3 +61,56 @@ fn shipped_nets_load_and_match_their_expert() {
         }
     }
 }
+
+#[test]
+fn files_of_the_old_box_are_refused_with_what_to_do() {
+    // A format-1 bundle or allocation net (the PCA box ordered by variance)
+    // is refused before its fields are read, saying why and how to
+    // regenerate; a newer one is refused too.
+    use wrenchpilot::policy::{AllocationMeta, BundleMeta};
+    let models = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/quad_x");
+    let dir = std::env::temp_dir().join(format!("wp-old-box-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    for (file, needle) in [
+        ("bundle.toml", "wrenchpilot-sitl train"),
+        ("allocation.toml", "wrenchpilot-sitl train-alloc"),
+    ] {
+        let text = std::fs::read_to_string(models.join(file)).unwrap();
+        // The old layout: version 1 and no `scale` in the box.
+        let old: String = text
+            .lines()
+            .filter(|l| !l.starts_with("scale"))
+            .map(|l| {
+                if l.starts_with("format_version") {
+                    "format_version = 1".to_string()
+                } else {
+                    l.to_string()
+                }
+            })
+            .collect::<Vec<_>>()
+            .join("\n");
+        let path = dir.join(file);
+        std::fs::write(&path, &old).unwrap();
+        let err = if file == "bundle.toml" {
+            BundleMeta::load(&path).unwrap_err().to_string()
+        } else {
+            AllocationMeta::load(&path).unwrap_err().to_string()
+        };
+        assert!(
+            err.contains(file) && err.contains("format_version 1 is older") && err.contains(needle),
+            "{err}"
+        );
+        std::fs::write(
+            &path,
+            text.replace("format_version = 2", "format_version = 3"),
+        )
+        .unwrap();
+        let err = if file == "bundle.toml" {
+            BundleMeta::load(&path).unwrap_err().to_string()
+        } else {
+            AllocationMeta::load(&path).unwrap_err().to_string()
+        };
+        assert!(err.contains("newer"), "{err}");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
