@@ -191,6 +191,30 @@ fn the_bundle_exports_the_validated_best_iterate() {
     let outcome = ppo::train(&mut s, &opts, |_| {}).unwrap();
     let curve = &s.ppo.learner.curve;
     assert_eq!(curve.len(), 14);
+    // The deterministic success measure is flown every DETERMINISTIC_EVERY
+    // iterations and only then, and it is what the evaluator reports for
+    // that learner: the same learner flown again gives the same number
+    // (fixed episodes, mean action).
+    for p in curve {
+        let due = p.iteration % ppo::DETERMINISTIC_EVERY == 0;
+        assert_eq!(p.det_success.is_finite(), due, "iteration {}", p.iteration);
+        if due {
+            assert!((0.0..=1.0).contains(&p.det_success));
+        }
+    }
+    let last = curve.last().copied().unwrap();
+    let again = s.evaluator.deterministic(&s.ppo.learner).unwrap();
+    if last.det_success.is_finite() {
+        assert_eq!(again.success_rate, last.det_success);
+    }
+    let twice = s.evaluator.deterministic(&s.ppo.learner).unwrap();
+    assert_eq!(again.success_rate, twice.success_rate);
+    assert_eq!(
+        again.final_error_mean.to_bits(),
+        twice.final_error_mean.to_bits()
+    );
+    assert_eq!(again.episodes, ppo::DETERMINISTIC_EPISODES);
+    let curve = &s.ppo.learner.curve;
     let w = ppo::BEST_WINDOW;
     // Successive new bests of the window mean, as (end iteration, mean).
     let mut bests: Vec<(u64, f64)> = Vec::new();
