@@ -306,10 +306,15 @@ pub struct TrainOutcome {
     pub candidates: Vec<Candidate>,
 }
 
+/// Fraction of the success target the iteration's stochastic success must
+/// reach before the deterministic measure is flown (with a target).
+pub const DETERMINISTIC_GATE: f64 = 0.5;
+
 /// Trains until a stop condition; `on_iteration` sees every curve point.
 /// Every [`DETERMINISTIC_EVERY`] iterations the deterministic success
 /// measure is flown and recorded in the curve point (`det_success`); the
-/// success target is judged on it.
+/// success target is judged on it (and with a target, the measure waits
+/// until the stochastic success reaches [`DETERMINISTIC_GATE`] of it).
 pub fn train(
     setup: &mut Setup,
     opts: &TrainOptions,
@@ -329,7 +334,14 @@ pub fn train(
         }
         let stats = ppo.iterate()?;
         let mut p = stats.point.expect("an iteration records a point");
-        if p.iteration % DETERMINISTIC_EVERY == 0 {
+        // With a success target, the measure is flown only once the
+        // iteration's own (stochastic) success has reached half of it: far
+        // from the target it cannot stop the run, and it costs about 7 % of
+        // the throughput.
+        let worth_it = opts
+            .target_success
+            .is_none_or(|t| p.success_rate >= DETERMINISTIC_GATE * t);
+        if p.iteration % DETERMINISTIC_EVERY == 0 && worth_it {
             let report =
                 evaluator
                     .deterministic(&ppo.learner)
