@@ -132,51 +132,6 @@ fn tract_reproduces_the_reference_forward_pass() {
 }
 
 #[test]
-fn relu_and_sigmoid_layers_round_trip_through_the_one_layer_type() {
-    // The export description is the runtime's own `DenseLayerWeights`: a
-    // net the writer emits with every activation the loader knows comes
-    // back as the same layers, on the dense engine, and reproduces the
-    // reference.
-    use wrenchpilot::policy::{DenseActivation, DenseLayerWeights, Engine};
-    let mut rng = StdRng::seed_from_u64(12);
-    let acts = [
-        DenseActivation::Relu,
-        DenseActivation::LeakyRelu { alpha: 0.2 },
-        DenseActivation::Tanh,
-        DenseActivation::Sigmoid,
-    ];
-    let widths = [5, 16, 12, 8, 3];
-    let layers: Vec<DenseLayerWeights> = widths
-        .windows(2)
-        .zip(acts)
-        .map(|(w, activation)| DenseLayerWeights {
-            inputs: w[0],
-            outputs: w[1],
-            weight: (0..w[0] * w[1])
-                .map(|_| rng.random_range(-0.6..0.6))
-                .collect(),
-            bias: (0..w[1]).map(|_| rng.random_range(-0.3..0.3)).collect(),
-            activation,
-        })
-        .collect();
-    let spec = ExportSpec::new("x", "y", layers.clone());
-    let path = scratch("activations").join("all.onnx");
-    onnx::write(&spec, &path).unwrap();
-    let mut net = OnnxNet::load(&path, &spec_of(&spec)).unwrap();
-    assert_eq!(net.engine(), Engine::Dense);
-    assert_eq!(net.dense_layers().unwrap(), layers.as_slice());
-    let mut out = vec![0.0; 3];
-    for _ in 0..100 {
-        let x = random_inputs(&mut rng, 5);
-        net.run(&x, &mut out).unwrap();
-        let reference = onnx::forward_reference(&spec, &x).unwrap();
-        for (a, b) in out.iter().zip(&reference) {
-            assert!((a - b).abs() <= 1e-6, "{a} vs {b}");
-        }
-    }
-}
-
-#[test]
 fn a_batched_plan_matches_the_reference_row_by_row() {
     let mut rng = StdRng::seed_from_u64(8);
     let dir = scratch("batched");

@@ -8,12 +8,14 @@
 //! - [`observation`]: the controller's observation in its two frames;
 //! - [`allocation_net`]: an allocation net with its metadata, behind the
 //!   allocator interface ([`NetAllocator`]);
-//! - [`bundle`]: the model bundle the daemon flies.
+//! - [`bundle`]: the model bundle the daemon flies;
+//! - [`onnx_export`]: the ONNX writer of dense chains, beside the loader.
 
 mod allocation_net;
 mod bundle;
 mod dense;
 mod observation;
+pub mod onnx_export;
 mod onnx_net;
 
 pub use bundle::{
