@@ -67,6 +67,25 @@ impl DenseActivation {
             DenseActivation::Sigmoid => 1.0 / (1.0 + (-x).exp()),
         }
     }
+
+    /// `f(x)` in f64 (the slope of LeakyReLU as stored, f32): the reference
+    /// the engine's f32 [`apply`](Self::apply) and exported files are
+    /// checked against. Kept beside it so the two cannot drift apart.
+    pub fn apply_f64(self, x: f64) -> f64 {
+        match self {
+            DenseActivation::Identity => x,
+            DenseActivation::Tanh => x.tanh(),
+            DenseActivation::Relu => x.max(0.0),
+            DenseActivation::LeakyRelu { alpha } => {
+                if x >= 0.0 {
+                    x
+                } else {
+                    f64::from(alpha) * x
+                }
+            }
+            DenseActivation::Sigmoid => 1.0 / (1.0 + (-x).exp()),
+        }
+    }
 }
 
 /// One layer `y = f(W x + b)`.

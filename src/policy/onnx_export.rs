@@ -535,30 +535,13 @@ pub fn forward_reference(spec: &ExportSpec, input: &[f32]) -> Result<Vec<f32>, E
                         .zip(&x)
                         .map(|(&w, &x)| f64::from(w) * x)
                         .sum::<f64>();
-                y.push(apply_f64(layer.activation, s));
+                y.push(layer.activation.apply_f64(s));
             }
             std::mem::swap(&mut x, &mut y);
         }
         out.extend(x.iter().map(|&v| v as f32));
     }
     Ok(out)
-}
-
-/// `f(x)` in f64, for the reference forward pass.
-fn apply_f64(a: DenseActivation, x: f64) -> f64 {
-    match a {
-        DenseActivation::Identity => x,
-        DenseActivation::Tanh => x.tanh(),
-        DenseActivation::Relu => x.max(0.0),
-        DenseActivation::LeakyRelu { alpha } => {
-            if x >= 0.0 {
-                x
-            } else {
-                f64::from(alpha) * x
-            }
-        }
-        DenseActivation::Sigmoid => 1.0 / (1.0 + (-x).exp()),
-    }
 }
 
 #[cfg(test)]
