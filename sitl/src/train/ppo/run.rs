@@ -336,8 +336,8 @@ pub fn train(
         let mut p = stats.point.expect("an iteration records a point");
         // With a success target, the measure is flown only once the
         // iteration's own (stochastic) success has reached half of it: far
-        // from the target it cannot stop the run, and it costs about 7 % of
-        // the throughput.
+        // from the target it cannot stop the run, and each evaluation is
+        // 80 k single-vehicle steps.
         let worth_it = opts
             .target_success
             .is_none_or(|t| p.success_rate >= DETERMINISTIC_GATE * t);
