@@ -143,6 +143,21 @@ fn init_from_a_checkpoint_of_another_shape_is_a_clear_error() {
     let t = ppo::setup(&same).unwrap();
     assert_eq!(t.ppo.learner.actor.params(), s.ppo.learner.actor.params());
     assert_eq!(t.ppo.learner.iteration, 0);
+    // A checkpoint of the other observation frame is refused, naming both.
+    let mut prov = toml::Table::new();
+    prov.insert("observation".into(), "world".into());
+    let world = opts.out.join("world_checkpoint");
+    checkpoint::save(&world, &s.ppo.learner, None, &prov).unwrap();
+    let mut mixed = opts.clone();
+    mixed.init_from = Some(world);
+    let err = ppo::setup(&mixed)
+        .err()
+        .expect("a frame mismatch")
+        .to_string();
+    assert!(
+        err.contains("`world` frame") && err.contains("`heading`") && err.contains("--observation"),
+        "{err}"
+    );
     // A library entry without the environments' state still initializes,
     // but cannot be resumed.
     std::fs::remove_file(dir.join("env.safetensors")).unwrap();

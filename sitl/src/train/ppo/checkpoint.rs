@@ -199,6 +199,22 @@ pub fn save(
     std::fs::write(&env_path, bytes).map_err(io(&env_path))
 }
 
+/// The `[provenance]` table of a checkpoint's actor (airframe, fidelity,
+/// reward, allocation, observation frame, …).
+pub fn provenance(dir: &Path) -> Result<toml::Table, CheckpointError> {
+    let path = dir.join("actor.toml");
+    let text = std::fs::read_to_string(&path).map_err(io(&path))?;
+    let table: toml::Table = toml::from_str(&text).map_err(|e| CheckpointError::Toml {
+        path: path.clone(),
+        message: e.to_string(),
+    })?;
+    Ok(table
+        .get("provenance")
+        .and_then(|v| v.as_table())
+        .cloned()
+        .unwrap_or_default())
+}
+
 /// Reads a checkpoint; the actor and critic must have the shapes of
 /// `expected` (a different shape is a [`CheckpointError::ShapeMismatch`]
 /// naming the net). Returns the learner and the environments' snapshot if

@@ -253,6 +253,9 @@ pub fn setup(opts: &TrainOptions) -> Result<Setup, TrainError> {
     env_cfg.observation = opts.observation;
     env_cfg.init = crate::env::InitDistribution::for_frame(opts.observation);
     let mut env = VecEnv::new(&airframe, frozen, env_cfg)?;
+    for dir in [&opts.resume, &opts.init_from].into_iter().flatten() {
+        check_observation(dir, opts.observation)?;
+    }
     let learner = if let Some(dir) = &opts.resume {
         let (learner, snapshot) = checkpoint::load(dir, &opts.ppo)?;
         let snap = snapshot.ok_or_else(|| TrainError::Step {
@@ -286,6 +289,34 @@ pub fn setup(opts: &TrainOptions) -> Result<Setup, TrainError> {
         ppo,
         evaluator,
     })
+}
+
+/// Refuses a checkpoint whose controller observes in another frame than
+/// the run (its weights would read the inputs as other quantities). A
+/// checkpoint that does not record its frame (written before it was
+/// recorded, or by hand) is accepted with a warning.
+fn check_observation(dir: &Path, frame: ObservationFrame) -> Result<(), TrainError> {
+    let prov = checkpoint::provenance(dir)?;
+    let Some(theirs) = prov.get("observation").and_then(|v| v.as_str()) else {
+        tracing::warn!(
+            checkpoint = %dir.display(),
+            "the checkpoint does not record its observation frame; assuming `{}`",
+            frame.name()
+        );
+        return Ok(());
+    };
+    if theirs != frame.name() {
+        return Err(TrainError::Step {
+            step: "checkpoint",
+            message: format!(
+                "{}: its controller observes in the `{theirs}` frame, this run in `{}` \
+                 (--observation)",
+                dir.display(),
+                frame.name()
+            ),
+        });
+    }
+    Ok(())
 }
 
 /// How a run ended.
@@ -570,6 +601,7 @@ pub fn write_outputs(
     prov.insert("fidelity".into(), opts.fidelity.name().into());
     prov.insert("reward".into(), opts.reward.name().into());
     prov.insert("allocation".into(), setup.alloc_kind.name().into());
+    prov.insert("observation".into(), opts.observation.name().into());
     let ck = out.join(CONTROLLER_CHECKPOINT);
     let snap = setup.ppo.env().snapshot()?;
     checkpoint::save(&ck, learner, Some(&snap), &prov)?;
