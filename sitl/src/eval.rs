@@ -182,8 +182,9 @@ pub fn evaluate(
 }
 
 /// The same episodes flown by the geometric baseline
-/// ([`GeometricController`], on the measured state) through the bundle's
-/// allocation net: what the learned controller is compared with.
+/// ([`GeometricController`], on the measured state, holding each episode's
+/// set-point heading) through the bundle's allocation net: what the
+/// learned controller is compared with.
 pub fn evaluate_baseline(
     airframe: &Airframe,
     bundle: &mut Bundle,
@@ -193,16 +194,10 @@ pub fn evaluate_baseline(
     seed: u64,
 ) -> Result<EvalReport, String> {
     let b = bundle.meta.wrench_box.clone();
-    let ctrl = GeometricController::new(airframe, b.clone(), GeometricGains::default());
-    let mut policy = |_: &[f32; OBSERVATION_WIDTH], seen: &VehicleState| {
-        Ok(ctrl.command(seen, &Vector3::zeros()))
-    };
-    let mut controller = PolicyController {
-        frame: bundle.frame,
+    let mut controller = BaselineController {
+        ctrl: GeometricController::new(airframe, b.clone(), GeometricGains::default()),
         wrench_box: &b,
         allocation: &mut bundle.allocation,
-        policy: &mut policy,
-        yaw_ref: 0.0,
     };
     fly_episodes(
         airframe,
@@ -212,6 +207,27 @@ pub fn evaluate_baseline(
         duration_s,
         seed,
     )
+}
+
+/// The geometric baseline as an episode controller.
+struct BaselineController<'a> {
+    ctrl: GeometricController,
+    wrench_box: &'a WrenchBox,
+    allocation: &'a mut NetAllocator,
+}
+
+impl EpisodeController for BaselineController<'_> {
+    fn reset(&mut self, yaw_ref: f64) {
+        self.ctrl = self.ctrl.clone().with_yaw(yaw_ref);
+    }
+
+    fn thrusts(&mut self, seen: &VehicleState, _t: f64, thrusts: &mut [f64]) -> Result<(), String> {
+        let c = self.ctrl.command(seen, &Vector3::zeros());
+        let w = self.wrench_box.to_wrench(&c);
+        self.allocation
+            .allocate_into(&w, thrusts)
+            .map_err(|e| e.to_string())
+    }
 }
 
 /// Flies `controller` for `episodes` episodes of `duration_s` (≥ 5 s)
