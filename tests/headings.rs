@@ -19,7 +19,7 @@ const HEADINGS_DEG: [f64; 8] = [0.0, 45.0, 90.0, 135.0, 180.0, -135.0, -90.0, -4
 
 /// The shipped bundles, with their airframes and whether they are held to
 /// the noise-free hover command within 5 %. quad_x (96.1 %) and
-/// hex_random (101.7 %) meet it; hex_x (93.5 %) and quad_x_constrained
+/// hex_random (98.3 %) meet it; hex_x (93.5 %) and quad_x_constrained
 /// (144 %) miss it: they hover within millimetres on their noisy measurements (the
 /// integral action absorbs the rest) but their command for the exact,
 /// noise-free resting state is off (README, shipped bundles). Every one
