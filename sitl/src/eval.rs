@@ -29,6 +29,7 @@ use wrenchpilot::policy::{Bundle, NetAllocator, OBSERVATION_WIDTH, ObservationFr
 
 use crate::env::{
     CrashRule, GeometricController, GeometricGains, InitDistribution, SUCCESS_RADIUS,
+    observe_set_point,
 };
 use crate::plant::{Fidelity, Plant, PlantConfig, VehicleState};
 
@@ -82,11 +83,6 @@ impl StepController {
     pub fn new(step: ControlStep) -> Self {
         StepController { step, yaw_ref: 0.0 }
     }
-
-    /// The step (guard counts, settings).
-    pub fn step(&self) -> &ControlStep {
-        &self.step
-    }
 }
 
 impl EpisodeController for StepController {
@@ -113,10 +109,8 @@ impl EpisodeController for StepController {
     }
 }
 
-/// A policy for [`PolicyController`]: observation and measured state → box
-/// command.
-pub type Policy<'a> =
-    dyn FnMut(&[f32; OBSERVATION_WIDTH], &VehicleState) -> Result<[f64; 6], String> + 'a;
+/// A policy for [`PolicyController`]: observation → box command.
+pub type Policy<'a> = dyn FnMut(&[f32; OBSERVATION_WIDTH]) -> Result<[f64; 6], String> + 'a;
 
 /// A policy flown through a box and an allocation net, without the guard
 /// (the training's view of the vehicle).
@@ -139,16 +133,8 @@ impl EpisodeController for PolicyController<'_, '_> {
     }
 
     fn thrusts(&mut self, seen: &VehicleState, _t: f64, thrusts: &mut [f64]) -> Result<(), String> {
-        let o = self.frame.observe(
-            &seen.position,
-            &seen.velocity,
-            &seen.attitude,
-            &seen.body_rates,
-            &Vector3::zeros(),
-            &Vector3::zeros(),
-            self.yaw_ref,
-        );
-        let c = (self.policy)(&o, seen)?.map(|x| x.clamp(-1.0, 1.0));
+        let o = observe_set_point(self.frame, seen, self.yaw_ref);
+        let c = (self.policy)(&o)?.map(|x| x.clamp(-1.0, 1.0));
         let w = self.wrench_box.to_wrench(&c);
         self.allocation
             .allocate_into(&w, thrusts)

@@ -337,21 +337,11 @@ impl ControlStep {
         }
     }
 
-    /// The observation frame of the bundle.
-    pub fn frame(&self) -> ObservationFrame {
-        self.frame
-    }
-
     /// Sets the integral action ([`IntegralAction::OFF`] by default) and
     /// clears its state.
     pub fn set_integral(&mut self, integral: IntegralAction) {
         self.integral = integral;
         self.reset();
-    }
-
-    /// The integral action's current reference offset, m, world ENU.
-    pub fn integral_offset(&self) -> Vector3<f64> {
-        self.integral_offset
     }
 
     /// Clears what the step carries from tick to tick (the integral

@@ -316,11 +316,13 @@ pub struct StepResult {
     pub finished_successes: usize,
 }
 
-/// The observation of a vehicle holding the set-point at the origin,
-/// heading east (yaw 0), in `frame`: what training feeds the controller.
+/// The observation of a vehicle holding the set-point at the origin with
+/// heading `yaw_ref` (rad ENU; training holds 0, east), in `frame`: what
+/// training and `eval` feed the controller.
 pub fn observe_set_point(
     frame: ObservationFrame,
     state: &VehicleState,
+    yaw_ref: f64,
 ) -> [f32; OBSERVATION_WIDTH] {
     frame.observe(
         &state.position,
@@ -329,7 +331,7 @@ pub fn observe_set_point(
         &state.body_rates,
         &Vector3::zeros(),
         &Vector3::zeros(),
-        0.0,
+        yaw_ref,
     )
 }
 
@@ -600,7 +602,7 @@ impl VecEnv {
         } else {
             *state
         };
-        let o = observe_set_point(self.config.observation, &seen);
+        let o = observe_set_point(self.config.observation, &seen, 0.0);
         self.obs[e * OBSERVATION_WIDTH..(e + 1) * OBSERVATION_WIDTH].copy_from_slice(&o);
     }
 

@@ -18,7 +18,7 @@ use wrenchpilot::policy::{NetAllocator, OBSERVATION_WIDTH, ObservationFrame};
 
 use super::trainer::Learner;
 use crate::eval::{EvalReport, PolicyController, fly_episodes};
-use crate::plant::{Fidelity, VehicleState};
+use crate::plant::Fidelity;
 
 /// Episodes of the deterministic measure (a success resolution of 1 %).
 pub const DETERMINISTIC_EPISODES: usize = 100;
@@ -70,7 +70,7 @@ impl PolicyEvaluator {
     ) -> Result<EvalReport, String> {
         let mut ws = learner.actor.workspace(1);
         let mut normalized = [0.0f32; OBSERVATION_WIDTH];
-        let mut policy = |o: &[f32; OBSERVATION_WIDTH], _: &VehicleState| {
+        let mut policy = |o: &[f32; OBSERVATION_WIDTH]| {
             learner.obs_stats.normalize(o, &mut normalized);
             let mu = learner.actor.forward(&normalized, &mut ws);
             Ok(std::array::from_fn(|j| crate::nn::tanh_f32(mu[j]) as f64))
