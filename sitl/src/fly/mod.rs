@@ -164,6 +164,9 @@ pub struct FlyReport {
     pub tracking_error_max: f64,
     /// Largest height error `|z − z_ref|` from 1 s on, m.
     pub height_error_max: f64,
+    /// Mean heading of the true attitude minus the reference heading over
+    /// the last 3 s, degrees (wrapped to ±180).
+    pub heading_offset_deg: f64,
     /// Ticks on which the guard replaced the allocation net.
     pub guard_fallbacks: u64,
     /// State frame received → setpoint frame sent, µs.
@@ -299,6 +302,19 @@ fn summarize(
         .map(|(_, e)| e.z.abs())
         .fold(f64::NAN, f64::max);
     let flight_s = daemon.offboard_s;
+    let heading_offsets = heading_errors(ticks, truth);
+    let heading_offset_deg = {
+        let last: Vec<f64> = heading_offsets
+            .iter()
+            .filter(|(t, _)| *t >= flight_s - STEADY_WINDOW_S)
+            .map(|(_, e)| e.to_degrees())
+            .collect();
+        if last.is_empty() {
+            f64::NAN
+        } else {
+            last.iter().sum::<f64>() / last.len() as f64
+        }
+    };
     let tracked: Vec<f64> = errors
         .iter()
         .filter(|(t, _)| *t >= TRACKING_FROM_S)
@@ -322,6 +338,7 @@ fn summarize(
         tracking_error_mean: mean(&tracked),
         tracking_error_max: tracked.iter().copied().fold(f64::NAN, f64::max),
         height_error_max,
+        heading_offset_deg,
         guard_fallbacks: daemon.guard.fallbacks(),
         latency_us: daemon.latency_us,
         compute_us: daemon.compute_us,
@@ -349,21 +366,44 @@ pub fn tracking_errors(ticks: &[TickRecord], truth: &[TruthSample]) -> Vec<(f64,
         .collect()
 }
 
+/// Every offboard tick with the true state the vehicle was in when the
+/// tick's state was measured.
+fn offboard_truth<'a>(
+    ticks: &'a [TickRecord],
+    truth: &'a [TruthSample],
+) -> Vec<(&'a TickRecord, &'a TruthSample)> {
+    let by_time: std::collections::HashMap<u64, &TruthSample> =
+        truth.iter().map(|s| (s.time_usec, s)).collect();
+    ticks
+        .iter()
+        .filter(|k| k.phase == Phase::Offboard)
+        .filter_map(|k| Some((k, *by_time.get(&k.state.time_usec)?)))
+        .collect()
+}
+
+/// The true heading minus the reference heading, rad wrapped to ±π, at
+/// every offboard tick (time since offboard, s).
+pub fn heading_errors(ticks: &[TickRecord], truth: &[TruthSample]) -> Vec<(f64, f64)> {
+    offboard_truth(ticks, truth)
+        .into_iter()
+        .map(|(k, s)| {
+            let e = wrenchpilot::policy::heading(&s.state.attitude) - k.reference.yaw;
+            let e =
+                (e + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+            (k.t, e)
+        })
+        .collect()
+}
+
 /// The true position minus the reference, m ENU, at every offboard tick
 /// (time since offboard, s).
 pub fn position_errors(
     ticks: &[TickRecord],
     truth: &[TruthSample],
 ) -> Vec<(f64, nalgebra::Vector3<f64>)> {
-    let by_time: std::collections::HashMap<u64, &TruthSample> =
-        truth.iter().map(|s| (s.time_usec, s)).collect();
-    ticks
-        .iter()
-        .filter(|k| k.phase == Phase::Offboard)
-        .filter_map(|k| {
-            let s = by_time.get(&k.state.time_usec)?;
-            Some((k.t, s.state.position - k.reference.position))
-        })
+    offboard_truth(ticks, truth)
+        .into_iter()
+        .map(|(k, s)| (k.t, s.state.position - k.reference.position))
         .collect()
 }
 

@@ -129,10 +129,11 @@ pub fn fly_cmd(args: &FlyArgs) -> Result<()> {
             r.handed_back
         );
         println!(
-            "  steady-state error {:.3} m | tracking error mean {:.3} m, max {:.3} m | guard fallbacks {} | deadline misses {}",
+            "  steady-state error {:.3} m | tracking error mean {:.3} m, max {:.3} m | heading offset {:.1}° | guard fallbacks {} | deadline misses {}",
             r.steady_state_error,
             r.tracking_error_mean,
             r.tracking_error_max,
+            r.heading_offset_deg,
             r.guard_fallbacks,
             r.deadline_misses
         );
