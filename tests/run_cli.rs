@@ -1,6 +1,7 @@
 //! `wrenchpilot run` as a process against the SITL vehicle (in this test's
-//! process) over loopback UDP: a timed flight, and SIGTERM mid-flight
-//! handing control back before the process exits.
+//! process) over loopback UDP: engagement by the pilot (the default) and
+//! by the daemon, a timed flight, SIGTERM mid-flight handing control back
+//! before the process exits, and the exit status of a failsafe.
 
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
@@ -10,15 +11,35 @@ use std::time::Duration;
 use wrenchpilot::Airframe;
 use wrenchpilot::link::{Peer, Px4Mode, udp_halves};
 use wrenchpilot_sitl::fly::free_loopback;
-use wrenchpilot_sitl::serve::{Pacing, SimVehicle, VehicleConfig, serve};
+use wrenchpilot_sitl::serve::{FaultPlan, Pacing, PilotPlan, SimVehicle, VehicleConfig, serve};
+
+/// What a `wrenchpilot run` process did.
+struct Outcome {
+    /// Its exit status (`None`: killed by a signal).
+    code: Option<i32>,
+    stdout: String,
+    vehicle: SimVehicle,
+}
+
+/// A vehicle whose pilot switches to offboard 0.3 s into the setpoint
+/// stream.
+fn piloted() -> VehicleConfig {
+    VehicleConfig {
+        pilot: PilotPlan {
+            offboard_after_s: Some(0.3),
+            hold_after_s: None,
+        },
+        ..VehicleConfig::default()
+    }
+}
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
-/// Starts the vehicle, then the daemon process with `extra` flags; on
-/// `signal_after`, sends SIGTERM. Returns (exit success, stdout, vehicle).
-fn flight(extra: &[&str], signals: &[(Duration, &str)]) -> (bool, String, SimVehicle) {
+/// Starts the vehicle, then the daemon process with `extra` flags; sends
+/// each signal after its wait.
+fn flight(vehicle: VehicleConfig, extra: &[&str], signals: &[(Duration, &str)]) -> Outcome {
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -26,7 +47,7 @@ fn flight(extra: &[&str], signals: &[(Duration, &str)]) -> (bool, String, SimVeh
         .unwrap();
     let addr = free_loopback().unwrap();
     let af = Airframe::load(&root().join("params/airframes/quad_x.toml")).unwrap();
-    let vehicle = SimVehicle::new(&af, VehicleConfig::default()).unwrap();
+    let vehicle = SimVehicle::new(&af, vehicle).unwrap();
     let (stop, stop_rx) = tokio::sync::watch::channel(false);
     let socket = rt
         .block_on(tokio::net::UdpSocket::bind("127.0.0.1:0"))
@@ -103,16 +124,30 @@ fn flight(extra: &[&str], signals: &[(Duration, &str)]) -> (bool, String, SimVeh
     }
     let _ = stop.send(true);
     let vehicle = rt.block_on(task).unwrap();
-    (out.status.success(), stdout, vehicle)
+    Outcome {
+        code: out.status.code(),
+        stdout,
+        vehicle,
+    }
+}
+
+fn json(o: &Outcome) -> serde_json::Value {
+    serde_json::from_str(&o.stdout).unwrap_or_else(|e| panic!("{e}: {}", o.stdout))
 }
 
 #[test]
-fn a_timed_flight_completes_and_hands_back() {
-    let (ok, stdout, vehicle) = flight(&["--duration", "5", "--setpoint", "0.5,-0.5,0.2"], &[]);
-    assert!(ok, "{stdout}");
-    let v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+fn a_timed_flight_engaged_by_the_pilot_completes_and_hands_back() {
+    let o = flight(
+        piloted(),
+        &["--duration", "5", "--setpoint", "0.5,-0.5,0.2"],
+        &[],
+    );
+    assert_eq!(o.code, Some(0), "{}", o.stdout);
+    let v = json(&o);
+    let vehicle = o.vehicle;
     assert_eq!(v["end"]["kind"], "completed", "{v}");
     assert_eq!(v["handed_back"], true);
+    assert_eq!(v["engagements"], 1, "{v}");
     assert!(v["offboard_ticks"].as_u64().unwrap() >= 1200, "{v}");
     assert_eq!(vehicle.mode(), Px4Mode::Hold);
     let p = vehicle.state().position;
@@ -125,19 +160,89 @@ fn a_timed_flight_completes_and_hands_back() {
 #[test]
 fn sighup_swaps_the_bundle_and_sigterm_hands_control_back_before_exiting() {
     // SIGHUP first: the bundle is validated again and swapped in.
-    let (ok, stdout, vehicle) = flight(
-        &["--duration", "100000"],
+    let o = flight(
+        VehicleConfig::default(),
+        &["--duration", "100000", "--engage", "auto"],
         &[
             (Duration::from_millis(1000), "HUP"),
             (Duration::from_millis(800), "TERM"),
         ],
     );
-    assert!(ok, "{stdout}");
-    let v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    assert_eq!(o.code, Some(0), "{}", o.stdout);
+    let v = json(&o);
     assert_eq!(v["end"]["kind"], "shutdown", "{v}");
     assert_eq!(v["handed_back"], true);
     assert_eq!(v["swaps"]["accepted"], 1, "{v}");
-    assert_eq!(vehicle.mode(), Px4Mode::Hold);
+    assert_eq!(o.vehicle.mode(), Px4Mode::Hold);
+}
+
+#[test]
+fn by_default_the_daemon_never_arms_nor_takes_control_by_itself() {
+    // A disarmed vehicle and no pilot: the daemon streams and waits.
+    let o = flight(
+        VehicleConfig {
+            start_armed: false,
+            ..VehicleConfig::default()
+        },
+        &["--duration", "5"],
+        &[(Duration::from_millis(2500), "TERM")],
+    );
+    assert_eq!(o.code, Some(0), "{}", o.stdout);
+    let v = json(&o);
+    assert_eq!(v["end"]["kind"], "shutdown", "{v}");
+    assert_eq!(v["engagements"], 0, "{v}");
+    assert_eq!(v["offboard_ticks"], 0, "{v}");
+    assert!(v["ticks"].as_u64().unwrap() > 0, "it streamed: {v}");
+    assert!(!o.vehicle.armed());
+    assert_eq!(o.vehicle.mode(), Px4Mode::Hold);
+    assert!(o.vehicle.offboard_time().is_none());
+}
+
+#[test]
+fn when_the_pilot_takes_over_the_daemon_stops_and_waits_for_the_next_switch() {
+    let o = flight(
+        VehicleConfig {
+            pilot: PilotPlan {
+                offboard_after_s: Some(0.3),
+                hold_after_s: Some(0.7),
+            },
+            ..VehicleConfig::default()
+        },
+        &[],
+        &[(Duration::from_millis(2500), "TERM")],
+    );
+    assert_eq!(o.code, Some(0), "{}", o.stdout);
+    let v = json(&o);
+    assert_eq!(v["end"]["kind"], "shutdown", "{v}");
+    assert_eq!(v["engagements"], 1, "{v}");
+    assert!(v["offboard_ticks"].as_u64().unwrap() > 0, "{v}");
+    // The pilot's hold, not a hand-back the daemon asked for.
+    assert_eq!(v["handed_back"], false, "{v}");
+    assert_eq!(o.vehicle.mode(), Px4Mode::Hold);
+}
+
+#[test]
+fn a_failsafe_exits_with_status_3_which_the_systemd_unit_does_not_restart() {
+    let o = flight(
+        VehicleConfig {
+            faults: FaultPlan {
+                stop_state_from_s: Some(1.0),
+                ..FaultPlan::default()
+            },
+            ..piloted()
+        },
+        &["--duration", "10"],
+        &[],
+    );
+    let v = json(&o);
+    assert_eq!(v["end"]["kind"], "failsafe", "{v}");
+    assert_eq!(o.code, Some(3), "{v}");
+    let unit = std::fs::read_to_string(root().join("deploy/wrenchpilot.service")).unwrap();
+    assert!(
+        unit.lines()
+            .any(|l| l.trim() == "RestartPreventExitStatus=3"),
+        "deploy/wrenchpilot.service must not restart after a failsafe"
+    );
 }
 
 #[test]

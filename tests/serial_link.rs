@@ -37,6 +37,7 @@ fn a_hover_over_a_serial_line() {
         link: Some(format!("serial:{}:921600", ends[1])),
         duration_s: Some(3.0),
         stale_periods: 50.0,
+        engage: wrenchpilot::daemon::Engage::Auto,
         ..DaemonConfig::default()
     };
     let rt = tokio::runtime::Builder::new_multi_thread()

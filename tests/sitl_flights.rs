@@ -236,7 +236,7 @@ fn the_forced_qp_guard_flies_the_quad() {
     let mut o = options("quad_x", Scenario::Step);
     o.daemon.force_qp = true;
     let r = go(&o).report;
-    assert_eq!(r.end, EndReason::Completed);
+    assert_eq!(r.end, EndReason::Completed, "{r:?}");
     assert_eq!(r.guard_fallbacks, r.daemon.ticks);
     assert!(r.steady_state_error < 0.1, "{r:?}");
 }

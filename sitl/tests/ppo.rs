@@ -245,12 +245,55 @@ fn the_bundle_exports_the_validated_best_iterate() {
     }
     let kept = &bests[bests.len().saturating_sub(ppo::CANDIDATES)..];
     assert!(!kept.is_empty());
-    assert_eq!(outcome.candidates.len(), kept.len());
-    for (c, (end, mean)) in outcome.candidates.iter().zip(kept) {
+    let by_return: Vec<_> = outcome
+        .candidates
+        .iter()
+        .filter(|c| c.kept_for == "return")
+        .collect();
+    assert_eq!(by_return.len(), kept.len());
+    for (c, (end, mean)) in by_return.iter().zip(kept) {
         assert_eq!(c.point.iteration, *end);
         assert_eq!(c.learner.iteration, *end);
         assert!((c.window_return - mean).abs() <= 1e-9 * mean.abs());
     }
+    // Kept for the deterministic measure: evaluated iterates, each at
+    // least as good as the one before, the last one the best measured.
+    let by_det: Vec<_> = outcome
+        .candidates
+        .iter()
+        .filter(|c| c.kept_for == "deterministic")
+        .collect();
+    assert!(by_det.len() <= ppo::DET_CANDIDATES);
+    let best_det = curve
+        .iter()
+        .map(|p| p.det_success)
+        .filter(|x| x.is_finite())
+        .fold(f64::NEG_INFINITY, f64::max);
+    for w in by_det.windows(2) {
+        assert!(w[0].point.det_success <= w[1].point.det_success);
+    }
+    for c in &by_det {
+        assert_eq!(c.point.iteration % ppo::DETERMINISTIC_EVERY, 0);
+        assert_eq!(c.learner.iteration, c.point.iteration);
+    }
+    // A det candidate at an iterate that is also a return candidate is
+    // flown once (kept as the return candidate).
+    let best_det_iterate_kept = outcome
+        .candidates
+        .iter()
+        .any(|c| c.point.det_success == best_det);
+    assert!(
+        best_det_iterate_kept,
+        "the best measured iterate is a candidate"
+    );
+    let mut iterations: Vec<u64> = outcome
+        .candidates
+        .iter()
+        .map(|c| c.learner.iteration)
+        .collect();
+    let n = iterations.len();
+    iterations.dedup();
+    assert_eq!(iterations.len(), n, "a candidate twice");
 
     ppo::write_outputs(&mut s, &opts, &outcome).unwrap();
     let csv = std::fs::read_to_string(opts.out.join("validation.csv")).unwrap();
@@ -267,7 +310,8 @@ fn the_bundle_exports_the_validated_best_iterate() {
         })
         .collect();
     let last_it = s.ppo.learner.iteration;
-    let expected_rows = kept.len() + usize::from(kept.last().unwrap().0 != last_it);
+    let expected_rows = outcome.candidates.len()
+        + usize::from(outcome.candidates.last().unwrap().learner.iteration != last_it);
     assert_eq!(rows.len(), expected_rows, "{csv}");
     let err = |e: f64| if e.is_finite() { e } else { f64::INFINITY };
     let mut winner = rows[0];

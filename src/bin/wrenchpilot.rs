@@ -118,6 +118,12 @@ struct RunArgs {
     /// Hand back after this many seconds in offboard.
     #[arg(long)]
     duration: Option<f64>,
+    /// Who puts the vehicle into offboard: `operator` (default: the pilot
+    /// or ground station switches the armed vehicle into offboard; the
+    /// daemon never arms and never takes control by itself) or `auto` (the
+    /// daemon arms and switches to offboard: SITL only).
+    #[arg(long)]
+    engage: Option<wrenchpilot::daemon::Engage>,
     /// Record every tick to this MCAP file (open it in Foxglove; replay it
     /// with `wrenchpilot replay`).
     #[arg(long)]
@@ -327,6 +333,9 @@ fn run_daemon(args: RunArgs) -> Result<ExitCode> {
     if args.duration.is_some() {
         config.duration_s = args.duration;
     }
+    if let Some(e) = args.engage {
+        config.engage = e;
+    }
     if args.record.is_some() {
         config.record = args.record.clone();
     }
@@ -388,21 +397,36 @@ fn run_daemon(args: RunArgs) -> Result<ExitCode> {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
         println!(
-            "end: {:?} (handed back: {}) | {} offboard ticks, {:.1} s | guard fallbacks {} | latency p50 {:.0} µs, p99 {:.0} µs | deadline misses {}",
+            "end: {:?} (handed back: {}) | engagements {} | {} offboard ticks, {:.1} s | guard fallbacks {} | latency p50 {:.0} µs, p99 {:.0} µs | deadline misses {} | clock faults {} | foreign frames {}",
             report.end,
             report.handed_back,
+            report.engagements,
             report.offboard_ticks,
             report.offboard_s,
             report.guard.fallbacks(),
             report.latency_us.p50,
             report.latency_us.p99,
-            report.deadline_misses
+            report.deadline_misses,
+            report.clock_faults,
+            report.link.foreign
         );
     }
-    Ok(match report.end {
-        EndReason::Completed | EndReason::Shutdown => ExitCode::SUCCESS,
-        _ => ExitCode::FAILURE,
-    })
+    Ok(exit_code(&report.end))
+}
+
+/// `run`'s exit status when a failsafe ended the flight: the shipped
+/// systemd unit does not restart on it (`RestartPreventExitStatus=`), so
+/// a failsafe is never followed by a new attempt without a person.
+const EXIT_FAILSAFE: u8 = 3;
+
+/// 0: completed, shut down, or (`engage = "auto"`) the pilot took the
+/// vehicle back; 3: a failsafe; 1: a command refused or unacknowledged.
+fn exit_code(end: &EndReason) -> ExitCode {
+    match end {
+        EndReason::Completed | EndReason::Shutdown | EndReason::ModeChanged(_) => ExitCode::SUCCESS,
+        EndReason::Failsafe(_) => ExitCode::from(EXIT_FAILSAFE),
+        EndReason::CommandFailed(_) => ExitCode::FAILURE,
+    }
 }
 
 /// SIGHUP, and with `watch` a change of `models/bundle.toml` (polled once

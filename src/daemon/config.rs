@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+use super::envelope::Envelope;
 use super::reference::Trajectory;
 use super::step::IntegralAction;
 
@@ -58,7 +59,13 @@ pub struct DaemonConfig {
     /// Stream setpoints this long before asking for offboard, ms (PX4
     /// refuses offboard without a setpoint stream).
     pub prestream_ms: u64,
-    /// Arm the vehicle if it is disarmed.
+    /// Who puts the vehicle into offboard: `operator` (the default: the
+    /// daemon streams setpoints and takes control only when the pilot or
+    /// ground station switches an armed vehicle into offboard; it never
+    /// arms and never switches modes to take control) or `auto` (the
+    /// daemon arms, with `arm`, and switches to offboard itself: for SITL).
+    pub engage: Engage,
+    /// With `engage = "auto"` only: arm the vehicle if it is disarmed.
     pub arm: bool,
     /// Acceleration feed-forward on trajectories: the observation's position
     /// error is taken against `p_ref + a_ref / k_p`, with `k_p` the policy's
@@ -74,6 +81,20 @@ pub struct DaemonConfig {
     /// Substitute the QP for the allocation net on every tick (to measure
     /// the fallback).
     pub force_qp: bool,
+    /// Flight envelope: failsafe when the vehicle is farther than this from
+    /// the reference, m.
+    pub max_position_error_m: f64,
+    /// Flight envelope: failsafe above this speed, m/s.
+    pub max_speed_m_s: f64,
+    /// Flight envelope: failsafe above this body rate (norm), rad/s.
+    pub max_body_rate_rad_s: f64,
+    /// A set-point farther than this from the vehicle when control would
+    /// begin is refused, m (the controller was trained from at most
+    /// √3·2 m away).
+    pub max_setpoint_distance_m: f64,
+    /// Failsafe when the guard replaced the allocation net on more than
+    /// this fraction of a second's ticks (a net that no longer allocates).
+    pub max_fallback_fraction: f64,
 }
 
 impl Default for DaemonConfig {
@@ -99,12 +120,54 @@ impl Default for DaemonConfig {
             command_timeout_ms: 300,
             command_attempts: 5,
             prestream_ms: 200,
+            engage: Engage::Operator,
             arm: true,
             feedforward: true,
             integral_gain: DEFAULT_INTEGRAL.gain,
             integral_limit_m: DEFAULT_INTEGRAL.limit_m,
             integral_radius_m: DEFAULT_INTEGRAL.radius_m,
             force_qp: false,
+            max_position_error_m: 5.0,
+            max_speed_m_s: 15.0,
+            max_body_rate_rad_s: 35.0,
+            max_setpoint_distance_m: 3.0,
+            max_fallback_fraction: 0.5,
+        }
+    }
+}
+
+/// Who engages offboard control (see [`DaemonConfig::engage`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Engage {
+    /// The pilot or ground station switches the armed vehicle into
+    /// offboard; the daemon follows (and after the pilot switches out,
+    /// waits for the next switch in).
+    #[default]
+    Operator,
+    /// The daemon arms (if `arm`) and requests offboard itself.
+    Auto,
+}
+
+impl Engage {
+    /// `operator` or `auto`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Engage::Operator => "operator",
+            Engage::Auto => "auto",
+        }
+    }
+}
+
+impl std::str::FromStr for Engage {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "operator" => Ok(Engage::Operator),
+            "auto" => Ok(Engage::Auto),
+            other => Err(format!(
+                "unknown engagement `{other}` (expected operator or auto)"
+            )),
         }
     }
 }
@@ -118,6 +181,15 @@ pub const DEFAULT_INTEGRAL: IntegralAction = IntegralAction {
 };
 
 impl DaemonConfig {
+    /// The flight envelope these settings ask for.
+    pub fn envelope(&self) -> Envelope {
+        Envelope {
+            max_position_error_m: self.max_position_error_m,
+            max_speed_m_s: self.max_speed_m_s,
+            max_body_rate_rad_s: self.max_body_rate_rad_s,
+        }
+    }
+
     /// The integral action these settings ask for.
     pub fn integral(&self) -> IntegralAction {
         IntegralAction {
@@ -191,57 +263,142 @@ impl DaemonConfig {
                 reason,
             })
         };
-        if !(self.rate_hz.is_finite() && self.rate_hz >= 1.0 && self.rate_hz <= 2000.0) {
-            return bad("rate_hz", self.rate_hz, "must be within 1..=2000 Hz");
+        let range = |key, value: f64, lo: f64, hi: f64, reason| {
+            if value.is_finite() && (lo..=hi).contains(&value) {
+                Ok(())
+            } else {
+                bad(key, value, reason)
+            }
+        };
+        range(
+            "rate_hz",
+            self.rate_hz,
+            1.0,
+            2000.0,
+            "must be within 1..=2000 Hz",
+        )?;
+        range(
+            "stale_periods",
+            self.stale_periods,
+            1.0,
+            1e5,
+            "must be within 1..=100000 periods",
+        )?;
+        range(
+            "link_timeout_s",
+            self.link_timeout_s,
+            0.01,
+            60.0,
+            "must be within 0.01..=60 s",
+        )?;
+        if let Some(d) = self.duration_s {
+            range("duration_s", d, 1e-3, 1e6, "must be within 0.001..=1e6 s")?;
         }
-        if !(self.stale_periods.is_finite() && self.stale_periods >= 1.0) {
-            return bad("stale_periods", self.stale_periods, "must be at least 1");
+        if let Some(d) = self.deadline_us {
+            range("deadline_us", d, 0.0, 1e6, "must be within 0..=1e6 µs")?;
         }
-        if !(self.link_timeout_s.is_finite() && self.link_timeout_s > 0.0) {
-            return bad("link_timeout_s", self.link_timeout_s, "must be positive");
+        if let Some(p) = self.setpoint {
+            for x in p {
+                range(
+                    "setpoint",
+                    x,
+                    -1e4,
+                    1e4,
+                    "each coordinate must be finite and within ±10 km",
+                )?;
+            }
         }
-        if let Some(d) = self.duration_s
-            && !(d.is_finite() && d > 0.0)
-        {
-            return bad("duration_s", d, "must be positive");
-        }
-        if let Some(d) = self.deadline_us
-            && !(d.is_finite() && d >= 0.0)
-        {
-            return bad("deadline_us", d, "must not be negative");
-        }
-        if let Some(p) = self.setpoint
-            && p.iter().any(|x| !x.is_finite())
-        {
-            return bad("setpoint", f64::NAN, "must be finite");
-        }
-        if !(self.integral_gain.is_finite() && (0.0..=5.0).contains(&self.integral_gain)) {
-            return bad(
-                "integral_gain",
-                self.integral_gain,
-                "must be within 0..=5 1/s",
-            );
-        }
-        if !(self.integral_limit_m.is_finite() && (0.0..=1.0).contains(&self.integral_limit_m)) {
-            return bad(
-                "integral_limit_m",
-                self.integral_limit_m,
-                "must be within 0..=1 m",
-            );
-        }
-        if !(self.integral_radius_m.is_finite() && (0.0..=2.0).contains(&self.integral_radius_m)) {
-            return bad(
-                "integral_radius_m",
-                self.integral_radius_m,
-                "must be within 0..=2 m",
-            );
-        }
-        if self.command_attempts == 0 {
-            return bad("command_attempts", 0.0, "must be at least 1");
-        }
-        if self.deadline_misses == 0 {
-            return bad("deadline_misses", 0.0, "must be at least 1");
-        }
+        range(
+            "wait_vehicle_s",
+            self.wait_vehicle_s,
+            0.1,
+            86_400.0,
+            "must be within 0.1..=86400 s",
+        )?;
+        range(
+            "command_timeout_ms",
+            self.command_timeout_ms as f64,
+            10.0,
+            60_000.0,
+            "must be within 10..=60000 ms",
+        )?;
+        range(
+            "command_attempts",
+            self.command_attempts as f64,
+            1.0,
+            100.0,
+            "must be within 1..=100",
+        )?;
+        range(
+            "prestream_ms",
+            self.prestream_ms as f64,
+            0.0,
+            60_000.0,
+            "must be within 0..=60000 ms",
+        )?;
+        range(
+            "deadline_misses",
+            self.deadline_misses as f64,
+            1.0,
+            1e6,
+            "must be within 1..=1000000",
+        )?;
+        range(
+            "integral_gain",
+            self.integral_gain,
+            0.0,
+            5.0,
+            "must be within 0..=5 1/s",
+        )?;
+        range(
+            "integral_limit_m",
+            self.integral_limit_m,
+            0.0,
+            1.0,
+            "must be within 0..=1 m",
+        )?;
+        range(
+            "integral_radius_m",
+            self.integral_radius_m,
+            0.0,
+            2.0,
+            "must be within 0..=2 m",
+        )?;
+        range(
+            "max_position_error_m",
+            self.max_position_error_m,
+            0.1,
+            100.0,
+            "must be within 0.1..=100 m",
+        )?;
+        range(
+            "max_speed_m_s",
+            self.max_speed_m_s,
+            0.1,
+            100.0,
+            "must be within 0.1..=100 m/s",
+        )?;
+        range(
+            "max_body_rate_rad_s",
+            self.max_body_rate_rad_s,
+            0.1,
+            100.0,
+            "must be within 0.1..=100 rad/s",
+        )?;
+        range(
+            "max_setpoint_distance_m",
+            self.max_setpoint_distance_m,
+            0.0,
+            self.max_position_error_m,
+            "must be within 0..=max_position_error_m",
+        )?;
+        range(
+            "max_fallback_fraction",
+            self.max_fallback_fraction,
+            0.0,
+            1.0,
+            "must be within 0..=1",
+        )?;
         Ok(())
     }
 }

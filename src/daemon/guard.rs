@@ -57,6 +57,12 @@ impl GuardDecision {
         !matches!(self, GuardDecision::Net)
     }
 
+    /// Whether the net's output was replaced for a reason of its own (not
+    /// because the configuration forces the QP).
+    pub fn is_unforced_fallback(self) -> bool {
+        matches!(self, GuardDecision::Qp(r) | GuardDecision::Pinv(r) if r != FallbackReason::Forced)
+    }
+
     /// A short name for logs and records (`net`, `qp`, `pinv`).
     pub const fn name(self) -> &'static str {
         match self {

@@ -2,6 +2,7 @@
 //! references it follows, and (in `run`) the tokio tasks around them.
 
 mod config;
+mod envelope;
 mod guard;
 mod receive;
 mod record;
@@ -10,7 +11,8 @@ mod run;
 mod step;
 mod validate;
 
-pub use config::{ConfigError, DaemonConfig};
+pub use config::{ConfigError, DaemonConfig, Engage};
+pub use envelope::{Breach, Envelope};
 pub use guard::{BOUND_TOLERANCE, FallbackReason, Guard, GuardCounts, GuardDecision};
 pub use receive::{Event, LinkCounters};
 pub use record::{

@@ -7,10 +7,26 @@
 //!   between the state and the motors; a watchdog timer in the same loop
 //!   checks staleness, the link and pending commands every control period.
 //!
-//! Sequence: lock onto the vehicle → request the state stream
-//! (SET_MESSAGE_INTERVAL, ODOMETRY; ATTITUDE_QUATERNION + LOCAL_POSITION_NED
-//! when refused) → stream setpoints for `prestream_ms` → arm (if needed) →
-//! OFFBOARD → fly → hand back.
+//! Sequence: lock onto the vehicle (its PX4 autopilot's system and
+//! component) → request the state stream (SET_MESSAGE_INTERVAL, ODOMETRY;
+//! ATTITUDE_QUATERNION + LOCAL_POSITION_NED when refused) → stream
+//! setpoints → engage → fly → hand back. Engagement is the operator's by
+//! default (`engage = "operator"`): the daemon streams setpoints holding
+//! the vehicle where it is (what PX4 needs to allow the switch) and takes
+//! control only when it sees the pilot or ground station switch the armed
+//! vehicle into offboard, after having seen it out of offboard (a vehicle
+//! already in offboard when the daemon starts must be switched out and back
+//! in); it never arms and never requests offboard. When the pilot switches
+//! out, the daemon stops commanding and waits for the next switch in. With
+//! `engage = "auto"` (SITL, `fly`) the daemon arms (`arm`) and requests
+//! offboard itself after `prestream_ms`.
+//!
+//! States are flown on only inside the flight envelope ([`Envelope`]) and
+//! with a sane vehicle clock: a stamp that goes backwards or leaps more
+//! than [`MAX_STAMP_STEP_US`] ahead is dropped and counted, and a repeated
+//! stamp is flown but does not count as fresh (a frozen clock trips the
+//! stale-state failsafe). `duration_s` is flown on the vehicle clock so
+//! checked, with a backstop on the companion's monotonic clock.
 //!
 //! Hand-back (end of the flight, SIGINT/SIGTERM, or any failsafe): stop
 //! sending setpoints at once (the last output is never held), send a
@@ -18,8 +34,14 @@
 //! DO_SET_MODE, retried until acknowledged. Failsafe triggers: no state for
 //! `stale_periods` control periods, a non-finite state, no vehicle
 //! heartbeat for `link_timeout_s`, `deadline_misses` late ticks in a row, a
-//! fault of the step. If the pilot switches the vehicle out of offboard,
-//! the daemon stops commanding and leaves the mode alone.
+//! fault of the step, a state outside the envelope, the guard replacing
+//! the net on more than `max_fallback_fraction` of a second's ticks, a
+//! set-point farther than `max_setpoint_distance_m` when control begins.
+//! If the pilot switches the vehicle out of offboard (or disarms it), the
+//! daemon stops commanding and leaves the mode alone. Only a vehicle the
+//! daemon itself put into offboard, or that the pilot put into offboard
+//! for it, is switched to hold: before engagement a failsafe only stops the
+//! stream.
 
 use std::io;
 use std::path::PathBuf;
@@ -39,7 +61,8 @@ use crate::link::{
     set_message_interval, set_mode, status_text,
 };
 
-use super::config::DaemonConfig;
+use super::config::{DaemonConfig, Engage};
+use super::envelope::{Breach, Envelope};
 use super::guard::GuardCounts;
 use super::receive::{Event, LinkCounters, receive_task};
 use super::reference::{Reference, Trajectory};
@@ -77,11 +100,27 @@ pub enum FailsafeReason {
     DeadlineOverrun,
     /// The control step could not produce a command.
     StepFault(String),
+    /// The state left the flight envelope.
+    Envelope(Breach),
+    /// The guard replaced the net on too many of a second's ticks.
+    GuardFallbacks {
+        /// Fallbacks in the window.
+        fallbacks: u32,
+        /// Ticks in the window.
+        ticks: u32,
+    },
+    /// The set-point was too far from the vehicle when control would begin, m.
+    SetpointTooFar(f64),
 }
 
 impl FailsafeReason {
     fn text(&self) -> String {
         match self {
+            FailsafeReason::Envelope(b) => format!("outside the envelope ({b})"),
+            FailsafeReason::GuardFallbacks { fallbacks, ticks } => {
+                format!("guard fell back on {fallbacks} of {ticks} ticks")
+            }
+            FailsafeReason::SetpointTooFar(d) => format!("set-point {d:.2} m away"),
             FailsafeReason::StaleState => "stale state".into(),
             FailsafeReason::NonFiniteState(f) => format!("bad state ({f})"),
             FailsafeReason::LinkLost => "link lost".into(),
@@ -174,7 +213,22 @@ pub struct RunReport {
     pub link: LinkCounters,
     /// Model swaps.
     pub swaps: SwapCounts,
+    /// Times control was taken (each pilot switch into offboard, or the
+    /// daemon's own engagement).
+    pub engagements: u64,
+    /// States dropped for their stamp (backwards, or leaping ahead).
+    pub clock_faults: u64,
+    /// Ticks not streamed before engagement because the state was outside
+    /// the envelope (or the set-point too far).
+    pub envelope_holds: u64,
 }
+
+/// Largest step of the vehicle's stamps between two states flown on, µs;
+/// a state stamped farther ahead is dropped.
+pub const MAX_STAMP_STEP_US: u64 = 1_000_000;
+
+/// Window over which guard fallbacks are counted, s.
+pub const FALLBACK_WINDOW_S: f64 = 1.0;
 
 /// Where the control loop is.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, serde::Deserialize)]
@@ -186,8 +240,11 @@ pub enum Phase {
     RequestStreams,
     /// Waiting for the first state.
     WaitState,
-    /// Streaming setpoints before asking for offboard.
+    /// Streaming setpoints before asking for offboard (`engage = "auto"`).
     Prestream,
+    /// Streaming setpoints, waiting for the pilot to switch the armed
+    /// vehicle into offboard (`engage = "operator"`).
+    AwaitOperator,
     /// Arm requested.
     Arming,
     /// Offboard requested.
@@ -486,6 +543,21 @@ struct Flight<'c> {
     last_fallback_log: Option<Instant>,
     model: u32,
     swaps: SwapCounts,
+    envelope: Envelope,
+    /// The vehicle was seen out of offboard (or disarmed) since control was
+    /// last taken: a switch into offboard now is a new operator act.
+    operator_out: bool,
+    /// Stamp of the last state accepted, µs (vehicle clock).
+    last_stamp: Option<u64>,
+    last_position: Option<Vector3<f64>>,
+    /// When control was taken (monotonic; the duration's backstop).
+    offboard_since: Option<Instant>,
+    window_ticks: u32,
+    window_fallbacks: u32,
+    engagements: u64,
+    clock_faults: u64,
+    envelope_holds: u64,
+    last_warn: Option<Instant>,
 }
 
 fn cmd_of(m: &MavMessage) -> MavCmd {
@@ -531,7 +603,29 @@ impl<'c> Flight<'c> {
             last_fallback_log: None,
             model: 0,
             swaps: SwapCounts::default(),
+            envelope: config.envelope(),
+            operator_out: false,
+            last_stamp: None,
+            last_position: None,
+            offboard_since: None,
+            window_ticks: 0,
+            window_fallbacks: 0,
+            engagements: 0,
+            clock_faults: 0,
+            envelope_holds: 0,
+            last_warn: None,
         }
+    }
+
+    /// Whether a repeated warning may be logged now (at most once a second).
+    fn warn_due(&mut self) -> bool {
+        let due = self
+            .last_warn
+            .is_none_or(|t| t.elapsed() >= Duration::from_secs(1));
+        if due {
+            self.last_warn = Some(Instant::now());
+        }
+        due
     }
 
     fn target(&self) -> (u8, u8) {
@@ -586,10 +680,15 @@ impl<'c> Flight<'c> {
             Event::Heartbeat(s, at) => {
                 self.last_heartbeat = Some(at);
                 self.status = Some(s);
-                if self.phase == Phase::Offboard && s.mode != Px4Mode::Offboard {
-                    warn!(mode = %s.mode.name(), "the vehicle left offboard: no longer commanding");
-                    self.end = Some(EndReason::ModeChanged(s.mode.name()));
-                    self.done = true;
+                let in_offboard = s.mode == Px4Mode::Offboard && s.armed;
+                match self.phase {
+                    Phase::Offboard if !in_offboard => self.left_offboard(s).await,
+                    Phase::Offboard => {}
+                    Phase::AwaitOperator if in_offboard && self.operator_out => {
+                        self.operator_engaged(step).await;
+                    }
+                    _ if !in_offboard => self.operator_out = true,
+                    _ => {}
                 }
             }
             Event::Ack(command, result) => self.ack(command, result).await,
@@ -598,7 +697,7 @@ impl<'c> Flight<'c> {
                 if matches!(
                     r,
                     StateRefusal::NonFinite { .. } | StateRefusal::NotUnit { .. }
-                ) && self.commanding()
+                ) && self.watched()
                 {
                     self.failsafe(FailsafeReason::NonFiniteState(r.to_string()))
                         .await;
@@ -611,11 +710,123 @@ impl<'c> Flight<'c> {
         }
     }
 
-    fn commanding(&self) -> bool {
+    /// Whether setpoints are streamed.
+    fn streaming(&self) -> bool {
         matches!(
             self.phase,
-            Phase::Prestream | Phase::Arming | Phase::Engaging | Phase::Offboard
+            Phase::Prestream
+                | Phase::AwaitOperator
+                | Phase::Arming
+                | Phase::Engaging
+                | Phase::Offboard
         )
+    }
+
+    /// Whether the daemon asked for the vehicle, or was given it: only
+    /// then does a hand-back switch the vehicle to hold.
+    fn took_control(&self) -> bool {
+        matches!(
+            self.phase,
+            Phase::Arming | Phase::Engaging | Phase::Offboard
+        )
+    }
+
+    /// Whether stale state, link loss and bad states are failsafes (while
+    /// waiting for the pilot they only stop the stream, which stops by
+    /// itself without states).
+    fn watched(&self) -> bool {
+        self.took_control() || self.phase == Phase::Prestream
+    }
+
+    /// The pilot switched into offboard (after having been out of it):
+    /// control is taken here, at the vehicle's position and heading.
+    async fn operator_engaged(&mut self, step: &mut ControlStep) {
+        self.operator_out = false;
+        self.phase = Phase::Offboard;
+        let d = self
+            .last_position
+            .map_or(f64::INFINITY, |p| (p - self.centre).norm());
+        if d > self.config.max_setpoint_distance_m {
+            self.failsafe(FailsafeReason::SetpointTooFar(d)).await;
+            return;
+        }
+        self.taken(step);
+        info!(
+            centre = ?self.centre.as_slice(),
+            heading_deg = self.yaw_ref.to_degrees(),
+            "the pilot switched to offboard: control taken"
+        );
+        self.status_text(
+            MavSeverity::MAV_SEVERITY_INFO,
+            "wrenchpilot: offboard control taken (pilot switch)",
+        )
+        .await;
+    }
+
+    /// Control begins (either engagement).
+    fn taken(&mut self, step: &mut ControlStep) {
+        self.t0_usec = None;
+        self.offboard_since = Some(Instant::now());
+        self.engagements += 1;
+        self.window_ticks = 0;
+        self.window_fallbacks = 0;
+        step.reset();
+    }
+
+    /// The vehicle left offboard (or was disarmed) while the daemon flew.
+    async fn left_offboard(&mut self, s: VehicleStatus) {
+        let mode = if s.armed {
+            s.mode.name()
+        } else {
+            format!("{} (disarmed)", s.mode.name())
+        };
+        self.operator_out = true;
+        match self.config.engage {
+            Engage::Operator => {
+                warn!(%mode, "the vehicle left offboard: no longer commanding; waiting for the next switch into offboard");
+                self.phase = Phase::AwaitOperator;
+                self.offboard_since = None;
+                self.status_text(
+                    MavSeverity::MAV_SEVERITY_NOTICE,
+                    "wrenchpilot: pilot took over; switch to offboard to engage again",
+                )
+                .await;
+            }
+            Engage::Auto => {
+                warn!(%mode, "the vehicle left offboard: no longer commanding");
+                self.end = Some(EndReason::ModeChanged(mode));
+                self.done = true;
+            }
+        }
+    }
+
+    /// Checks a state's stamp against the last one accepted: `false` drops
+    /// it. In control, a stamp that goes backwards or leaps ahead is
+    /// dropped and counted; before control the clock is simply re-synced.
+    /// In control a repeated stamp is flown but is not fresh (before it,
+    /// the simulator's frozen lockstep start repeats its stamp).
+    fn clock_ok(&mut self, s: &VehicleEstimate, at: Instant) -> bool {
+        if let Some(prev) = self.last_stamp {
+            let sane = s.time_usec >= prev && s.time_usec - prev <= MAX_STAMP_STEP_US;
+            if !sane && self.took_control() {
+                self.clock_faults += 1;
+                if self.warn_due() {
+                    warn!(
+                        stamp_us = s.time_usec,
+                        last_us = prev,
+                        faults = self.clock_faults,
+                        "state dropped: its stamp is not a sane step of the vehicle clock"
+                    );
+                }
+                return false;
+            }
+            if sane && s.time_usec == prev && self.took_control() {
+                return true;
+            }
+        }
+        self.last_stamp = Some(s.time_usec);
+        self.last_state = Some(at);
+        true
     }
 
     async fn ack(&mut self, command: MavCmd, result: MavResult) {
@@ -652,6 +863,10 @@ impl<'c> Flight<'c> {
                 info!("offboard engaged");
                 self.phase = Phase::Offboard;
                 self.t0_usec = None;
+                self.offboard_since = Some(Instant::now());
+                self.engagements += 1;
+                self.window_ticks = 0;
+                self.window_fallbacks = 0;
                 self.status_text(
                     MavSeverity::MAV_SEVERITY_INFO,
                     "wrenchpilot: offboard control engaged",
@@ -689,22 +904,56 @@ impl<'c> Flight<'c> {
         step: &mut ControlStep,
         sink: &mut dyn TickSink,
     ) {
-        self.last_state = Some(at);
+        if !self.clock_ok(&s, at) {
+            return;
+        }
         if self.phase == Phase::WaitState {
             self.centre = self.config.setpoint.map_or(s.position, Vector3::from);
             self.yaw_ref = crate::policy::heading(&s.attitude);
             step.reset();
-            self.phase = Phase::Prestream;
-            self.prestream_until = Some(at + Duration::from_millis(self.config.prestream_ms));
-            info!(
-                centre = ?self.centre.as_slice(),
-                heading_deg = self.yaw_ref.to_degrees(),
-                "state stream up; streaming setpoints"
-            );
+            match self.config.engage {
+                Engage::Auto => {
+                    let d = (s.position - self.centre).norm();
+                    if d > self.config.max_setpoint_distance_m {
+                        self.failsafe(FailsafeReason::SetpointTooFar(d)).await;
+                        return;
+                    }
+                    self.phase = Phase::Prestream;
+                    self.prestream_until =
+                        Some(at + Duration::from_millis(self.config.prestream_ms));
+                    info!(
+                        centre = ?self.centre.as_slice(),
+                        heading_deg = self.yaw_ref.to_degrees(),
+                        "state stream up; streaming setpoints"
+                    );
+                }
+                Engage::Operator => {
+                    self.phase = Phase::AwaitOperator;
+                    info!(
+                        "state stream up; streaming setpoints; control is taken when the pilot switches the armed vehicle into offboard"
+                    );
+                    if !self.operator_out {
+                        info!(
+                            "the vehicle is in offboard already: it must be switched out and back in"
+                        );
+                    }
+                    self.status_text(
+                        MavSeverity::MAV_SEVERITY_INFO,
+                        "wrenchpilot: ready; switch to offboard to engage",
+                    )
+                    .await;
+                }
+            }
         }
-        if !self.commanding() {
+        if !self.streaming() {
             return;
         }
+        if self.phase == Phase::AwaitOperator && self.config.setpoint.is_none() {
+            // Hold where the vehicle is, whenever the pilot switches.
+            self.centre = s.position;
+            self.yaw_ref = crate::policy::heading(&s.attitude);
+        }
+        self.last_position = Some(s.position);
         let t = if self.phase == Phase::Offboard {
             let t0 = *self.t0_usec.get_or_insert(s.time_usec);
             s.time_usec.saturating_sub(t0) as f64 * 1e-6
@@ -720,6 +969,23 @@ impl<'c> Flight<'c> {
         let reference = trajectory
             .at_with_lead(&self.centre, t.max(0.0), &lead)
             .with_yaw(self.yaw_ref);
+        let envelope = if self.took_control() {
+            self.envelope
+        } else {
+            self.envelope
+                .with_position_bound(self.config.max_setpoint_distance_m)
+        };
+        if let Err(breach) = envelope.check(&s, &reference) {
+            if self.took_control() {
+                self.failsafe(FailsafeReason::Envelope(breach)).await;
+            } else {
+                self.envelope_holds += 1;
+                if self.warn_due() {
+                    warn!(%breach, held = self.envelope_holds, "state outside the envelope: no setpoints streamed");
+                }
+            }
+            return;
+        }
         let begin = Instant::now();
         let now = begin.duration_since(at);
         let result = step.step(&s, &reference, now);
@@ -783,8 +1049,36 @@ impl<'c> Flight<'c> {
         } else {
             self.misses_in_row = 0;
         }
-        if self.config.duration_s.is_some_and(|d| t >= d) {
-            self.hand_back(EndReason::Completed).await;
+        self.window_ticks += 1;
+        if command.decision.is_unforced_fallback() {
+            self.window_fallbacks += 1;
+        }
+        if self.window_ticks as f64 >= FALLBACK_WINDOW_S * self.config.rate_hz {
+            let (fallbacks, ticks) = (self.window_fallbacks, self.window_ticks);
+            self.window_ticks = 0;
+            self.window_fallbacks = 0;
+            if fallbacks as f64 > self.config.max_fallback_fraction * ticks as f64 {
+                self.failsafe(FailsafeReason::GuardFallbacks { fallbacks, ticks })
+                    .await;
+                return;
+            }
+        }
+        if let Some(d) = self.config.duration_s {
+            // The vehicle clock, checked step by step; the companion's
+            // monotonic clock as a backstop against a vehicle clock that
+            // runs slow (lockstep simulation runs it fast, never slow).
+            let backstop = self
+                .offboard_since
+                .is_some_and(|t0| t0.elapsed().as_secs_f64() > 2.0 * d + 5.0);
+            if backstop {
+                warn!(
+                    offboard_s = t,
+                    "duration reached on the companion's clock before the vehicle's: handing back"
+                );
+            }
+            if t >= d || backstop {
+                self.hand_back(EndReason::Completed).await;
+            }
         }
     }
 
@@ -848,7 +1142,7 @@ impl<'c> Flight<'c> {
                 return;
             }
         }
-        if !self.commanding() {
+        if !self.watched() {
             return;
         }
         if self
@@ -878,7 +1172,7 @@ impl<'c> Flight<'c> {
     }
 
     async fn shutdown(&mut self) {
-        if self.commanding() {
+        if self.streaming() {
             self.hand_back(EndReason::Shutdown).await;
         } else if self.phase != Phase::HandingBack {
             self.end = Some(EndReason::Shutdown);
@@ -890,11 +1184,11 @@ impl<'c> Flight<'c> {
         if self.phase == Phase::HandingBack {
             return;
         }
-        let was_commanding = self.commanding();
+        let had_control = self.took_control();
         self.end = Some(reason);
         self.phase = Phase::HandingBack;
         self.queue.clear();
-        if self.vehicle.is_none() || !was_commanding {
+        if self.vehicle.is_none() || !had_control {
             self.done = true;
             return;
         }
@@ -929,6 +1223,9 @@ impl<'c> Flight<'c> {
             compute_us: Percentiles::of(&self.computes),
             link,
             swaps: self.swaps.clone(),
+            engagements: self.engagements,
+            clock_faults: self.clock_faults,
+            envelope_holds: self.envelope_holds,
         })
     }
 }

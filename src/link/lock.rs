@@ -1,7 +1,9 @@
-//! Locking onto one vehicle. The first HEARTBEAT from an autopilot (with the
-//! configured system id and address, when given) fixes the vehicle's system
-//! id and address; from then on frames from anyone else are ignored and
-//! counted, and setpoints only ever go to the locked address.
+//! Locking onto one vehicle. The first HEARTBEAT from a PX4 autopilot
+//! (`MAV_AUTOPILOT_PX4`, with the configured system id and address, when
+//! given) fixes the vehicle's system id, component id and address; from
+//! then on frames from anyone else, including other components of the same
+//! system (a gimbal, a camera, another companion), are ignored and counted,
+//! and setpoints only ever go to the locked address.
 
 use mavlink::MavHeader;
 use mavlink::dialects::common::MavMessage;
@@ -60,7 +62,10 @@ impl VehicleLock {
     /// Judges a frame from `peer`.
     pub fn judge(&mut self, header: &MavHeader, message: &MavMessage, peer: Peer) -> Verdict {
         if let Some(v) = self.locked {
-            return if header.system_id == v.system_id as u32 && peer == v.peer {
+            return if header.system_id == v.system_id as u32
+                && header.component_id == v.component_id
+                && peer == v.peer
+            {
                 Verdict::Accept
             } else {
                 Verdict::Foreign
@@ -92,7 +97,7 @@ impl VehicleLock {
 mod tests {
     use super::*;
     use crate::link::messages::{Px4Mode, arm, autopilot_heartbeat, onboard_heartbeat};
-    use mavlink::dialects::common::MavType;
+    use mavlink::dialects::common::{MavAutopilot, MavType};
 
     fn header(system_id: u32) -> MavHeader {
         MavHeader {
@@ -135,6 +140,52 @@ mod tests {
         assert_eq!(lock.judge(&header(1), &px4(), udp(4)), Verdict::Foreign);
         assert_eq!(lock.judge(&header(2), &px4(), udp(3)), Verdict::Foreign);
         assert_eq!(lock.vehicle(), Some(v));
+    }
+
+    #[test]
+    fn other_components_of_the_vehicle_system_are_foreign() {
+        let mut lock = VehicleLock::new(None, None);
+        assert!(matches!(
+            lock.judge(&header(1), &px4(), udp(3)),
+            Verdict::Locked(_)
+        ));
+        // A gimbal (component 154) of system 1 on the same link: its
+        // heartbeat and its odometry are not the autopilot's.
+        let gimbal = MavHeader {
+            component_id: 154,
+            ..header(1)
+        };
+        let mut hb = px4();
+        if let MavMessage::HEARTBEAT(h) = &mut hb {
+            h.autopilot = MavAutopilot::MAV_AUTOPILOT_INVALID;
+            h.mavtype = MavType::MAV_TYPE_GIMBAL;
+        }
+        assert_eq!(lock.judge(&gimbal, &hb, udp(3)), Verdict::Foreign);
+        assert_eq!(
+            lock.judge(&gimbal, &arm((1, 1), true), udp(3)),
+            Verdict::Foreign
+        );
+        assert_eq!(lock.judge(&header(1), &px4(), udp(3)), Verdict::Accept);
+    }
+
+    #[test]
+    fn only_a_px4_heartbeat_locks() {
+        let mut lock = VehicleLock::new(None, None);
+        for autopilot in [
+            MavAutopilot::MAV_AUTOPILOT_INVALID,
+            MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+            MavAutopilot::MAV_AUTOPILOT_GENERIC,
+        ] {
+            let mut hb = px4();
+            if let MavMessage::HEARTBEAT(h) = &mut hb {
+                h.autopilot = autopilot;
+            }
+            assert_eq!(
+                lock.judge(&header(1), &hb, udp(3)),
+                Verdict::NotYet,
+                "{autopilot:?}"
+            );
+        }
     }
 
     #[test]

@@ -111,8 +111,10 @@ pub fn autopilot_heartbeat(mavtype: MavType, mode: Px4Mode, armed: bool) -> MavM
 /// What a vehicle's heartbeat says.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct VehicleStatus {
-    /// Whether the autopilot field names an autopilot (not a GCS or a
-    /// companion component).
+    /// Whether the heartbeat is a PX4 autopilot's (`MAV_AUTOPILOT_PX4`, and
+    /// not a GCS or a companion component): the only kind whose
+    /// `custom_mode` the daemon reads as PX4 modes, and the only kind it
+    /// locks onto.
     pub is_autopilot: bool,
     /// Armed.
     pub armed: bool,
@@ -124,7 +126,7 @@ impl VehicleStatus {
     /// Reads a heartbeat.
     pub fn of(h: &HEARTBEAT_DATA) -> Self {
         VehicleStatus {
-            is_autopilot: h.autopilot != MavAutopilot::MAV_AUTOPILOT_INVALID
+            is_autopilot: h.autopilot == MavAutopilot::MAV_AUTOPILOT_PX4
                 && h.mavtype != MavType::MAV_TYPE_GCS
                 && h.mavtype != MavType::MAV_TYPE_ONBOARD_CONTROLLER,
             armed: h

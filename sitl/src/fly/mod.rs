@@ -142,7 +142,12 @@ impl FlyOptions {
             scenario,
             pacing: Pacing::Lockstep,
             duration_s: None,
-            daemon: DaemonConfig::default(),
+            // SITL: the daemon engages by itself (a real vehicle's default
+            // is the pilot's switch).
+            daemon: DaemonConfig {
+                engage: wrenchpilot::daemon::Engage::Auto,
+                ..DaemonConfig::default()
+            },
             vehicle: VehicleConfig {
                 fidelity: Fidelity::High,
                 ..VehicleConfig::default()

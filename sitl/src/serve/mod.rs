@@ -6,5 +6,5 @@ mod vehicle;
 
 pub use server::{AUTOPILOT_COMPONENT, Pacing, serve};
 pub use vehicle::{
-    FaultPlan, OFFBOARD_TIMEOUT_S, SimVehicle, TruthSample, VehicleConfig, odometry,
+    FaultPlan, OFFBOARD_TIMEOUT_S, PilotPlan, SimVehicle, TruthSample, VehicleConfig, odometry,
 };

@@ -145,6 +145,7 @@ pub async fn serve(
             }
             _ = timer.tick() => {
                 let now = Instant::now();
+                vehicle.pilot(now);
                 vehicle.check_offboard_loss(now);
                 let waits = pacing == Pacing::Lockstep && vehicle.lockstep_waits();
                 if !waits {

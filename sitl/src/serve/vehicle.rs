@@ -76,6 +76,19 @@ pub struct VehicleConfig {
     pub no_odometry: bool,
     /// Injected faults.
     pub faults: FaultPlan,
+    /// The simulated pilot.
+    pub pilot: PilotPlan,
+}
+
+/// What a simulated pilot does with the mode switch, each on the wall
+/// clock (the daemon with `engage = "operator"` waits for it).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PilotPlan {
+    /// Arm (if disarmed) and switch to offboard this long after setpoints
+    /// start arriving, s (PX4 allows offboard only on a setpoint stream).
+    pub offboard_after_s: Option<f64>,
+    /// Switch back to hold this long after switching to offboard, s.
+    pub hold_after_s: Option<f64>,
 }
 
 impl Default for VehicleConfig {
@@ -91,6 +104,7 @@ impl Default for VehicleConfig {
             velocity_frame: MavFrame::MAV_FRAME_BODY_FRD,
             no_odometry: false,
             faults: FaultPlan::default(),
+            pilot: PilotPlan::default(),
         }
     }
 }
@@ -122,6 +136,10 @@ pub struct SimVehicle {
     hold_at: Vector3<f64>,
     setpoint: Option<[f32; 8]>,
     last_setpoint: Option<Instant>,
+    first_setpoint: Option<Instant>,
+    /// When the simulated pilot switched to offboard.
+    pilot_offboard_at: Option<Instant>,
+    pilot_done: bool,
     /// Requested intervals, µs (0 = off).
     odometry_us: f64,
     attitude_us: f64,
@@ -167,6 +185,9 @@ impl SimVehicle {
             hold_at: config.start,
             setpoint: None,
             last_setpoint: None,
+            first_setpoint: None,
+            pilot_offboard_at: None,
+            pilot_done: false,
             odometry_us: 0.0,
             attitude_us: 0.0,
             position_us: 0.0,
@@ -259,6 +280,7 @@ impl SimVehicle {
                 }
                 self.setpoint = Some(s.controls);
                 self.last_setpoint = Some(now);
+                self.first_setpoint.get_or_insert(now);
                 (None, Some(s.time_usec))
             }
             MavMessage::COMMAND_LONG(c) => {
@@ -344,6 +366,38 @@ impl SimVehicle {
         }
         tracing::info!(from = %self.mode.name(), to = %mode.name(), "vehicle mode");
         self.mode = mode;
+    }
+
+    /// The simulated pilot's switches that are due at `now` (wall clock).
+    pub fn pilot(&mut self, now: Instant) {
+        let plan = self.config.pilot;
+        if let (Some(after), Some(first), None) = (
+            plan.offboard_after_s,
+            self.first_setpoint,
+            self.pilot_offboard_at,
+        ) && now.duration_since(first).as_secs_f64() >= after
+        {
+            let fresh = self
+                .last_setpoint
+                .is_some_and(|t| now.duration_since(t).as_secs_f64() < OFFBOARD_TIMEOUT_S);
+            if fresh {
+                tracing::info!("pilot: arm and switch to offboard");
+                self.armed = true;
+                self.enter(Px4Mode::Offboard);
+                self.pilot_offboard_at = Some(now);
+                // The switch shows in the next heartbeat.
+                self.next_heartbeat = None;
+            }
+        }
+        if let (Some(after), Some(at), false) =
+            (plan.hold_after_s, self.pilot_offboard_at, self.pilot_done)
+            && now.duration_since(at).as_secs_f64() >= after
+        {
+            tracing::info!("pilot: switch to hold");
+            self.pilot_done = true;
+            self.enter(Px4Mode::Hold);
+            self.next_heartbeat = None;
+        }
     }
 
     /// Drops to hold when offboard setpoints stopped (wall clock).

@@ -57,6 +57,15 @@ pub struct FlyArgs {
     /// Force the QP fallback on every tick.
     #[arg(long)]
     force_qp: bool,
+    /// Who engages offboard: `auto` (the daemon arms and switches, the
+    /// default here) or `operator` (the daemon waits; a simulated pilot
+    /// arms and switches to offboard `--pilot-after` seconds after the
+    /// setpoint stream starts).
+    #[arg(long, default_value = "auto")]
+    engage: wrenchpilot::daemon::Engage,
+    /// With `--engage operator`: the simulated pilot's delay, s (wall clock).
+    #[arg(long, default_value_t = 0.5, value_parser = parse_pilot_delay)]
+    pilot_after: f64,
     /// Write every daemon tick to this MCAP file (Foxglove opens it;
     /// `wrenchpilot replay` checks it).
     #[arg(long)]
@@ -67,6 +76,15 @@ pub struct FlyArgs {
     /// Print the report as JSON.
     #[arg(long)]
     json: bool,
+}
+
+fn parse_pilot_delay(s: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|e| format!("{e}"))?;
+    if v.is_finite() && (0.0..=600.0).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!("{v}: must be within 0..=600 s"))
+    }
 }
 
 pub fn fly_cmd(args: &FlyArgs) -> Result<()> {
@@ -83,6 +101,10 @@ pub fn fly_cmd(args: &FlyArgs) -> Result<()> {
         opts.daemon = DaemonConfig::load(c)?;
     }
     opts.daemon.force_qp |= args.force_qp;
+    opts.daemon.engage = args.engage;
+    if args.engage == wrenchpilot::daemon::Engage::Operator {
+        opts.vehicle.pilot.offboard_after_s = Some(args.pilot_after);
+    }
     opts.pacing = if args.realtime {
         Pacing::RealTime
     } else {

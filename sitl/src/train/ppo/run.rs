@@ -72,7 +72,8 @@ pub struct TrainOptions {
 pub enum ExportIterate {
     /// The validated best: the run keeps the learner after each new best
     /// window of [`BEST_WINDOW`] iterations by mean return (the last
-    /// [`CANDIDATES`] of them); at the end each candidate and the last
+    /// [`CANDIDATES`] of them) and after each new best deterministic
+    /// success (the last [`DET_CANDIDATES`]); at the end each candidate and the last
     /// iterate fly [`VALIDATION_EPISODES`] episodes in the training's
     /// fidelity (seeds unlike `eval`'s), and the one with the highest
     /// success rate, then the lowest mean final error, is exported.
@@ -106,8 +107,15 @@ impl std::str::FromStr for ExportIterate {
 /// iteration's return is a mean over about a hundred episodes, noisy).
 pub const BEST_WINDOW: usize = 5;
 
-/// Candidate iterates kept for validation.
+/// Candidate iterates kept for validation by window return.
 pub const CANDIDATES: usize = 4;
+
+/// Candidate iterates kept for validation by deterministic success (each
+/// new best, or equal best with a lower mean final error, of the measure
+/// flown every [`DETERMINISTIC_EVERY`] iterations): late PPO iterates can
+/// lose the deterministic success while the return stays flat, so the
+/// return alone would not keep them.
+pub const DET_CANDIDATES: usize = 3;
 
 /// Episodes each candidate flies in validation (8 s each).
 pub const VALIDATION_EPISODES: usize = 200;
@@ -125,6 +133,9 @@ pub struct Candidate {
     pub window_return: f64,
     /// Mean success rate over the window.
     pub window_success: f64,
+    /// Why it was kept: `return` (a new best window return) or
+    /// `deterministic` (a new best deterministic success).
+    pub kept_for: &'static str,
     /// The learner after the window.
     pub learner: Learner,
 }
@@ -142,6 +153,8 @@ pub struct Validation {
     pub final_error_mean: f64,
     /// Crashed episodes.
     pub crashes: usize,
+    /// Why the learner was flown: `return`, `deterministic` or `last`.
+    pub kept_for: &'static str,
 }
 
 /// Mean return and success rate over the last [`BEST_WINDOW`] points of
@@ -355,6 +368,8 @@ pub fn train(
     let start = Instant::now();
     let mut reached = None;
     let mut candidates: Vec<Candidate> = Vec::new();
+    let mut det_candidates: Vec<Candidate> = Vec::new();
+    let mut best_det: Option<(f64, f64)> = None;
     let stopped = loop {
         if ppo.learner.env_steps >= opts.max_steps {
             break "max steps";
@@ -384,6 +399,29 @@ pub fn train(
             if let Some(last) = ppo.learner.curve.last_mut() {
                 last.det_success = p.det_success;
             }
+            let err = if report.final_error_mean.is_finite() {
+                report.final_error_mean
+            } else {
+                f64::INFINITY
+            };
+            if opts.export == ExportIterate::Best
+                && best_det.is_none_or(|(s, e)| {
+                    report.success_rate > s || (report.success_rate == s && err < e)
+                })
+            {
+                best_det = Some((report.success_rate, err));
+                if det_candidates.len() == DET_CANDIDATES {
+                    det_candidates.remove(0);
+                }
+                let (ret, succ) = window_means(&ppo.learner.curve).unwrap_or((f64::NAN, f64::NAN));
+                det_candidates.push(Candidate {
+                    point: p,
+                    window_return: ret,
+                    window_success: succ,
+                    kept_for: "deterministic",
+                    learner: ppo.learner.clone(),
+                });
+            }
         }
         // A line every 10 iterations for headless runs (the progress bar
         // hides itself when stderr is not a terminal); RUST_LOG=info shows it.
@@ -411,6 +449,7 @@ pub fn train(
                 point: p,
                 window_return: ret,
                 window_success: succ,
+                kept_for: "return",
                 learner: ppo.learner.clone(),
             });
         }
@@ -427,6 +466,15 @@ pub fn train(
             break "target reward";
         }
     };
+    for c in det_candidates {
+        if !candidates
+            .iter()
+            .any(|k| k.learner.iteration == c.learner.iteration)
+        {
+            candidates.push(c);
+        }
+    }
+    candidates.sort_by_key(|c| c.learner.iteration);
     Ok(TrainOutcome {
         stopped,
         env_steps: ppo.learner.env_steps,
@@ -461,6 +509,7 @@ fn validate_candidates<'o>(
         .iter()
         .map(|c| (Some(c), &c.learner, c.window_return))
         .collect();
+    // The last iterate is flown too unless it is a candidate already.
     if outcome
         .candidates
         .last()
@@ -470,7 +519,7 @@ fn validate_candidates<'o>(
     }
     let mut rows = Vec::new();
     let mut best: Option<(usize, f64, f64)> = None;
-    for (k, (_, learner, window_return)) in learners.iter().enumerate() {
+    for (k, (candidate, learner, window_return)) in learners.iter().enumerate() {
         let report = evaluator
             .evaluate(
                 learner,
@@ -504,6 +553,7 @@ fn validate_candidates<'o>(
             success_rate: report.success_rate,
             final_error_mean: report.final_error_mean,
             crashes: report.crashes,
+            kept_for: candidate.map_or("last", |c| c.kept_for),
         });
     }
     let choice = best.and_then(|(k, _, _)| learners[k].0);
@@ -511,11 +561,12 @@ fn validate_candidates<'o>(
 }
 
 fn write_validation(path: &std::path::Path, rows: &[Validation]) -> std::io::Result<()> {
-    let mut text = String::from("iteration,window_return,success_rate,final_error_mean,crashes\n");
+    let mut text =
+        String::from("iteration,window_return,success_rate,final_error_mean,crashes,kept_for\n");
     for r in rows {
         text.push_str(&format!(
-            "{},{},{},{},{}\n",
-            r.iteration, r.window_return, r.success_rate, r.final_error_mean, r.crashes
+            "{},{},{},{},{},{}\n",
+            r.iteration, r.window_return, r.success_rate, r.final_error_mean, r.crashes, r.kept_for
         ));
     }
     std::fs::write(path, text)
