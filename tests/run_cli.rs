@@ -264,3 +264,47 @@ fn a_bad_bundle_is_refused_before_the_link_opens() {
     let e = String::from_utf8_lossy(&out.stderr);
     assert!(e.contains("made for airframe `quad_x`, not `hex_x`"), "{e}");
 }
+
+#[test]
+fn a_set_point_too_far_is_refused_and_an_absurd_one_is_a_settings_error() {
+    let o = flight(
+        VehicleConfig::default(),
+        &[
+            "--duration",
+            "5",
+            "--setpoint",
+            "10,0,0",
+            "--engage",
+            "auto",
+        ],
+        &[],
+    );
+    let v = json(&o);
+    assert_eq!(o.code, Some(3), "{v}");
+    assert_eq!(v["end"]["kind"], "failsafe", "{v}");
+    assert!(
+        v["end"]["detail"]["setpoint_too_far"].as_f64().unwrap() > 9.9,
+        "{v}"
+    );
+    assert_eq!(v["offboard_ticks"], 0, "{v}");
+    assert!(o.vehicle.offboard_time().is_none(), "never in offboard");
+
+    let out = Command::new(env!("CARGO_BIN_EXE_wrenchpilot"))
+        .args([
+            "run",
+            "--airframe",
+            "params/airframes/quad_x.toml",
+            "--models",
+            "models/quad_x",
+            "--link",
+            "udpin:127.0.0.1:1",
+            "--setpoint",
+            "1e6,0,0",
+        ])
+        .current_dir(root())
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(e.contains("`setpoint`") && e.contains("1000000"), "{e}");
+}

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use mavlink::dialects::common::MavFrame;
-use wrenchpilot::daemon::{EndReason, FailsafeReason, Phase};
+use wrenchpilot::daemon::{Breach, EndReason, FailsafeReason, Phase};
 use wrenchpilot_sitl::fly::{Flight, FlyOptions, Scenario, fly, fly_until};
 use wrenchpilot_sitl::serve::FaultPlan;
 
@@ -170,6 +170,62 @@ fn a_nan_state_fails_safe_and_never_reaches_the_motors() {
 }
 
 #[test]
+fn an_implausible_state_fails_safe_and_is_never_flown() {
+    let mut o = options("quad_x", Scenario::Hover);
+    o.vehicle.faults = FaultPlan {
+        huge_state_from_s: Some(2.0),
+        ..FaultPlan::default()
+    };
+    let f = go(&o);
+    assert!(
+        matches!(
+            f.report.end,
+            EndReason::Failsafe(FailsafeReason::Envelope(Breach::PositionError(d))) if d > 1e29
+        ),
+        "{:?}",
+        f.report.end
+    );
+    assert!(f.report.handed_back);
+    // No tick was computed on it.
+    assert!(f.ticks.iter().all(|k| k.state.position.norm() < 10.0));
+    assert!(last_command_t(&f) < 2.01);
+}
+
+#[test]
+fn a_state_stamped_an_hour_ahead_is_dropped_and_the_flight_goes_on() {
+    let mut o = options("quad_x", Scenario::Hover);
+    o.vehicle.faults = FaultPlan {
+        stamp_jump_at_s: Some(1.0),
+        ..FaultPlan::default()
+    };
+    let f = go(&o);
+    let r = &f.report;
+    assert_eq!(r.end, EndReason::Completed, "{r:?}");
+    assert_eq!(r.daemon.clock_faults, 1, "{r:?}");
+    // The full 10 s were flown, not cut short by the leap.
+    assert!((r.flight_s - 10.0).abs() < 0.05, "{}", r.flight_s);
+    assert!(r.steady_state_error < 0.08, "{r:?}");
+}
+
+#[test]
+fn a_frozen_vehicle_clock_trips_the_stale_state_failsafe() {
+    let mut o = options("quad_x", Scenario::Hover);
+    o.duration_s = Some(600.0);
+    o.vehicle.faults = FaultPlan {
+        frozen_clock_from_s: Some(1.0),
+        ..FaultPlan::default()
+    };
+    let f = go(&o);
+    assert_eq!(
+        f.report.end,
+        EndReason::Failsafe(FailsafeReason::StaleState),
+        "{:?}",
+        f.report
+    );
+    assert!(f.report.handed_back);
+}
+
+#[test]
 fn a_lost_heartbeat_fails_safe() {
     let mut o = options("quad_x", Scenario::Hover);
     o.duration_s = Some(600.0);
@@ -207,13 +263,21 @@ fn garbage_and_strangers_do_not_stop_the_flight() {
     // Lockstep flies 10 s in a fraction of a second: fly longer so that
     // the 50 ms garbage bursts (wall clock) hit it many times.
     o.duration_s = Some(120.0);
-    let r = go(&o).report;
+    let f = go(&o);
+    let r = &f.report;
     assert_eq!(r.end, EndReason::Completed, "{r:?}");
     assert!(r.steady_state_error < 0.08);
     let link = &r.daemon.link;
     let dropped: u64 = link.dropped.values().sum();
     assert!(dropped > 10, "{link:?}");
     assert!(link.foreign > 3, "{link:?}");
+    // The gimbal's heartbeats (hold) did not end the flight above, and its
+    // odometry 100 m off was not flown on.
+    assert!(every_tick_near_home(&f), "a foreign state was flown on");
+}
+
+fn every_tick_near_home(f: &Flight) -> bool {
+    f.ticks.iter().all(|k| k.state.position.norm() < 1.0)
 }
 
 #[test]

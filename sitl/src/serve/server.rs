@@ -14,6 +14,10 @@ use super::vehicle::SimVehicle;
 /// Component id of the simulated autopilot (MAV_COMP_ID_AUTOPILOT1).
 pub const AUTOPILOT_COMPONENT: u8 = 1;
 
+/// Component id of the gimbal the garbage fault impersonates
+/// (MAV_COMP_ID_GIMBAL).
+pub const GIMBAL_COMPONENT: u8 = 154;
+
 /// How the physics is paced.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Pacing {
@@ -27,6 +31,7 @@ pub enum Pacing {
 struct Wire {
     tx: LinkSender,
     encoder: Encoder,
+    system_id: u8,
     peer: Option<Peer>,
     out: Vec<MavMessage>,
     noise: u64,
@@ -70,6 +75,23 @@ impl Wire {
         let _ = self.tx.send(peer, &frame).await;
         let mut stranger = Encoder::new(77, 1);
         let _ = self.tx.send(peer, stranger.encode(&hb)).await;
+        // Another component of the vehicle's own system (a gimbal): its
+        // heartbeat says hold, its odometry is 100 m off.
+        let mut gimbal = Encoder::new(self.system_id, GIMBAL_COMPONENT);
+        let mut ghb = hb.clone();
+        if let mavlink::dialects::common::MavMessage::HEARTBEAT(h) = &mut ghb {
+            h.autopilot = mavlink::dialects::common::MavAutopilot::MAV_AUTOPILOT_INVALID;
+            h.mavtype = mavlink::dialects::common::MavType::MAV_TYPE_GIMBAL;
+        }
+        let _ = self.tx.send(peer, gimbal.encode(&ghb)).await;
+        let far = crate::plant::VehicleState::at_rest(nalgebra::Vector3::new(100.0, 0.0, 0.0));
+        let odo = super::vehicle::odometry(
+            &far,
+            0,
+            mavlink::dialects::common::MavFrame::MAV_FRAME_BODY_FRD,
+        );
+        let odo = mavlink::dialects::common::MavMessage::ODOMETRY(odo);
+        let _ = self.tx.send(peer, gimbal.encode(&odo)).await;
     }
 }
 
@@ -86,6 +108,7 @@ pub async fn serve(
     let mut wire = Wire {
         tx,
         encoder: Encoder::new(vehicle.system_id(), AUTOPILOT_COMPONENT),
+        system_id: vehicle.system_id(),
         peer,
         out: Vec::with_capacity(8),
         noise: 0x2545_F491_4F6C_DD1D,

@@ -50,6 +50,12 @@ pub struct FaultPlan {
     pub stop_state_from_s: Option<f64>,
     /// Stop sending heartbeats from here on (state continues).
     pub stop_heartbeat_from_s: Option<f64>,
+    /// Report a position 10³⁰ m away from here on (finite, implausible).
+    pub huge_state_from_s: Option<f64>,
+    /// Stamp one state an hour ahead at this time (the rest stay right).
+    pub stamp_jump_at_s: Option<f64>,
+    /// Freeze the stamps of the state stream from here on.
+    pub frozen_clock_from_s: Option<f64>,
 }
 
 /// Settings of the simulated vehicle.
@@ -152,6 +158,8 @@ pub struct SimVehicle {
     offboard_t0: Option<f64>,
     was_offboard: bool,
     truth: Vec<TruthSample>,
+    stamp_jumped: bool,
+    frozen_stamp: Option<u64>,
 }
 
 impl SimVehicle {
@@ -199,6 +207,8 @@ impl SimVehicle {
             offboard_t0: None,
             was_offboard: false,
             truth: Vec::new(),
+            stamp_jumped: false,
+            frozen_stamp: None,
             config,
         })
     }
@@ -489,10 +499,21 @@ impl SimVehicle {
             return;
         }
         let mut s = self.plant.measured_state();
-        if self.fault_active(self.config.faults.nan_state_from_s) {
+        let faults = &self.config.faults;
+        if self.fault_active(faults.nan_state_from_s) {
             s.position.x = f64::NAN;
         }
-        let time_usec = self.time_usec();
+        if self.fault_active(faults.huge_state_from_s) {
+            s.position.z = 1e30;
+        }
+        let mut time_usec = self.time_usec();
+        if self.fault_active(faults.frozen_clock_from_s) {
+            time_usec = *self.frozen_stamp.get_or_insert(time_usec);
+        }
+        if !self.stamp_jumped && self.fault_active(faults.stamp_jump_at_s) {
+            self.stamp_jumped = true;
+            time_usec += 3_600_000_000;
+        }
         if send_o {
             out.push(MavMessage::ODOMETRY(odometry(
                 &s,
