@@ -330,9 +330,18 @@ fn run_rejects_bad_lengths_and_non_finite_values() {
         Activation::Identity,
         Activation::Identity,
     );
-    // A weight so large that a moderate input overflows f32 in the hidden
-    // layer, and so in the output.
+    // A weight past MAX_ABS_WEIGHT is no trained net: refused at load.
     spec.layers[0].weight[0] = 3e38;
+    let path = dir.join("absurd.onnx");
+    onnx::write(&spec, &path).unwrap();
+    let err = OnnxNet::load(&path, &NetSpec::named("x", "y", 3, 2)).unwrap_err();
+    assert!(
+        matches!(err, PolicyError::BadWeight { index: 0, .. }),
+        "{err}"
+    );
+    // The largest weight allowed, with a huge (finite) input, overflows f32
+    // in the hidden layer, and so in the output.
+    spec.layers[0].weight[0] = wrenchpilot::policy::MAX_ABS_WEIGHT;
     let path = dir.join("overflow.onnx");
     onnx::write(&spec, &path).unwrap();
     let mut net = OnnxNet::load(&path, &NetSpec::named("x", "y", 3, 2)).unwrap();
@@ -356,7 +365,7 @@ fn run_rejects_bad_lengths_and_non_finite_values() {
         matches!(err, PolicyError::NonFiniteInput { index: 1, .. }),
         "{err}"
     );
-    let err = net.run(&[2.0, 0.0, 0.0], &mut out).unwrap_err();
+    let err = net.run(&[1e36, 0.0, 0.0], &mut out).unwrap_err();
     assert!(
         err.to_string()
             .starts_with(&format!("{}: output[0] is ", path.display())),

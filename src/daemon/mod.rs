@@ -4,6 +4,7 @@
 mod config;
 mod envelope;
 mod guard;
+mod probe_flight;
 mod receive;
 mod record;
 mod reference;
@@ -14,6 +15,10 @@ mod validate;
 pub use config::{ConfigError, DaemonConfig, Engage};
 pub use envelope::{Breach, Envelope};
 pub use guard::{BOUND_TOLERANCE, FallbackReason, Guard, GuardCounts, GuardDecision};
+pub use probe_flight::{
+    PROBE_FLIGHT_S, PROBE_FLIGHTS, PROBE_MAX_EXCURSION_M, PROBE_SETTLED_M, PROBE_SETTLED_SPEED,
+    ProbeFlight, probe_flights,
+};
 pub use receive::{Event, LinkCounters};
 pub use record::{
     COMMAND_TOPIC, McapRecorder, REFERENCE_TOPIC, RecordError, RecordMeta, RecordedTick, Recording,

@@ -6,7 +6,9 @@
 //! - the allocation net against the QP expert on seeded probe wrenches of
 //!   the box that the QP meets exactly: at most [`MAX_OVER_BOUND`] of them
 //!   may miss by more than the bundle's guard residual bound (the guard
-//!   would otherwise fall back constantly).
+//!   would otherwise fall back constantly);
+//! - closed-loop probe flights ([`super::probe_flight`]): from eight
+//!   offsets and headings near the set-point the bundle must settle.
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -19,6 +21,7 @@ use crate::allocation::{AllocationError, AllocationProblem, Allocator, QpExpert}
 use crate::link::VehicleEstimate;
 use crate::policy::{Bundle, BundleError};
 
+use super::probe_flight::{ProbeFlight, probe_flights};
 use super::reference::Reference;
 use super::step::{ControlStep, StepBuildError};
 
@@ -50,6 +53,8 @@ pub struct BundleCheck {
     pub over_bound: f64,
     /// Largest |u_net − u_qp| / (u_max − u_min) over the rotors.
     pub thrust_gap_max: f64,
+    /// The closed-loop probe flights.
+    pub probe_flights: Vec<ProbeFlight>,
 }
 
 /// Why a bundle must not fly.
@@ -75,6 +80,20 @@ pub enum ValidationError {
         position: [f64; 3],
         /// What went wrong.
         message: String,
+    },
+    /// A closed-loop probe flight did not settle.
+    #[error(
+        "{}: probe flight at heading {:.0}° from {:?} m does not hold hover: ends {:.3} m off at {:.2} m/s, at most {:.2} m off on the way{} (bounds: {} m, {} m/s, {} m)",
+        dir.display(), flight.heading_deg, flight.start, flight.final_error_m, flight.final_speed,
+        flight.max_error_m, flight.fault.as_ref().map_or(String::new(), |f| format!(", stopped by: {f}")),
+        super::probe_flight::PROBE_SETTLED_M, super::probe_flight::PROBE_SETTLED_SPEED,
+        super::probe_flight::PROBE_MAX_EXCURSION_M
+    )]
+    ProbeFlight {
+        /// The bundle.
+        dir: PathBuf,
+        /// The flight that failed.
+        flight: Box<ProbeFlight>,
     },
     /// The allocation net misses too many admissible wrenches.
     #[error(
@@ -157,6 +176,7 @@ pub fn validate_bundle(
             over as f64 / used as f64
         },
         thrust_gap_max: gap,
+        probe_flights: Vec::new(),
     };
     if check.over_bound > MAX_OVER_BOUND {
         return Err(ValidationError::Residual {
@@ -198,6 +218,15 @@ pub fn validate_bundle(
             return Err(fail(format!("motor {} command {}", i + 1, c.controls[i])));
         }
     }
+    let flights = probe_flights(airframe, &mut step).unwrap_or_default();
+    if let Some(bad) = flights.iter().find(|f| !f.passed()) {
+        return Err(ValidationError::ProbeFlight {
+            dir: dir.to_path_buf(),
+            flight: Box::new(bad.clone()),
+        });
+    }
+    let mut check = check;
+    check.probe_flights = flights;
     step.guard_mut().reset_counts();
     Ok((step, check))
 }

@@ -159,6 +159,36 @@ fn tensor_f32(t: &pb::TensorProto) -> Option<(Vec<usize>, Vec<f32>)> {
     (data.len() == count).then_some((dims, data))
 }
 
+/// The first float32 constant of `graph` (initializers, then `Constant`
+/// nodes) that is non-finite or larger in magnitude than `max_abs`: its
+/// tensor's name, the flat index and the value.
+pub(super) fn first_bad_weight(
+    graph: &pb::GraphProto,
+    max_abs: f32,
+) -> Option<(String, usize, f32)> {
+    let bad = |name: &str, t: &pb::TensorProto| {
+        let (_, values) = tensor_f32(t)?;
+        let k = values
+            .iter()
+            .position(|v| !(v.is_finite() && v.abs() <= max_abs))?;
+        Some((name.to_string(), k, values[k]))
+    };
+    graph
+        .initializer
+        .iter()
+        .find_map(|t| bad(&t.name, t))
+        .or_else(|| {
+            graph
+                .node
+                .iter()
+                .filter(|n| n.op_type == "Constant")
+                .find_map(|n| {
+                    let t = attr(n, "value")?.t.as_ref()?;
+                    bad(n.output.first().map_or("", |s| s.as_str()), t)
+                })
+        })
+}
+
 fn attr<'a>(node: &'a pb::NodeProto, name: &str) -> Option<&'a pb::AttributeProto> {
     node.attribute.iter().find(|a| a.name == name)
 }

@@ -25,7 +25,7 @@ pub use observation::{
     CONTROLLER_INPUT, CONTROLLER_OUTPUT, HEADING_OBSERVATION_LAYOUT, OBSERVATION_LAYOUT,
     OBSERVATION_WIDTH, ObservationFrame, heading, heading_of_wxyz,
 };
-pub use onnx_net::{Engine, NetSpec, OnnxNet, PolicyError, Role};
+pub use onnx_net::{Engine, MAX_ABS_WEIGHT, NetSpec, OnnxNet, PolicyError, Role};
 
 pub use dense::{DenseActivation, DenseChain, DenseLayerWeights, PARITY_TOLERANCE};
 

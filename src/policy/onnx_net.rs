@@ -24,7 +24,7 @@
 //! ([`Engine::Tract`]) and allocate a few small buffers per operator.
 //! `sitl/tests/onnx_alloc.rs` checks that exported nets allocate nothing.
 
-use super::dense::{DenseChain, DenseLayerWeights, PARITY_TOLERANCE};
+use super::dense::{DenseChain, DenseLayerWeights, PARITY_TOLERANCE, first_bad_weight};
 use std::collections::HashSet;
 use std::fmt;
 use std::panic::{AssertUnwindSafe, catch_unwind};
@@ -204,6 +204,33 @@ pub enum PolicyError {
         /// The shape tract inferred.
         found: String,
     },
+    /// A weight is NaN, infinite or absurdly large ([`MAX_ABS_WEIGHT`]).
+    #[error("{}: weight `{tensor}`[{index}] is {value}: not a trained net (|w| ≤ {} expected)", path.display(), MAX_ABS_WEIGHT)]
+    BadWeight {
+        /// The file.
+        path: PathBuf,
+        /// The initializer or constant.
+        tensor: String,
+        /// Flat index in it.
+        index: usize,
+        /// The value.
+        value: f32,
+    },
+    /// The dense reading of the graph and tract compute different outputs:
+    /// one of them is wrong about the file, so neither is trusted.
+    #[error("{}: the dense engine and tract disagree on probe input {probe} (output {index}: {dense} against {tract})", path.display())]
+    EngineDisagreement {
+        /// The file.
+        path: PathBuf,
+        /// Which probe input (0: all zeros).
+        probe: usize,
+        /// Output index.
+        index: usize,
+        /// The dense engine's value.
+        dense: f32,
+        /// tract's value.
+        tract: f32,
+    },
     /// tract could not parse, type, optimize or plan the graph.
     #[error("{}: tract cannot {stage} the model: {message}", path.display())]
     Tract {
@@ -333,6 +360,10 @@ impl fmt::Display for Engine {
 
 /// Number of seeded probe batches the dense chain must reproduce tract on.
 const PARITY_PROBES: usize = 4;
+
+/// Largest weight magnitude a loaded net may have. The shipped nets' are
+/// below 10; a value past this is a corrupted or hand-made file.
+pub const MAX_ABS_WEIGHT: f32 = 1e4;
 
 /// The symbolic batch dimension of a declared `[batch, width]` input.
 fn batch_symbol(value: &pb::ValueInfoProto) -> Option<String> {
@@ -539,6 +570,14 @@ impl OnnxNet {
             .graph
             .as_ref()
             .ok_or_else(|| PolicyError::NoGraph { path: path.into() })?;
+        if let Some((tensor, index, value)) = first_bad_weight(graph, MAX_ABS_WEIGHT) {
+            return Err(PolicyError::BadWeight {
+                path: path.into(),
+                tensor,
+                index,
+                value,
+            });
+        }
 
         // Inputs: graph inputs that are not initializers (older exporters list
         // the weights as inputs too).
@@ -671,18 +710,15 @@ impl OnnxNet {
             poisoned: false,
         };
         if let Some(chain) = dense {
-            net.adopt_if_parity(chain).map_err(|e| PolicyError::Tract {
-                path: path.into(),
-                stage: "run",
-                message: format!("{e:#}"),
-            })?;
+            net.adopt_if_parity(chain)?;
         }
         Ok(net)
     }
 
     /// Runs `chain` and tract on seeded probes and keeps the chain when they
-    /// agree to [`PARITY_TOLERANCE`]; otherwise tract stays the engine.
-    fn adopt_if_parity(&mut self, mut chain: DenseChain) -> TractResult<()> {
+    /// agree to [`PARITY_TOLERANCE`]; when they disagree the file is
+    /// refused (one engine misreads it, and which cannot be told here).
+    fn adopt_if_parity(&mut self, mut chain: DenseChain) -> Result<(), PolicyError> {
         if chain.inputs() != self.inputs || chain.outputs() != self.outputs {
             tracing::debug!(path = %self.path.display(), "dense chain widths differ from the spec; running on tract");
             return Ok(());
@@ -706,17 +742,25 @@ impl OnnxNet {
                     (z >> 40) as f32 / (1u64 << 24) as f32 * 4.0 - 2.0
                 };
             }
-            self.run_unchecked(&x, &mut reference)?;
+            self.run_unchecked(&x, &mut reference)
+                .map_err(|e| PolicyError::Tract {
+                    path: self.path.clone(),
+                    stage: "run",
+                    message: format!("{e:#}"),
+                })?;
             chain.run(&x, &mut candidate);
-            let agree = reference.iter().zip(&candidate).all(|(r, c)| {
-                (r - c).abs() <= PARITY_TOLERANCE * r.abs().max(1.0) || (r.is_nan() && c.is_nan())
+            let differs = reference.iter().zip(&candidate).position(|(r, c)| {
+                let close = (r - c).abs() <= PARITY_TOLERANCE * r.abs().max(1.0);
+                !close
             });
-            if !agree {
-                tracing::warn!(
-                    path = %self.path.display(),
-                    "the dense reading of the graph differs from tract on a probe; running on tract (allocates per call)"
-                );
-                return Ok(());
+            if let Some(index) = differs {
+                return Err(PolicyError::EngineDisagreement {
+                    path: self.path.clone(),
+                    probe,
+                    index,
+                    dense: candidate[index],
+                    tract: reference[index],
+                });
             }
         }
         self.dense = Some(chain);

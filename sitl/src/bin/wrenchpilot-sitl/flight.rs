@@ -8,7 +8,7 @@ use anyhow::{Context, Result};
 use mavlink::dialects::common::MavFrame;
 use tokio::sync::watch;
 use wrenchpilot::Airframe;
-use wrenchpilot::daemon::{DaemonConfig, RecordMeta, write_recording};
+use wrenchpilot::daemon::{DaemonConfig, EndReason, RecordMeta, write_recording};
 use wrenchpilot::link::{LinkAddress, Peer, open, udp_halves};
 use wrenchpilot_sitl::fly::{FlyOptions, Scenario, fly, plot};
 use wrenchpilot_sitl::plant::Fidelity;
@@ -173,6 +173,11 @@ pub fn fly_cmd(args: &FlyArgs) -> Result<()> {
         if let Some(p) = &args.record {
             println!("  record: {} ({} ticks)", p.display(), flight.ticks.len());
         }
+    }
+    // The report is out (and the files written) either way; a flight that
+    // did not complete is a failed command.
+    if r.end != EndReason::Completed {
+        anyhow::bail!("the flight did not complete: {:?}", r.end);
     }
     Ok(())
 }

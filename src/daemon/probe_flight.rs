@@ -1,0 +1,175 @@
+//! Closed-loop probe flights: part of a bundle's validation. A bundle is
+//! judged by flying it, not only by the finiteness of its outputs: a net
+//! with a corrupted weight or a lost output squashing can give finite,
+//! in-range commands on every probe state and still fly into the ground.
+//!
+//! Each probe starts the vehicle near its set-point (a few decimetres off,
+//! tilted by 10°, at one of eight headings) and flies the whole control
+//! step against a noise-free rigid body with first-order motor lag (the
+//! paper's eqs. 2–5, integrated semi-implicitly at the control rate; the
+//! SITL plant is the full model and a test compares the two). The bundle
+//! passes when every probe stays within [`PROBE_MAX_EXCURSION_M`] and ends
+//! within [`PROBE_SETTLED_M`] of the set-point, slower than
+//! [`PROBE_SETTLED_SPEED`].
+
+use std::time::Duration;
+
+use nalgebra::{Matrix3, UnitQuaternion, Vector3};
+use serde::Serialize;
+
+use super::reference::Reference;
+use super::step::ControlStep;
+use crate::Airframe;
+use crate::airframe::GRAVITY;
+use crate::allocation::{AllocationProblem, Flyability};
+use crate::link::VehicleEstimate;
+
+/// Probe flights per validation (one per 45° of heading).
+pub const PROBE_FLIGHTS: usize = 8;
+/// Length of each, s.
+pub const PROBE_FLIGHT_S: f64 = 4.0;
+/// Their control and integration rate, Hz.
+pub const PROBE_RATE_HZ: f64 = 250.0;
+/// Largest distance from the set-point at the end, m.
+pub const PROBE_SETTLED_M: f64 = 0.15;
+/// Largest speed at the end, m/s.
+pub const PROBE_SETTLED_SPEED: f64 = 0.3;
+/// Largest distance from the set-point at any time, m.
+pub const PROBE_MAX_EXCURSION_M: f64 = 1.5;
+
+/// One probe flight's outcome.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ProbeFlight {
+    /// Heading, degrees ENU.
+    pub heading_deg: f64,
+    /// Start offset from the set-point, m.
+    pub start: [f64; 3],
+    /// Distance from the set-point at the end, m.
+    pub final_error_m: f64,
+    /// Speed at the end, m/s.
+    pub final_speed: f64,
+    /// Largest distance from the set-point, m.
+    pub max_error_m: f64,
+    /// Why the flight stopped early (a step fault), if it did.
+    pub fault: Option<String>,
+}
+
+impl ProbeFlight {
+    /// Whether it meets the bounds.
+    pub fn passed(&self) -> bool {
+        self.fault.is_none()
+            && self.max_error_m <= PROBE_MAX_EXCURSION_M
+            && self.final_error_m <= PROBE_SETTLED_M
+            && self.final_speed <= PROBE_SETTLED_SPEED
+    }
+}
+
+/// The noise-free body a probe flies.
+struct ProbeBody {
+    problem: AllocationProblem,
+    mass: f64,
+    inertia: Matrix3<f64>,
+    inv_inertia: Matrix3<f64>,
+    time_constant: Vec<f64>,
+    thrust: Vec<f64>,
+    p: Vector3<f64>,
+    v: Vector3<f64>,
+    q: UnitQuaternion<f64>,
+    w: Vector3<f64>,
+}
+
+impl ProbeBody {
+    fn step(&mut self, controls: &[f32], dt: f64) {
+        let (lo, hi) = (self.problem.thrust_min(), self.problem.thrust_max());
+        for i in 0..self.thrust.len() {
+            let c = controls[i];
+            let target = if c.is_finite() {
+                (c.clamp(0.0, 1.0) as f64) * hi[i]
+            } else {
+                lo[i]
+            };
+            // First-order lag, exact for a command held over the period.
+            let k = 1.0 - (-dt / self.time_constant[i].max(1e-6)).exp();
+            self.thrust[i] += k * (target - self.thrust[i]);
+        }
+        let wrench = self.problem.achieved(&self.thrust);
+        let a = self.q * wrench.force() / self.mass - Vector3::new(0.0, 0.0, GRAVITY);
+        let w_dot = self.inv_inertia * (wrench.torque() - self.w.cross(&(self.inertia * self.w)));
+        self.v += a * dt;
+        self.p += self.v * dt;
+        self.w += w_dot * dt;
+        self.q *= UnitQuaternion::from_scaled_axis(self.w * dt);
+    }
+}
+
+/// Flies the [`PROBE_FLIGHTS`] probes with `step` (its integral action and
+/// feed-forward as set; the step is reset before each and after the last).
+/// `None` when the airframe cannot hover (validation refuses it earlier).
+pub fn probe_flights(airframe: &Airframe, step: &mut ControlStep) -> Option<Vec<ProbeFlight>> {
+    let hover = Flyability::of(airframe).ok()?.hover_thrust;
+    let inv_inertia = airframe.inertia.try_inverse()?;
+    let dt = 1.0 / PROBE_RATE_HZ;
+    let ticks = (PROBE_FLIGHT_S * PROBE_RATE_HZ).round() as usize;
+    let mut out = Vec::with_capacity(PROBE_FLIGHTS);
+    for k in 0..PROBE_FLIGHTS {
+        let heading = (k as f64 * 45.0).to_radians();
+        let turn = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), heading);
+        let sign = |b: bool| if b { 1.0 } else { -1.0 };
+        let start = turn * Vector3::new(0.3, 0.2 * sign(k % 2 == 0), 0.2 * sign(k % 4 < 2));
+        let tilt_axis = turn * Vector3::new(sign(k % 3 == 0), 1.0, 0.0).normalize();
+        let mut body = ProbeBody {
+            problem: AllocationProblem::from_airframe(airframe),
+            mass: airframe.mass,
+            inertia: airframe.inertia,
+            inv_inertia,
+            time_constant: airframe.rotors.iter().map(|r| r.time_constant).collect(),
+            thrust: hover.to_vec(),
+            p: start,
+            v: Vector3::zeros(),
+            q: UnitQuaternion::from_scaled_axis(tilt_axis * 10f64.to_radians()) * turn,
+            w: Vector3::zeros(),
+        };
+        let reference = Reference::hold(Vector3::zeros()).with_yaw(heading);
+        step.reset();
+        let mut flight = ProbeFlight {
+            heading_deg: heading.to_degrees(),
+            start: start.into(),
+            final_error_m: f64::INFINITY,
+            final_speed: f64::INFINITY,
+            max_error_m: start.norm(),
+            fault: None,
+        };
+        for tick in 0..ticks {
+            let state = VehicleEstimate {
+                time_usec: 1_000_000 + (tick as f64 * dt * 1e6).round() as u64,
+                position: body.p,
+                velocity: body.v,
+                attitude: body.q,
+                body_rates: body.w,
+            };
+            let command = match step.step(&state, &reference, Duration::ZERO) {
+                Ok(c) => c,
+                Err(e) => {
+                    flight.fault = Some(e.to_string());
+                    break;
+                }
+            };
+            body.step(command.active_controls(), dt);
+            let e = body.p.norm();
+            flight.max_error_m =
+                flight
+                    .max_error_m
+                    .max(if e.is_finite() { e } else { f64::INFINITY });
+            if !(e.is_finite() && e < 100.0) {
+                break;
+            }
+        }
+        if flight.fault.is_none() && flight.max_error_m.is_finite() {
+            flight.final_error_m = body.p.norm();
+            flight.final_speed = body.v.norm();
+        }
+        out.push(flight);
+    }
+    step.reset();
+    Some(out)
+}

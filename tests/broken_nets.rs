@@ -1,0 +1,131 @@
+//! Broken controllers are refused before they fly (issue #12): a bundle
+//! with one NaN bias, an absurd weight, or a controller without its output
+//! squashing, each with its checksum updated so that only the net itself
+//! is wrong. The shipped bundle passes the same checks (probe flights
+//! included).
+
+use std::path::{Path, PathBuf};
+
+use wrenchpilot::Airframe;
+use wrenchpilot::daemon::{ValidationError, validate_bundle};
+use wrenchpilot::policy::onnx_export::{ExportSpec, to_bytes};
+use wrenchpilot::policy::{
+    CONTROLLER_INPUT, CONTROLLER_OUTPUT, DenseActivation, DenseLayerWeights, NetSpec,
+    OBSERVATION_WIDTH, OnnxNet, PolicyError, sha256_hex,
+};
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn quad() -> Airframe {
+    Airframe::load(&root().join("params/airframes/quad_x.toml")).unwrap()
+}
+
+/// A copy of the shipped quad_x bundle whose controller is `bytes`, with
+/// bundle.toml's checksum updated.
+fn bundle_with_controller(tag: &str, bytes: &[u8]) -> PathBuf {
+    let src = root().join("models/quad_x");
+    let dir = std::env::temp_dir().join(format!("wp-broken-{tag}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    for f in ["allocation.toml", "allocation.onnx"] {
+        std::fs::copy(src.join(f), dir.join(f)).unwrap();
+    }
+    let old = std::fs::read(src.join("controller.onnx")).unwrap();
+    let toml = std::fs::read_to_string(src.join("bundle.toml"))
+        .unwrap()
+        .replace(&sha256_hex(&old), &sha256_hex(bytes));
+    std::fs::write(dir.join("bundle.toml"), toml).unwrap();
+    std::fs::write(dir.join("controller.onnx"), bytes).unwrap();
+    dir
+}
+
+fn shipped_layers() -> Vec<DenseLayerWeights> {
+    let spec = NetSpec::named(CONTROLLER_INPUT, CONTROLLER_OUTPUT, OBSERVATION_WIDTH, 6);
+    let net = OnnxNet::load(&root().join("models/quad_x/controller.onnx"), &spec).unwrap();
+    net.dense_layers().expect("a dense chain").to_vec()
+}
+
+fn export(layers: Vec<DenseLayerWeights>) -> Vec<u8> {
+    to_bytes(&ExportSpec::new(
+        CONTROLLER_INPUT,
+        CONTROLLER_OUTPUT,
+        layers,
+    ))
+    .unwrap()
+}
+
+fn refuse(dir: &Path) -> ValidationError {
+    match validate_bundle(&quad(), dir) {
+        Ok(_) => panic!("{} was accepted", dir.display()),
+        Err(e) => e,
+    }
+}
+
+#[test]
+fn the_shipped_bundle_re_exported_passes() {
+    let dir = bundle_with_controller("same", &export(shipped_layers()));
+    let (_, check) = validate_bundle(&quad(), &dir).unwrap();
+    assert_eq!(
+        check.probe_flights.len(),
+        wrenchpilot::daemon::PROBE_FLIGHTS
+    );
+    assert!(check.probe_flights.iter().all(|f| f.passed()));
+}
+
+#[test]
+fn a_nan_bias_is_refused_naming_the_weight() {
+    // The writer refuses non-finite values, so write a marker and patch
+    // its bytes to NaN, as a corrupted or hand-edited file would be.
+    let marker = 1234.5f32;
+    let mut layers = shipped_layers();
+    layers[0].bias[3] = marker;
+    let mut bytes = export(layers);
+    let m = marker.to_le_bytes();
+    let at = bytes
+        .windows(4)
+        .position(|w| w == m)
+        .expect("the marker is in the file");
+    bytes[at..at + 4].copy_from_slice(&f32::NAN.to_le_bytes());
+    let dir = bundle_with_controller("nan", &bytes);
+    let e = refuse(&dir);
+    assert!(
+        matches!(
+            &e,
+            ValidationError::Bundle(wrenchpilot::policy::BundleError::Net(
+                PolicyError::BadWeight { index: 3, value, .. }
+            )) if value.is_nan()
+        ),
+        "{e}"
+    );
+    assert!(e.to_string().contains("controller.onnx"), "{e}");
+}
+
+#[test]
+fn an_absurd_weight_is_refused() {
+    let mut layers = shipped_layers();
+    layers[1].weight[7] = 1e6;
+    let dir = bundle_with_controller("huge", &export(layers));
+    let e = refuse(&dir).to_string();
+    assert!(
+        e.contains("1000000") && e.contains("not a trained net"),
+        "{e}"
+    );
+}
+
+#[test]
+fn a_controller_without_its_output_tanh_is_refused_by_its_probe_flights() {
+    let mut layers = shipped_layers();
+    let last = layers.last_mut().unwrap();
+    assert_eq!(last.activation, DenseActivation::Tanh);
+    last.activation = DenseActivation::Identity;
+    // Box axis 3 is τx (canonical box): a full roll torque.
+    last.bias[3] = 50.0;
+    let dir = bundle_with_controller("notanh", &export(layers));
+    let e = refuse(&dir);
+    assert!(
+        matches!(e, ValidationError::ProbeFlight { .. }),
+        "expected a failed probe flight, got: {e}"
+    );
+    assert!(e.to_string().contains("does not hold hover"), "{e}");
+}
