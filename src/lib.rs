@@ -8,6 +8,7 @@ pub mod airframe;
 pub mod allocation;
 pub mod check;
 pub mod daemon;
+pub mod files;
 pub mod link;
 pub mod policy;
 pub mod wrench;

@@ -129,3 +129,40 @@ fn a_controller_without_its_output_tanh_is_refused_by_its_probe_flights() {
     );
     assert!(e.to_string().contains("does not hold hover"), "{e}");
 }
+
+#[cfg(unix)]
+#[test]
+fn files_that_never_end_are_refused_at_once() {
+    // A controller that is a symlink to /dev/zero, an allocation net that
+    // is a FIFO, an airframe that is /dev/zero: each an immediate error
+    // naming the file (no read, no hang, no memory growth).
+    let dir = bundle_with_controller("zero", &export(shipped_layers()));
+    let onnx = dir.join("controller.onnx");
+    std::fs::remove_file(&onnx).unwrap();
+    std::os::unix::fs::symlink("/dev/zero", &onnx).unwrap();
+    let e = refuse(&dir).to_string();
+    assert!(
+        e.contains("controller.onnx") && e.contains("not a regular file (a character device)"),
+        "{e}"
+    );
+
+    let dir = bundle_with_controller("fifo", &export(shipped_layers()));
+    let alloc = dir.join("allocation.onnx");
+    std::fs::remove_file(&alloc).unwrap();
+    let made = std::process::Command::new("mkfifo")
+        .arg(&alloc)
+        .status()
+        .is_ok_and(|s| s.success());
+    if made {
+        let e = refuse(&dir).to_string();
+        assert!(e.contains("allocation.onnx") && e.contains("a FIFO"), "{e}");
+    }
+
+    let e = Airframe::load(Path::new("/dev/zero"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("/dev/zero") && e.contains("character device"),
+        "{e}"
+    );
+}

@@ -106,10 +106,12 @@ pub struct Airframe {
 impl Airframe {
     /// Reads and validates an airframe file.
     pub fn load(path: &Path) -> Result<Self, AirframeError> {
-        let text = std::fs::read_to_string(path).map_err(|source| AirframeError::Io {
-            file: path.to_path_buf(),
-            source,
-        })?;
+        let text = crate::files::read_bounded_string(path, crate::files::TEXT_FILE_LIMIT).map_err(
+            |source| AirframeError::Io {
+                file: path.to_path_buf(),
+                source,
+            },
+        )?;
         let mut airframe = Self::from_toml_str(&text, path)?;
         airframe.source = Some(path.to_path_buf());
         Ok(airframe)

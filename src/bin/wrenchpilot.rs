@@ -406,7 +406,11 @@ fn run_daemon(args: RunArgs) -> Result<ExitCode> {
             }
             None => Ok(wrenchpilot::daemon::run(&config, step, control, &mut NoSink).await?),
         }
-    })?;
+    });
+    // A swap still being validated (bounded, but maybe slow) must not hold
+    // the exit after the hand-back.
+    runtime.shutdown_timeout(std::time::Duration::from_secs(1));
+    let report = report?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {

@@ -234,10 +234,12 @@ pub enum ConfigError {
 impl DaemonConfig {
     /// Reads a settings file (unknown keys are an error).
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let text = crate::files::read_bounded_string(path, crate::files::TEXT_FILE_LIMIT).map_err(
+            |source| ConfigError::Io {
+                path: path.to_path_buf(),
+                source,
+            },
+        )?;
         toml::from_str(&text).map_err(|e| ConfigError::Parse {
             path: path.to_path_buf(),
             message: e.to_string(),

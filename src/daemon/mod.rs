@@ -17,7 +17,7 @@ pub use envelope::{Breach, Envelope};
 pub use guard::{BOUND_TOLERANCE, FallbackReason, Guard, GuardCounts, GuardDecision};
 pub use probe_flight::{
     PROBE_FLIGHT_S, PROBE_FLIGHTS, PROBE_MAX_EXCURSION_M, PROBE_SETTLED_M, PROBE_SETTLED_SPEED,
-    ProbeFlight, probe_flights,
+    ProbeBody, ProbeFlight, probe_flights,
 };
 pub use receive::{Event, LinkCounters};
 pub use record::{

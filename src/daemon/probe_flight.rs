@@ -64,8 +64,9 @@ impl ProbeFlight {
     }
 }
 
-/// The noise-free body a probe flies.
-struct ProbeBody {
+/// The noise-free body a probe flies: rigid body (eqs. 2–5) with
+/// first-order motor lag, semi-implicit Euler.
+pub struct ProbeBody {
     problem: AllocationProblem,
     mass: f64,
     inertia: Matrix3<f64>,
@@ -79,7 +80,38 @@ struct ProbeBody {
 }
 
 impl ProbeBody {
-    fn step(&mut self, controls: &[f32], dt: f64) {
+    /// `airframe` at `state` (velocity, rates and all), rotors at `thrust`
+    /// (N); `None` if the inertia cannot be inverted.
+    pub fn new(airframe: &Airframe, state: &VehicleEstimate, thrust: &[f64]) -> Option<Self> {
+        Some(ProbeBody {
+            problem: AllocationProblem::from_airframe(airframe),
+            mass: airframe.mass,
+            inertia: airframe.inertia,
+            inv_inertia: airframe.inertia.try_inverse()?,
+            time_constant: airframe.rotors.iter().map(|r| r.time_constant).collect(),
+            thrust: thrust.to_vec(),
+            p: state.position,
+            v: state.velocity,
+            q: state.attitude,
+            w: state.body_rates,
+        })
+    }
+
+    /// The state, stamped `time_usec`.
+    pub fn estimate(&self, time_usec: u64) -> VehicleEstimate {
+        VehicleEstimate {
+            time_usec,
+            position: self.p,
+            velocity: self.v,
+            attitude: self.q,
+            body_rates: self.w,
+        }
+    }
+
+    /// Advances `dt` seconds with normalized motor commands `controls`
+    /// (× thrust_max; NaN: the motor at its minimum), as a vehicle applies
+    /// the daemon's setpoints.
+    pub fn step(&mut self, controls: &[f32], dt: f64) {
         let (lo, hi) = (self.problem.thrust_min(), self.problem.thrust_max());
         for i in 0..self.thrust.len() {
             let c = controls[i];
@@ -107,7 +139,6 @@ impl ProbeBody {
 /// `None` when the airframe cannot hover (validation refuses it earlier).
 pub fn probe_flights(airframe: &Airframe, step: &mut ControlStep) -> Option<Vec<ProbeFlight>> {
     let hover = Flyability::of(airframe).ok()?.hover_thrust;
-    let inv_inertia = airframe.inertia.try_inverse()?;
     let dt = 1.0 / PROBE_RATE_HZ;
     let ticks = (PROBE_FLIGHT_S * PROBE_RATE_HZ).round() as usize;
     let mut out = Vec::with_capacity(PROBE_FLIGHTS);
@@ -117,18 +148,14 @@ pub fn probe_flights(airframe: &Airframe, step: &mut ControlStep) -> Option<Vec<
         let sign = |b: bool| if b { 1.0 } else { -1.0 };
         let start = turn * Vector3::new(0.3, 0.2 * sign(k % 2 == 0), 0.2 * sign(k % 4 < 2));
         let tilt_axis = turn * Vector3::new(sign(k % 3 == 0), 1.0, 0.0).normalize();
-        let mut body = ProbeBody {
-            problem: AllocationProblem::from_airframe(airframe),
-            mass: airframe.mass,
-            inertia: airframe.inertia,
-            inv_inertia,
-            time_constant: airframe.rotors.iter().map(|r| r.time_constant).collect(),
-            thrust: hover.to_vec(),
-            p: start,
-            v: Vector3::zeros(),
-            q: UnitQuaternion::from_scaled_axis(tilt_axis * 10f64.to_radians()) * turn,
-            w: Vector3::zeros(),
+        let start_state = VehicleEstimate {
+            time_usec: 1_000_000,
+            position: start,
+            velocity: Vector3::zeros(),
+            attitude: UnitQuaternion::from_scaled_axis(tilt_axis * 10f64.to_radians()) * turn,
+            body_rates: Vector3::zeros(),
         };
+        let mut body = ProbeBody::new(airframe, &start_state, hover.as_slice())?;
         let reference = Reference::hold(Vector3::zeros()).with_yaw(heading);
         step.reset();
         let mut flight = ProbeFlight {
@@ -140,13 +167,7 @@ pub fn probe_flights(airframe: &Airframe, step: &mut ControlStep) -> Option<Vec<
             fault: None,
         };
         for tick in 0..ticks {
-            let state = VehicleEstimate {
-                time_usec: 1_000_000 + (tick as f64 * dt * 1e6).round() as u64,
-                position: body.p,
-                velocity: body.v,
-                attitude: body.q,
-                body_rates: body.w,
-            };
+            let state = body.estimate(1_000_000 + (tick as f64 * dt * 1e6).round() as u64);
             let command = match step.step(&state, &reference, Duration::ZERO) {
                 Ok(c) => c,
                 Err(e) => {

@@ -403,10 +403,13 @@ pub struct Recording {
 
 /// Reads a recording written by [`McapRecorder`].
 pub fn read_recording(path: &Path) -> Result<Recording, RecordError> {
-    let bytes = std::fs::read(path).map_err(|source| RecordError::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let bytes =
+        crate::files::read_bounded(path, crate::files::RECORD_FILE_LIMIT).map_err(|source| {
+            RecordError::Io {
+                path: path.to_path_buf(),
+                source,
+            }
+        })?;
     let mcap_err = |e: mcap::McapError| RecordError::Mcap {
         path: path.to_path_buf(),
         message: e.to_string(),

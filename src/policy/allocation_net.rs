@@ -144,10 +144,7 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
 
 /// SHA-256 of a file, lower-case hex.
 pub fn sha256_file(path: &Path) -> Result<String, BundleError> {
-    let bytes = std::fs::read(path).map_err(|source| PolicyError::Io {
-        path: path.into(),
-        source,
-    })?;
+    let bytes = super::onnx_net::read_net_file(path)?;
     Ok(sha256_hex(&bytes))
 }
 
@@ -169,10 +166,12 @@ pub(crate) fn read_versioned_toml<T: serde::de::DeserializeOwned>(
     expected: u32,
     outdated: &str,
 ) -> Result<T, BundleError> {
-    let text = std::fs::read_to_string(path).map_err(|source| PolicyError::Io {
-        path: path.into(),
-        source,
-    })?;
+    let text = crate::files::read_bounded_string(path, crate::files::TEXT_FILE_LIMIT).map_err(
+        |source| PolicyError::Io {
+            path: path.into(),
+            source,
+        },
+    )?;
     let table: toml::Table = parse_toml(path, &text)?;
     let invalid = |message: String| BundleError::Invalid {
         path: path.into(),
@@ -293,10 +292,7 @@ impl NetAllocator {
             )));
         }
         let onnx_path = dir.join(&meta.onnx);
-        let bytes = std::fs::read(&onnx_path).map_err(|source| PolicyError::Io {
-            path: onnx_path.clone(),
-            source,
-        })?;
+        let bytes = super::onnx_net::read_net_file(&onnx_path)?;
         let sha = sha256_hex(&bytes);
         if sha != meta.onnx_sha256 {
             return Err(mismatch(format!(

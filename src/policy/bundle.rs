@@ -17,8 +17,8 @@ use super::observation::{
     OBSERVATION_WIDTH, ObservationFrame,
 };
 use super::{
-    AllocationKind, AllocationMeta, BundleError, NetAllocator, NetSpec, OnnxNet, PolicyError,
-    sha256_file, sha256_hex,
+    AllocationKind, AllocationMeta, BundleError, NetAllocator, NetSpec, OnnxNet, sha256_file,
+    sha256_hex,
 };
 use crate::airframe::Airframe;
 use crate::allocation::WrenchBox;
@@ -174,10 +174,7 @@ impl Bundle {
             )));
         }
         let controller_path = dir.join(&meta.controller_onnx);
-        let bytes = std::fs::read(&controller_path).map_err(|source| PolicyError::Io {
-            path: controller_path.clone(),
-            source,
-        })?;
+        let bytes = super::onnx_net::read_net_file(&controller_path)?;
         let sha = sha256_hex(&bytes);
         if sha != meta.controller_sha256 {
             return Err(invalid(format!(

@@ -511,6 +511,17 @@ fn check_expectation(path: &Path, expect: &NetSpec, batch: usize) -> Result<(), 
     Ok(())
 }
 
+/// The bytes of a net file (a regular file within
+/// [`crate::files::NET_FILE_LIMIT`]).
+pub fn read_net_file(path: &Path) -> Result<Vec<u8>, PolicyError> {
+    crate::files::read_bounded(path, crate::files::NET_FILE_LIMIT).map_err(|source| {
+        PolicyError::Io {
+            path: path.into(),
+            source,
+        }
+    })
+}
+
 impl OnnxNet {
     /// Loads `path` for single-sample runs (batch 1).
     pub fn load(path: &Path, expect: &NetSpec) -> Result<OnnxNet, PolicyError> {
@@ -524,10 +535,7 @@ impl OnnxNet {
         batch: usize,
     ) -> Result<OnnxNet, PolicyError> {
         check_expectation(path, expect, batch)?;
-        let bytes = std::fs::read(path).map_err(|source| PolicyError::Io {
-            path: path.into(),
-            source,
-        })?;
+        let bytes = read_net_file(path)?;
         OnnxNet::from_bytes(path, &bytes, expect, batch)
     }
 

@@ -229,8 +229,9 @@ pub struct RewardTable {
 impl RewardTable {
     /// Reads and validates a reward file; errors name the file and the term.
     pub fn load(path: &Path) -> Result<Self, String> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| format!("{}: cannot read: {e}", path.display()))?;
+        let text =
+            wrenchpilot::files::read_bounded_string(path, wrenchpilot::files::TEXT_FILE_LIMIT)
+                .map_err(|e| format!("{}: cannot read: {e}", path.display()))?;
         let table: RewardTable = toml::from_str(&text).map_err(|e| {
             format!(
                 "{}: {}",

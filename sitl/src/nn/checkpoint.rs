@@ -317,10 +317,12 @@ pub fn load<T: Scalar>(
     expected: Option<&MlpShape>,
 ) -> Result<Loaded<T>, CheckpointError> {
     let (st_path, toml_path) = paths(dir, name);
-    let text = std::fs::read_to_string(&toml_path).map_err(|source| CheckpointError::Io {
-        path: toml_path.clone(),
-        source,
-    })?;
+    let text =
+        wrenchpilot::files::read_bounded_string(&toml_path, wrenchpilot::files::TEXT_FILE_LIMIT)
+            .map_err(|source| CheckpointError::Io {
+                path: toml_path.clone(),
+                source,
+            })?;
     let file: MetaFile = toml::from_str(&text).map_err(|e| CheckpointError::Toml {
         path: toml_path.clone(),
         message: e.to_string(),
@@ -357,10 +359,12 @@ pub fn load<T: Scalar>(
         }
     }
 
-    let bytes = std::fs::read(&st_path).map_err(|source| CheckpointError::Io {
-        path: st_path.clone(),
-        source,
-    })?;
+    let bytes =
+        wrenchpilot::files::read_bounded(&st_path, wrenchpilot::files::CHECKPOINT_FILE_LIMIT)
+            .map_err(|source| CheckpointError::Io {
+                path: st_path.clone(),
+                source,
+            })?;
     let st = SafeTensors::deserialize(&bytes).map_err(|e| CheckpointError::SafeTensors {
         path: st_path.clone(),
         message: e.to_string(),

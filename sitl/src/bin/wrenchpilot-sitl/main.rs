@@ -390,7 +390,7 @@ fn simulate(args: &SimulateArgs) -> Result<()> {
 /// with no numeric cell is a header; `#` starts a comment; blank lines are
 /// skipped.
 fn read_thrusts_csv(path: &Path, n: usize, airframe: &str) -> Result<Vec<Vec<f64>>> {
-    let text = std::fs::read_to_string(path)
+    let text = wrenchpilot::files::read_bounded_string(path, wrenchpilot::files::TABLE_FILE_LIMIT)
         .with_context(|| format!("cannot read thrusts CSV {}", path.display()))?;
     let file = path.display();
     let mut rows = Vec::new();
@@ -452,7 +452,11 @@ fn parse_initial(spec: &str, rotors: usize) -> Result<Initial> {
     let text = if spec.trim_start().starts_with('{') {
         spec.to_string()
     } else {
-        std::fs::read_to_string(spec).with_context(|| format!("--initial: cannot read {spec}"))?
+        wrenchpilot::files::read_bounded_string(
+            std::path::Path::new(spec),
+            wrenchpilot::files::TEXT_FILE_LIMIT,
+        )
+        .with_context(|| format!("--initial: cannot read {spec}"))?
     };
     let value: Value =
         serde_json::from_str(&text).map_err(|e| anyhow!("--initial: invalid JSON: {e}"))?;

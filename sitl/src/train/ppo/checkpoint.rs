@@ -203,7 +203,8 @@ pub fn save(
 /// reward, allocation, observation frame, …).
 pub fn provenance(dir: &Path) -> Result<toml::Table, CheckpointError> {
     let path = dir.join("actor.toml");
-    let text = std::fs::read_to_string(&path).map_err(io(&path))?;
+    let text = wrenchpilot::files::read_bounded_string(&path, wrenchpilot::files::TEXT_FILE_LIMIT)
+        .map_err(io(&path))?;
     let table: toml::Table = toml::from_str(&text).map_err(|e| CheckpointError::Toml {
         path: path.clone(),
         message: e.to_string(),
@@ -228,7 +229,8 @@ pub fn load(
     let (critic, adam_critic, _) =
         mlp_checkpoint::load::<f32>(dir, "critic", Some(&expected.critic_shape()))?;
     let path = dir.join("ppo.toml");
-    let text = std::fs::read_to_string(&path).map_err(io(&path))?;
+    let text = wrenchpilot::files::read_bounded_string(&path, wrenchpilot::files::TEXT_FILE_LIMIT)
+        .map_err(io(&path))?;
     let file: PpoFile = toml::from_str(&text).map_err(|e| CheckpointError::Toml {
         path: path.clone(),
         message: e.to_string(),
@@ -290,7 +292,9 @@ pub fn load(
 /// Reads `env.safetensors`: the discounted returns and, when saved, the
 /// environments' snapshot.
 fn read_env(env_path: &Path) -> Result<(Vec<f64>, Option<EnvSnapshot>), CheckpointError> {
-    let bytes = std::fs::read(env_path).map_err(io(env_path))?;
+    let bytes =
+        wrenchpilot::files::read_bounded(env_path, wrenchpilot::files::CHECKPOINT_FILE_LIMIT)
+            .map_err(io(env_path))?;
     let st = SafeTensors::deserialize(&bytes).map_err(|e| CheckpointError::SafeTensors {
         path: env_path.to_path_buf(),
         message: e.to_string(),

@@ -143,8 +143,9 @@ impl Default for PpoConfig {
 impl PpoConfig {
     /// Reads a TOML file of overrides.
     pub fn load(path: &std::path::Path) -> Result<Self, String> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| format!("{}: cannot read: {e}", path.display()))?;
+        let text =
+            wrenchpilot::files::read_bounded_string(path, wrenchpilot::files::TEXT_FILE_LIMIT)
+                .map_err(|e| format!("{}: cannot read: {e}", path.display()))?;
         let config: PpoConfig = toml::from_str(&text).map_err(|e| {
             format!(
                 "{}: {}",
