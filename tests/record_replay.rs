@@ -1,11 +1,15 @@
 //! A flight written to MCAP, read back, and replayed through a fresh step
-//! to identical setpoints; a tampered record is caught.
+//! to identical setpoints; a tampered record is caught; a record cut short
+//! is read up to its last complete chunk; a record is never overwritten;
+//! a flight with a model swap replays every tick with the bundle that flew
+//! it.
 
 use std::path::PathBuf;
 
 use wrenchpilot::Airframe;
 use wrenchpilot::daemon::{
-    COMMAND_TOPIC, RecordMeta, read_recording, replay, validate_bundle, write_recording,
+    COMMAND_TOPIC, McapRecorder, RecordMeta, read_recording, replay, replay_with, validate_bundle,
+    write_recording,
 };
 use wrenchpilot_sitl::fly::{FlyOptions, Scenario, fly};
 
@@ -82,8 +86,107 @@ fn a_tampered_record_does_not_replay() {
         .unwrap()
         .map(|m| m.unwrap().channel.topic.clone())
         .collect();
+    // Four per tick (no model swap in this flight).
     assert!(
         topics.contains(COMMAND_TOPIC) && topics.len() == 4,
         "{topics:?}"
+    );
+}
+
+#[test]
+fn a_record_is_never_overwritten() {
+    let (path, _) = record(false, Scenario::Hover, "kept.mcap");
+    let before = std::fs::read(&path).unwrap();
+    let meta = read_recording(&path).unwrap().meta;
+    let e = McapRecorder::create(&path, &meta)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("never overwritten"), "{e}");
+    assert_eq!(std::fs::read(&path).unwrap(), before);
+}
+
+#[test]
+fn a_record_cut_short_is_read_up_to_its_last_complete_chunk() {
+    let (path, ticks) = record(false, Scenario::Hover, "cut.mcap");
+    let bytes = std::fs::read(&path).unwrap();
+    assert!(read_recording(&path).unwrap().truncated.is_none());
+    for fraction in [0.3, 0.7, 0.95] {
+        let cut = path.with_extension(format!("cut{}.mcap", (fraction * 100.0) as u32));
+        std::fs::write(&cut, &bytes[..(bytes.len() as f64 * fraction) as usize]).unwrap();
+        let rec = read_recording(&cut).unwrap();
+        assert!(rec.truncated.is_some(), "{fraction}");
+        assert!(
+            !rec.ticks.is_empty() && rec.ticks.len() < ticks,
+            "{fraction}: {} of {ticks} ticks",
+            rec.ticks.len()
+        );
+        // What was salvaged is the flight's beginning, and replays exactly.
+        let r = replay(&rec, &mut fresh_step());
+        assert_eq!(
+            (r.ticks, r.mismatches),
+            (rec.ticks.len(), 0),
+            "{fraction}: {r:?}"
+        );
+        assert!(r.truncated.is_some());
+    }
+}
+
+#[test]
+fn a_flight_with_a_model_swap_replays_every_tick_with_its_bundle() {
+    let dir = std::env::temp_dir().join(format!("wp-record-swap-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("swap.mcap");
+    let _ = std::fs::remove_file(&path);
+    let mut o = FlyOptions::new(
+        &root().join("params/airframes/quad_x.toml"),
+        &root().join("models/quad_x"),
+        Scenario::Hover,
+    );
+    o.duration_s = Some(3600.0);
+    o.record = Some(path.clone());
+    let other = root().join("models/quad_x_constrained");
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    let f = rt
+        .block_on(async {
+            let (stop, shutdown) = tokio::sync::watch::channel(false);
+            let (swap, requests) = tokio::sync::mpsc::channel(4);
+            let other = other.clone();
+            tokio::spawn(async move {
+                tokio::time::sleep(std::time::Duration::from_millis(400)).await;
+                swap.send(other).await.unwrap();
+                tokio::time::sleep(std::time::Duration::from_millis(400)).await;
+                let _ = stop.send(true);
+            });
+            wrenchpilot_sitl::fly::fly_with(&o, shutdown, Some(requests)).await
+        })
+        .unwrap();
+    assert_eq!(f.report.daemon.swaps.accepted, 1);
+    let rec = read_recording(&path).unwrap();
+    assert_eq!(rec.ticks.len(), f.ticks.len(), "every tick recorded");
+    assert_eq!(
+        rec.models.get(&1).map(String::as_str),
+        Some(other.to_str().unwrap())
+    );
+    let after = rec.ticks.iter().filter(|t| t.model == 1).count();
+    assert!(after > 0);
+    // Without the swapped-in bundle those ticks are counted, not replayed.
+    let r = replay(&rec, &mut fresh_step());
+    assert_eq!(r.after_swap, after);
+    // With it, every tick replays exactly.
+    let af = Airframe::load(&root().join("params/airframes/quad_x.toml")).unwrap();
+    let r = replay_with(&rec, &mut fresh_step(), |_, bundle| {
+        validate_bundle(&af, std::path::Path::new(bundle))
+            .map(|(s, _)| s)
+            .map_err(|e| e.to_string())
+    });
+    assert_eq!(
+        (r.ticks, r.mismatches, r.after_swap),
+        (rec.ticks.len(), 0, 0),
+        "{r:?}"
     );
 }

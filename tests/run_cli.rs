@@ -308,3 +308,31 @@ fn a_set_point_too_far_is_refused_and_an_absurd_one_is_a_settings_error() {
     let e = String::from_utf8_lossy(&out.stderr);
     assert!(e.contains("`setpoint`") && e.contains("1000000"), "{e}");
 }
+
+#[test]
+fn a_killed_daemon_leaves_a_record_readable_up_to_its_last_chunk() {
+    let dir = std::env::temp_dir().join(format!("wp-run-kill-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let dir_arg = dir.display().to_string();
+    // A directory: the daemon makes a new file in it.
+    let o = flight(
+        piloted(),
+        &["--record", &dir_arg],
+        &[(Duration::from_millis(2500), "KILL")],
+    );
+    assert_eq!(o.code, None, "killed by the signal");
+    let files: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    assert_eq!(files.len(), 1, "{files:?}");
+    let name = files[0].file_name().unwrap().to_string_lossy().into_owned();
+    assert!(
+        name.starts_with("flight-") && name.ends_with(".mcap"),
+        "{name}"
+    );
+    let rec = wrenchpilot::daemon::read_recording(&files[0]).unwrap();
+    assert!(rec.truncated.is_some(), "no footer after SIGKILL");
+    assert!(rec.ticks.len() > 100, "{} ticks salvaged", rec.ticks.len());
+}

@@ -10,7 +10,7 @@ use wrenchpilot::allocation::{AllocationProblem, Allocator, Method, allocator};
 use wrenchpilot::check::AirframeReport;
 use wrenchpilot::daemon::{
     DaemonConfig, DaemonControl, EndReason, McapRecorder, ModelSwap, NoSink, RecordMeta,
-    read_recording, replay, validate_bundle,
+    read_recording, record_file, replay_with, validate_bundle,
 };
 use wrenchpilot::policy::{AllocationKind, NetAllocator};
 use wrenchpilot::wrench::Wrench;
@@ -171,24 +171,38 @@ fn run(cli: Cli) -> Result<ExitCode> {
             let af = Airframe::load(&airframe)?;
             let recording = read_recording(&record)?;
             let (mut step, _) = validate_bundle(&af, &models)?;
-            let r = replay(&recording, &mut step);
+            // Each swapped-in bundle from the directory the record names.
+            let r = replay_with(&recording, &mut step, |_, bundle| {
+                validate_bundle(&af, std::path::Path::new(bundle))
+                    .map(|(s, _)| s)
+                    .map_err(|e| e.to_string())
+            });
             if json {
                 println!("{}", serde_json::to_string_pretty(&r)?);
             } else {
                 println!(
-                    "{}: {} ticks replayed, {} differ (largest control difference {:.3e}){}",
+                    "{}: {} ticks replayed with {} bundle(s), {} differ (largest control difference {:.3e}){}{}",
                     record.display(),
                     r.ticks,
+                    1 + recording.models.len(),
                     r.mismatches,
                     r.max_control_diff,
                     if r.after_swap > 0 {
-                        format!(", {} after a model swap not replayed", r.after_swap)
+                        format!(
+                            ", {} after a model swap NOT replayed: {}",
+                            r.after_swap,
+                            r.bundle_errors.join("; ")
+                        )
                     } else {
                         String::new()
+                    },
+                    match &r.truncated {
+                        Some(why) => format!(" (the record ends early, cut short: {why})"),
+                        None => String::new(),
                     }
                 );
             }
-            Ok(if r.mismatches == 0 && r.ticks > 0 {
+            Ok(if r.mismatches == 0 && r.ticks > 0 && r.after_swap == 0 {
                 ExitCode::SUCCESS
             } else {
                 ExitCode::FAILURE
@@ -398,7 +412,9 @@ fn run_daemon(args: RunArgs) -> Result<ExitCode> {
                     integral: config.integral(),
                     force_qp: config.force_qp,
                 };
+                let path = &record_file(path);
                 let mut rec = McapRecorder::create(path, &meta)?;
+                tracing::info!(file = %path.display(), "recording");
                 let report = wrenchpilot::daemon::run(&config, step, control, &mut rec).await;
                 let (written, dropped) = rec.finish()?;
                 tracing::info!(written, dropped, file = %path.display(), "flight record closed");

@@ -21,8 +21,9 @@ pub use probe_flight::{
 };
 pub use receive::{Event, LinkCounters};
 pub use record::{
-    COMMAND_TOPIC, McapRecorder, REFERENCE_TOPIC, RecordError, RecordMeta, RecordedTick, Recording,
-    ReplayReport, STATE_TOPIC, TIMING_TOPIC, read_recording, replay, write_recording,
+    COMMAND_TOPIC, FLUSH_INTERVAL, MODEL_TOPIC, McapRecorder, REFERENCE_TOPIC, RecordError,
+    RecordMeta, RecordedTick, Recording, ReplayReport, STATE_TOPIC, TIMING_TOPIC, read_recording,
+    record_file, replay, replay_with, write_recording,
 };
 pub use reference::{
     LISSAJOUS_AMPLITUDE_X, LISSAJOUS_AMPLITUDE_Y, LISSAJOUS_PERIOD_S, Reference, Trajectory,

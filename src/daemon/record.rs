@@ -12,11 +12,21 @@
 //!   unallocated, thrusts (N), controls (u/u_max), guard decision;
 //! - `/wrenchpilot/timing`: compute_us, latency_us.
 //!
+//! - `/wrenchpilot/model`: one message per accepted model swap (model
+//!   number, bundle directory), so replay flies each tick with the bundle
+//!   that flew it.
+//!
 //! The control loop only copies each tick into a bounded queue
 //! ([`McapRecorder`] is a [`TickSink`]); a writer thread serializes. A full
-//! queue drops the record (counted), never the tick. [`replay`] feeds the
-//! recorded states and references through a fresh step and compares every
-//! output bit for bit (JSON numbers round-trip f64 exactly).
+//! queue drops the record (counted), never the tick. The writer closes an
+//! MCAP chunk and flushes it to the file every [`FLUSH_INTERVAL`]: a crash
+//! (SIGKILL, power loss) loses at most that much, and [`read_recording`]
+//! reads a file cut short up to its last complete chunk. A record is
+//! never overwritten: the file must not exist (a directory given as the
+//! path gets a new `flight-<unix time>-<pid>.mcap` in it per run).
+//! [`replay`] feeds the recorded states and references through fresh steps
+//! and compares every output bit for bit (JSON numbers round-trip f64
+//! exactly).
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -47,6 +57,15 @@ pub const REFERENCE_TOPIC: &str = "/wrenchpilot/reference";
 pub const COMMAND_TOPIC: &str = "/wrenchpilot/command";
 /// Topics.
 pub const TIMING_TOPIC: &str = "/wrenchpilot/timing";
+/// Topics.
+pub const MODEL_TOPIC: &str = "/wrenchpilot/model";
+
+/// Largest chunk, bytes (about 50 ticks): chunks also close by size.
+pub const CHUNK_BYTES: u64 = 64 << 10;
+
+/// How often the writer closes a chunk and flushes it to the file: what a
+/// crash can lose at most.
+pub const FLUSH_INTERVAL: Duration = Duration::from_millis(100);
 
 /// Ticks the queue to the writer holds (16 s at 250 Hz).
 const QUEUE: usize = 4096;
@@ -120,6 +139,12 @@ struct CommandMsg {
 }
 
 #[derive(Serialize, Deserialize)]
+struct ModelMsg {
+    model: u32,
+    bundle: String,
+}
+
+#[derive(Serialize, Deserialize)]
 struct TimingMsg {
     compute_us: f64,
     latency_us: f64,
@@ -156,26 +181,58 @@ pub struct RecordMeta {
     pub force_qp: bool,
 }
 
+/// What the writer thread is sent.
+enum Item {
+    Tick(Box<TickRecord>),
+    Swap(u32, String),
+}
+
+/// Where a run records: `path` itself, which must not exist, or for an
+/// existing directory a new `flight-<unix time>-<pid>.mcap` in it.
+pub fn record_file(path: &Path) -> PathBuf {
+    if path.is_dir() {
+        let secs = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_secs());
+        path.join(format!("flight-{secs}-{}.mcap", std::process::id()))
+    } else {
+        path.to_path_buf()
+    }
+}
+
 /// Writes ticks to an MCAP file from a background thread.
 pub struct McapRecorder {
-    tx: Option<SyncSender<TickRecord>>,
+    tx: Option<SyncSender<Item>>,
     dropped: Arc<AtomicU64>,
     writer: Option<JoinHandle<Result<u64, RecordError>>>,
 }
 
 impl McapRecorder {
-    /// Creates `path` and starts the writer.
+    /// Creates `path` (refused if it exists: records are never
+    /// overwritten) and starts the writer.
     pub fn create(path: &Path, meta: &RecordMeta) -> Result<Self, RecordError> {
-        let file = File::create(path).map_err(|source| RecordError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let file = File::options()
+            .write(true)
+            .create_new(true)
+            .open(path)
+            .map_err(|source| RecordError::Io {
+                path: path.to_path_buf(),
+                source: if source.kind() == std::io::ErrorKind::AlreadyExists {
+                    std::io::Error::new(
+                        source.kind(),
+                        "exists: a flight record is never overwritten (give a new file, or a directory)",
+                    )
+                } else {
+                    source
+                },
+            })?;
         let mcap_err = |e: mcap::McapError| RecordError::Mcap {
             path: path.to_path_buf(),
             message: e.to_string(),
         };
         let mut w = mcap::WriteOptions::new()
             .compression(None)
+            .chunk_size(Some(CHUNK_BYTES))
             .profile("")
             .library(concat!("wrenchpilot ", env!("CARGO_PKG_VERSION")))
             .create(BufWriter::new(file))
@@ -249,7 +306,15 @@ impl McapRecorder {
                 &[("compute_us", NUM), ("latency_us", NUM)],
                 BTreeMap::new(),
             )?,
+            channel(
+                MODEL_TOPIC,
+                "wrenchpilot.Model",
+                &[("model", NUM), ("bundle", STR)],
+                BTreeMap::new(),
+            )?,
         ];
+        // The header, schemas and channels reach the file before any tick.
+        w.flush().map_err(mcap_err)?;
         let (tx, rx) = sync_channel(QUEUE);
         let p = path.to_path_buf();
         let writer = std::thread::Builder::new()
@@ -264,6 +329,17 @@ impl McapRecorder {
             dropped: Arc::new(AtomicU64::new(0)),
             writer: Some(writer),
         })
+    }
+
+    /// Records `tick`, waiting for room in the queue (for simulations whose
+    /// clock waits; the daemon's loop uses [`TickSink::record`], which
+    /// never waits and counts what it drops).
+    pub fn record_waiting(&mut self, tick: &TickRecord) {
+        if let Some(tx) = &self.tx
+            && tx.send(Item::Tick(Box::new(*tick))).is_err()
+        {
+            self.dropped.fetch_add(1, Ordering::Relaxed);
+        }
     }
 
     /// Closes the file; returns the ticks written and dropped.
@@ -286,7 +362,7 @@ pub fn write_recording(
     let rec = McapRecorder::create(path, meta)?;
     if let Some(tx) = &rec.tx {
         for t in ticks {
-            if tx.send(*t).is_err() {
+            if tx.send(Item::Tick(Box::new(*t))).is_err() {
                 break;
             }
         }
@@ -297,17 +373,24 @@ pub fn write_recording(
 impl TickSink for McapRecorder {
     fn record(&mut self, tick: &TickRecord) {
         if let Some(tx) = &self.tx
-            && tx.try_send(*tick).is_err()
+            && tx.try_send(Item::Tick(Box::new(*tick))).is_err()
         {
             self.dropped.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    fn model_swapped(&mut self, model: u32, bundle: &Path) {
+        if let Some(tx) = &self.tx {
+            // Not dropped when the queue is full: replay needs it.
+            let _ = tx.send(Item::Swap(model, bundle.display().to_string()));
         }
     }
 }
 
 fn write_loop(
     mut w: mcap::Writer<BufWriter<File>>,
-    ids: [u16; 4],
-    rx: Receiver<TickRecord>,
+    ids: [u16; 5],
+    rx: Receiver<Item>,
     path: PathBuf,
 ) -> Result<u64, RecordError> {
     let err = |e: String| RecordError::Mcap {
@@ -315,7 +398,42 @@ fn write_loop(
         message: e,
     };
     let mut sequence = 0u32;
-    for k in rx {
+    let mut swaps = 0u32;
+    let mut last_flush = std::time::Instant::now();
+    let mut unflushed = false;
+    loop {
+        let item = match rx.recv_timeout(FLUSH_INTERVAL) {
+            Ok(item) => Some(item),
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => None,
+            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
+        };
+        if unflushed && last_flush.elapsed() >= FLUSH_INTERVAL {
+            w.flush().map_err(|e| err(e.to_string()))?;
+            last_flush = std::time::Instant::now();
+            unflushed = false;
+        }
+        let k = match item {
+            None => continue,
+            Some(Item::Swap(model, bundle)) => {
+                let body = serde_json::to_vec(&ModelMsg { model, bundle })
+                    .map_err(|e| err(e.to_string()))?;
+                w.write_to_known_channel(
+                    &mcap::records::MessageHeader {
+                        channel_id: ids[4],
+                        sequence: swaps,
+                        log_time: 0,
+                        publish_time: 0,
+                    },
+                    &body,
+                )
+                .map_err(|e| err(e.to_string()))?;
+                swaps += 1;
+                unflushed = true;
+                continue;
+            }
+            Some(Item::Tick(k)) => k,
+        };
+        unflushed = true;
         let time = k.state.time_usec * 1000;
         let n = k.command.motors;
         let q = k.state.attitude.quaternion();
@@ -356,7 +474,7 @@ fn write_loop(
                 latency_us: k.latency_s * 1e6,
             }),
         ];
-        for (id, body) in ids.iter().zip(bodies) {
+        for (id, body) in ids[..4].iter().zip(bodies) {
             let body = body.map_err(|e| err(e.to_string()))?;
             w.write_to_known_channel(
                 &mcap::records::MessageHeader {
@@ -399,6 +517,12 @@ pub struct Recording {
     pub meta: RecordMeta,
     /// Every tick, in order.
     pub ticks: Vec<RecordedTick>,
+    /// The bundle of each model swapped in (model number → directory);
+    /// model 0 is `meta.bundle`.
+    pub models: BTreeMap<u32, String>,
+    /// Why reading stopped before the file's end, when it did (a file cut
+    /// short by a crash: everything up to its last complete chunk is read).
+    pub truncated: Option<String>,
 }
 
 /// Reads a recording written by [`McapRecorder`].
@@ -418,8 +542,18 @@ pub fn read_recording(path: &Path) -> Result<Recording, RecordError> {
     let mut refs: BTreeMap<u32, ReferenceMsg> = BTreeMap::new();
     let mut cmds: BTreeMap<u32, CommandMsg> = BTreeMap::new();
     let mut meta = None;
+    let mut models = BTreeMap::new();
+    let mut truncated = None;
     for m in mcap::MessageStream::new(&bytes).map_err(mcap_err)? {
-        let m = m.map_err(mcap_err)?;
+        let m = match m {
+            Ok(m) => m,
+            Err(e) => {
+                // What came before is intact (complete chunks); a crash
+                // leaves the rest unfinished.
+                truncated = Some(e.to_string());
+                break;
+            }
+        };
         let bad = |e: serde_json::Error| RecordError::Message {
             path: path.to_path_buf(),
             topic: m.channel.topic.clone(),
@@ -450,6 +584,10 @@ pub fn read_recording(path: &Path) -> Result<Recording, RecordError> {
                     });
                 }
                 cmds.insert(m.sequence, serde_json::from_slice(&m.data).map_err(bad)?);
+            }
+            MODEL_TOPIC => {
+                let msg: ModelMsg = serde_json::from_slice(&m.data).map_err(bad)?;
+                models.insert(msg.model, msg.bundle);
             }
             _ => {}
         }
@@ -489,6 +627,8 @@ pub fn read_recording(path: &Path) -> Result<Recording, RecordError> {
             force_qp: false,
         }),
         ticks,
+        models,
+        truncated,
     })
 }
 
@@ -501,23 +641,74 @@ pub struct ReplayReport {
     pub mismatches: usize,
     /// Largest |Δ control| seen.
     pub max_control_diff: f64,
-    /// Ticks not replayed because a model swap happened (only the first
-    /// bundle is replayed).
+    /// Ticks after a model swap not replayed (their bundle is not named
+    /// or does not load).
     pub after_swap: usize,
+    /// Why a swapped-in bundle could not be replayed, per model.
+    pub bundle_errors: Vec<String>,
+    /// Why the record ended early, when it did.
+    pub truncated: Option<String>,
 }
 
-/// Replays `recording` through `step` (built from the recorded bundle,
-/// with the recorded settings applied here).
+fn configure(step: &mut ControlStep, meta: &RecordMeta) {
+    step.set_feedforward(meta.feedforward);
+    step.set_integral(meta.integral);
+    step.guard_mut().force_fallback(meta.force_qp);
+}
+
+/// Replays the ticks of model 0 (the first bundle) through `step` (built
+/// from the recorded bundle; the recorded settings are applied here); the
+/// ticks after a model swap are counted in `after_swap`.
 pub fn replay(recording: &Recording, step: &mut ControlStep) -> ReplayReport {
-    step.set_feedforward(recording.meta.feedforward);
-    step.set_integral(recording.meta.integral);
-    step.guard_mut().force_fallback(recording.meta.force_qp);
-    let mut report = ReplayReport::default();
+    replay_with(recording, step, |_, _| {
+        Err("model swaps are replayed only with a loader".to_string())
+    })
+}
+
+/// Replays every tick with the bundle that flew it: model 0 through
+/// `first`, each swapped-in model through a step `load` builds from the
+/// bundle directory the record names (a fresh step, as the daemon's swap
+/// starts one).
+pub fn replay_with(
+    recording: &Recording,
+    first: &mut ControlStep,
+    mut load: impl FnMut(u32, &str) -> Result<ControlStep, String>,
+) -> ReplayReport {
+    configure(first, &recording.meta);
+    let mut report = ReplayReport {
+        truncated: recording.truncated.clone(),
+        ..ReplayReport::default()
+    };
+    let mut model = 0u32;
+    let mut swapped: Option<Option<ControlStep>> = None;
     for t in &recording.ticks {
-        if t.model != 0 {
-            report.after_swap += 1;
-            continue;
+        if t.model != model {
+            model = t.model;
+            let built = match recording.models.get(&model) {
+                Some(bundle) => {
+                    load(model, bundle).map_err(|e| format!("model {model} ({bundle}): {e}"))
+                }
+                None => Err(format!("model {model}: the record names no bundle")),
+            };
+            swapped = Some(match built {
+                Ok(mut s) => {
+                    configure(&mut s, &recording.meta);
+                    Some(s)
+                }
+                Err(e) => {
+                    report.bundle_errors.push(e);
+                    None
+                }
+            });
         }
+        let step = match &mut swapped {
+            None => &mut *first,
+            Some(Some(s)) => s,
+            Some(None) => {
+                report.after_swap += 1;
+                continue;
+            }
+        };
         report.ticks += 1;
         let same = match step.step(&t.state, &t.reference, Duration::ZERO) {
             Ok(c) => {

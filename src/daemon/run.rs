@@ -280,6 +280,10 @@ pub struct TickRecord {
 pub trait TickSink: Send {
     /// One tick.
     fn record(&mut self, tick: &TickRecord);
+
+    /// Model `model` (the [`TickRecord::model`] of the ticks from now on)
+    /// is the bundle in `bundle`.
+    fn model_swapped(&mut self, _model: u32, _bundle: &std::path::Path) {}
 }
 
 impl TickSink for Vec<TickRecord> {
@@ -430,6 +434,7 @@ pub async fn run(
                         guard_before.pinv += old.pinv;
                         step = new_step;
                         fl.swapped(&path).await;
+                        sink.model_swapped(fl.model, &path);
                     }
                     Err(e) => fl.swap_refused(&path, e).await,
                 }

@@ -24,8 +24,8 @@ use serde::Serialize;
 use tokio::sync::watch;
 use wrenchpilot::Airframe;
 use wrenchpilot::daemon::{
-    DaemonConfig, DaemonControl, EndReason, ModelSwap, Percentiles, Phase, RunReport, TickRecord,
-    Trajectory, run, validate_bundle,
+    DaemonConfig, DaemonControl, EndReason, McapRecorder, ModelSwap, Percentiles, Phase,
+    RecordMeta, RunReport, TickRecord, TickSink, Trajectory, record_file, run, validate_bundle,
 };
 use wrenchpilot::link::{Peer, udp_halves};
 
@@ -57,6 +57,9 @@ pub enum FlyError {
     /// The plot.
     #[error(transparent)]
     Plot(#[from] crate::report::PlotError),
+    /// The flight record.
+    #[error(transparent)]
+    Record(#[from] wrenchpilot::daemon::RecordError),
 }
 
 /// A flight scenario.
@@ -131,6 +134,9 @@ pub struct FlyOptions {
     pub daemon: DaemonConfig,
     /// Vehicle settings (fidelity, rate, faults…).
     pub vehicle: VehicleConfig,
+    /// Record every tick to this MCAP file as the flight goes (created
+    /// before the flight: it must not exist; a directory gets a new file).
+    pub record: Option<PathBuf>,
 }
 
 impl FlyOptions {
@@ -152,6 +158,7 @@ impl FlyOptions {
                 fidelity: Fidelity::High,
                 ..VehicleConfig::default()
             },
+            record: None,
         }
     }
 }
@@ -261,6 +268,20 @@ pub async fn fly_with(
         config.stale_periods = config.stale_periods.max(LOCKSTEP_STALE_S * config.rate_hz);
     }
 
+    // The record file first: an unwritable path fails before the flight.
+    let mut recorder = match &opts.record {
+        Some(path) => Some(McapRecorder::create(
+            &record_file(path),
+            &RecordMeta {
+                airframe: airframe.name.clone(),
+                bundle: opts.models.display().to_string(),
+                feedforward: config.feedforward,
+                integral: config.integral(),
+                force_qp: config.force_qp,
+            },
+        )?),
+        None => None,
+    };
     let vehicle = SimVehicle::new(&airframe, opts.vehicle.clone())?;
     let socket = tokio::net::UdpSocket::bind("127.0.0.1:0").await?;
     let (rx, tx, peer) = udp_halves(Arc::new(socket), Some(Peer::Udp(daemon_addr)));
@@ -276,7 +297,21 @@ pub async fn fly_with(
             requests,
         }),
     };
-    let result = run(&config, step, control, &mut ticks).await;
+    let result = run(
+        &config,
+        step,
+        control,
+        &mut Tee {
+            ticks: &mut ticks,
+            recorder: recorder.as_mut(),
+            // Lockstep time waits for the writer; real time never does.
+            wait: opts.pacing == Pacing::Lockstep,
+        },
+    )
+    .await;
+    if let Some(r) = recorder {
+        r.finish()?;
+    }
     let wall_s = started.elapsed().as_secs_f64();
     // Let the vehicle answer the hand-back, then stop it.
     let _ = stop_vehicle.send(true);
@@ -291,6 +326,30 @@ pub async fn fly_with(
         ticks,
         truth,
     })
+}
+
+/// The flight's ticks kept in memory and, with a record, streamed to it.
+struct Tee<'a> {
+    ticks: &'a mut Vec<TickRecord>,
+    recorder: Option<&'a mut McapRecorder>,
+    wait: bool,
+}
+
+impl TickSink for Tee<'_> {
+    fn record(&mut self, tick: &TickRecord) {
+        self.ticks.push(*tick);
+        match self.recorder.as_deref_mut() {
+            Some(r) if self.wait => r.record_waiting(tick),
+            Some(r) => r.record(tick),
+            None => {}
+        }
+    }
+
+    fn model_swapped(&mut self, model: u32, bundle: &Path) {
+        if let Some(r) = self.recorder.as_deref_mut() {
+            r.model_swapped(model, bundle);
+        }
+    }
 }
 
 fn summarize(

@@ -8,7 +8,7 @@ use anyhow::{Context, Result};
 use mavlink::dialects::common::MavFrame;
 use tokio::sync::watch;
 use wrenchpilot::Airframe;
-use wrenchpilot::daemon::{DaemonConfig, EndReason, RecordMeta, write_recording};
+use wrenchpilot::daemon::{DaemonConfig, EndReason};
 use wrenchpilot::link::{LinkAddress, Peer, open, udp_halves};
 use wrenchpilot_sitl::fly::{FlyOptions, Scenario, fly, plot};
 use wrenchpilot_sitl::plant::Fidelity;
@@ -115,6 +115,7 @@ pub fn fly_cmd(args: &FlyArgs) -> Result<()> {
     opts.vehicle.rate_hz = args.rate;
     opts.vehicle.seed = args.seed;
     opts.vehicle.start_yaw = args.yaw.to_radians();
+    opts.record = args.record.clone();
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -123,17 +124,6 @@ pub fn fly_cmd(args: &FlyArgs) -> Result<()> {
     if let Some(p) = &args.plot {
         let af = Airframe::load(&airframe)?;
         plot(p, &flight, af.rotor_count().min(8))?;
-    }
-    if let Some(p) = &args.record {
-        let af = Airframe::load(&airframe)?;
-        let meta = RecordMeta {
-            airframe: af.name.clone(),
-            bundle: models.display().to_string(),
-            feedforward: opts.daemon.feedforward,
-            integral: opts.daemon.integral(),
-            force_qp: opts.daemon.force_qp,
-        };
-        write_recording(p, &meta, &flight.ticks)?;
     }
     let r = &flight.report;
     if args.json {
