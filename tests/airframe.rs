@@ -185,3 +185,36 @@ fn unreadable_file() {
         "{err}"
     );
 }
+
+#[test]
+fn extra_or_missing_array_elements_are_refused_not_dropped() {
+    let text = std::fs::read_to_string(common::airframes_dir().join("quad_x.toml")).unwrap();
+    let dir = std::env::temp_dir().join(format!("wp-af-exact-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    for (what, from, to) in [
+        (
+            "a 9-value inertia",
+            "inertia = [1.59e-3, 1.53e-3, 2.53e-3, 0.0, 0.0, 0.0]",
+            "inertia = [1.59e-3, 1.53e-3, 2.53e-3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]",
+        ),
+        (
+            "a 4-value position",
+            "position = [0.16, -0.16, 0.0]",
+            "position = [0.16, -0.16, 0.0, 5.0]",
+        ),
+        (
+            "a 2-value axis",
+            "axis = [0.0, 0.0, 1.0]",
+            "axis = [0.0, 1.0]",
+        ),
+    ] {
+        assert!(text.contains(from), "{from}");
+        let p = dir.join("af.toml");
+        std::fs::write(&p, text.replacen(from, to, 1)).unwrap();
+        let e = wrenchpilot::Airframe::load(&p).unwrap_err().to_string();
+        assert!(
+            e.contains("af.toml") && e.contains("exactly"),
+            "{what}: {e}"
+        );
+    }
+}

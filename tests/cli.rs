@@ -266,3 +266,30 @@ fn allocate_refuses_bad_wrenches() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("unknown allocation method `magic`"));
 }
+
+#[test]
+fn a_full_disk_on_stdout_is_an_error_not_a_panic() {
+    let Ok(full) = std::fs::File::create("/dev/full") else {
+        return; // no /dev/full on this system
+    };
+    let out = Command::new(env!("CARGO_BIN_EXE_wrenchpilot"))
+        .args(["check", "--airframe"])
+        .arg(common::airframes_dir().join("quad_x.toml"))
+        .stdout(full)
+        .output()
+        .unwrap();
+    fails_with(&out, &["writing to stdout", "No space left"]);
+}
+
+#[test]
+fn out_of_range_flags_are_usage_errors_naming_the_flag() {
+    for (flag, value) in [("--rate", "1e9"), ("--rate", "nan"), ("--duration", "0")] {
+        let out = wrenchpilot(&["run", flag, value]);
+        assert_eq!(out.status.code(), Some(2), "{flag} {value}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            err.contains(flag) && err.contains("outside") || err.contains(flag),
+            "{err}"
+        );
+    }
+}

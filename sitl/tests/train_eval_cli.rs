@@ -88,3 +88,48 @@ fn train_writes_a_bundle_that_eval_flies() {
     assert!(err.contains("controller.onnx has SHA-256"), "{err}");
     std::fs::remove_dir_all(&out).ok();
 }
+
+#[test]
+fn absurd_numbers_are_usage_errors_not_panics() {
+    for args in [
+        &["eval", "--bundle", "models/quad_x", "--episodes", "0"][..],
+        &["eval", "--bundle", "models/quad_x", "--duration", "2"],
+        &["fly", "--rate", "1e9"],
+        &[
+            "train",
+            "--airframe",
+            "x.toml",
+            "--out",
+            "o",
+            "--rollout-steps",
+            "0",
+        ],
+        &[
+            "train",
+            "--airframe",
+            "x.toml",
+            "--out",
+            "o",
+            "--n-envs",
+            "100000000000",
+        ],
+        &[
+            "train-alloc",
+            "--airframe",
+            "x.toml",
+            "--out",
+            "o",
+            "--samples",
+            "0",
+        ],
+    ] {
+        let out = std::process::Command::new(bin())
+            .args(args)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains("is outside"), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+    }
+}

@@ -16,7 +16,7 @@ pub struct AirframeParams {
     /// `[Ixx, Iyy, Izz, Ixy, Ixz, Iyz]`, kg·m², the entries of the inertia
     /// matrix about the centre of mass in body FLU (off-diagonals as they
     /// stand in the matrix). Omitted: the point-mass model is used.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "crate::exact_array::exact_opt")]
     pub inertia: Option<[f64; 6]>,
     /// Values every rotor takes unless it overrides them.
     #[serde(default)]
@@ -50,8 +50,10 @@ pub struct RotorOptions {
 #[serde(deny_unknown_fields)]
 pub struct RotorParams {
     /// Position from the centre of mass, m, body FLU.
+    #[serde(deserialize_with = "crate::exact_array::exact")]
     pub position: [f64; 3],
     /// Thrust direction, body FLU, unit length.
+    #[serde(deserialize_with = "crate::exact_array::exact")]
     pub axis: [f64; 3],
     /// Spin direction seen from above the rotor.
     pub spin: SpinParam,

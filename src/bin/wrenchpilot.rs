@@ -3,6 +3,8 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+use std::io::Write as _;
+
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use wrenchpilot::Airframe;
@@ -106,7 +108,7 @@ struct RunArgs {
     #[arg(long)]
     link: Option<String>,
     /// Control rate, Hz.
-    #[arg(long)]
+    #[arg(long, value_parser = wrenchpilot::arg_range::real(1.0, 2000.0))]
     rate: Option<f64>,
     /// Set-point X,Y,Z, m, ENU local frame (default: hold where offboard
     /// begins).
@@ -116,7 +118,7 @@ struct RunArgs {
     #[arg(long)]
     trajectory: Option<wrenchpilot::daemon::Trajectory>,
     /// Hand back after this many seconds in offboard.
-    #[arg(long)]
+    #[arg(long, value_parser = wrenchpilot::arg_range::real(0.001, 1e6))]
     duration: Option<f64>,
     /// Who puts the vehicle into offboard: `operator` (default: the pilot
     /// or ground station switches the armed vehicle into offboard; the
@@ -178,9 +180,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     .map_err(|e| e.to_string())
             });
             if json {
-                println!("{}", serde_json::to_string_pretty(&r)?);
+                wrenchpilot::outln!("{}", serde_json::to_string_pretty(&r)?);
             } else {
-                println!(
+                wrenchpilot::outln!(
                     "{}: {} ticks replayed with {} bundle(s), {} differ (largest control difference {:.3e}){}{}",
                     record.display(),
                     r.ticks,
@@ -216,9 +218,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
             let af = Airframe::load(&airframe)?;
             let (_, check) = validate_bundle(&af, &models)?;
             if json {
-                println!("{}", serde_json::to_string_pretty(&check)?);
+                wrenchpilot::outln!("{}", serde_json::to_string_pretty(&check)?);
             } else {
-                println!(
+                wrenchpilot::outln!(
                     "bundle {} for {} ({} allocation): OK\n  {} probe states flown through the step: all commands finite in [0, 1]\n  {} admissible probe wrenches: residual max {:.2e} (bound {:.2e}, {:.1}% over), largest thrust gap to the QP {:.1}% of range",
                     check.dir.display(),
                     check.airframe,
@@ -233,7 +235,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 let worst = |f: fn(&wrenchpilot::daemon::ProbeFlight) -> f64| {
                     check.probe_flights.iter().map(f).fold(0.0, f64::max)
                 };
-                println!(
+                wrenchpilot::outln!(
                     "  {} closed-loop probe flights of {} s (8 headings, 0.4 m off, 10° tilt): worst final error {:.3} m (bound {}), final speed {:.3} m/s (bound {}), excursion {:.3} m (bound {})",
                     check.probe_flights.len(),
                     wrenchpilot::daemon::PROBE_FLIGHT_S,
@@ -256,9 +258,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
             let report = AirframeReport::of(&af)
                 .with_context(|| format!("{}: analysing the airframe", airframe.display()))?;
             if json {
-                println!("{}", serde_json::to_string_pretty(&report)?);
+                wrenchpilot::outln!("{}", serde_json::to_string_pretty(&report)?);
             } else {
-                print!("{}", report.to_text());
+                write!(std::io::stdout().lock(), "{}", report.to_text())
+                    .context("writing to stdout")?;
             }
             if report.flyable {
                 Ok(ExitCode::SUCCESS)
@@ -302,12 +305,12 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     "achieved": a.achieved.to_array(),
                     "residual": a.unallocated.to_array(),
                 });
-                println!("{out}");
+                wrenchpilot::outln!("{out}");
             } else {
-                println!("method    {method}");
-                println!("thrusts   {:?} N", a.thrusts);
-                println!("achieved  {:?}", a.achieved.to_array());
-                println!("residual  {:?}", a.unallocated.to_array());
+                wrenchpilot::outln!("method    {method}");
+                wrenchpilot::outln!("thrusts   {:?} N", a.thrusts);
+                wrenchpilot::outln!("achieved  {:?}", a.achieved.to_array());
+                wrenchpilot::outln!("residual  {:?}", a.unallocated.to_array());
             }
             Ok(ExitCode::SUCCESS)
         }
@@ -428,9 +431,9 @@ fn run_daemon(args: RunArgs) -> Result<ExitCode> {
     runtime.shutdown_timeout(std::time::Duration::from_secs(1));
     let report = report?;
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        wrenchpilot::outln!("{}", serde_json::to_string_pretty(&report)?);
     } else {
-        println!(
+        wrenchpilot::outln!(
             "end: {:?} (handed back: {}) | engagements {} | {} offboard ticks, {:.1} s | guard fallbacks {} | latency p50 {:.0} µs, p99 {:.0} µs | deadline misses {} | clock faults {} | foreign frames {}",
             report.end,
             report.handed_back,

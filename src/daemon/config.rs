@@ -25,6 +25,7 @@ pub struct DaemonConfig {
     pub rate_hz: f64,
     /// Set-point, m, ENU local frame; `None` holds the position at which
     /// offboard control began.
+    #[serde(deserialize_with = "crate::exact_array::exact_opt")]
     pub setpoint: Option<[f64; 3]>,
     /// `hover` or `lissajous` (around the set-point).
     pub trajectory: Trajectory,

@@ -39,10 +39,10 @@ pub struct FlyArgs {
     #[arg(long, default_value = "high")]
     fidelity: Fidelity,
     /// Control and physics rate, Hz.
-    #[arg(long, default_value_t = 250.0)]
+    #[arg(long, default_value_t = 250.0, value_parser = wrenchpilot::arg_range::real(1.0, 2000.0))]
     rate: f64,
     /// Offboard time, s (default: the scenario's).
-    #[arg(long)]
+    #[arg(long, value_parser = wrenchpilot::arg_range::real(0.001, 86_400.0))]
     duration: Option<f64>,
     /// Plant noise seed.
     #[arg(long, default_value_t = 1)]
@@ -127,9 +127,9 @@ pub fn fly_cmd(args: &FlyArgs) -> Result<()> {
     }
     let r = &flight.report;
     if args.json {
-        println!("{}", serde_json::to_string_pretty(r)?);
+        wrenchpilot::outln!("{}", serde_json::to_string_pretty(r)?);
     } else {
-        println!(
+        wrenchpilot::outln!(
             "{} ({}, {} fidelity): {:.1} s flown in {:.2} s wall ({:.1}× real time), end: {:?}, handed back: {}",
             r.scenario,
             r.pacing,
@@ -140,7 +140,7 @@ pub fn fly_cmd(args: &FlyArgs) -> Result<()> {
             r.end,
             r.handed_back
         );
-        println!(
+        wrenchpilot::outln!(
             "  steady-state error {:.3} m | tracking error mean {:.3} m, max {:.3} m | heading offset {:.1}° | guard fallbacks {} | deadline misses {}",
             r.steady_state_error,
             r.tracking_error_mean,
@@ -149,7 +149,7 @@ pub fn fly_cmd(args: &FlyArgs) -> Result<()> {
             r.guard_fallbacks,
             r.deadline_misses
         );
-        println!(
+        wrenchpilot::outln!(
             "  latency state→setpoint p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs | control step p50 {:.1} µs, p99 {:.1} µs",
             r.latency_us.p50,
             r.latency_us.p99,
@@ -158,10 +158,10 @@ pub fn fly_cmd(args: &FlyArgs) -> Result<()> {
             r.compute_us.p99
         );
         if let Some(p) = &args.plot {
-            println!("  plot: {}", p.display());
+            wrenchpilot::outln!("  plot: {}", p.display());
         }
         if let Some(p) = &args.record {
-            println!("  record: {} ({} ticks)", p.display(), flight.ticks.len());
+            wrenchpilot::outln!("  record: {} ({} ticks)", p.display(), flight.ticks.len());
         }
     }
     // The report is out (and the files written) either way; a flight that
@@ -188,7 +188,7 @@ pub struct ServeArgs {
     #[arg(long, default_value = "high")]
     fidelity: Fidelity,
     /// Physics rate, Hz.
-    #[arg(long, default_value_t = 250.0)]
+    #[arg(long, default_value_t = 250.0, value_parser = wrenchpilot::arg_range::real(1.0, 2000.0))]
     rate: f64,
     /// Plant noise seed.
     #[arg(long, default_value_t = 1)]

@@ -113,13 +113,13 @@ struct TrainAllocArgs {
     #[arg(long)]
     constrained: bool,
     /// Labelled training samples (default 20 000 unconstrained, 1 000 000 constrained).
-    #[arg(long)]
+    #[arg(long, value_parser = wrenchpilot::arg_range::size(1, 50_000_000))]
     samples: Option<usize>,
     /// Fresh samples for the final accuracy.
-    #[arg(long, default_value_t = 100_000)]
+    #[arg(long, default_value_t = 100_000, value_parser = wrenchpilot::arg_range::size(1, 10_000_000))]
     eval_samples: usize,
     /// Epochs of Adam (default 40 constrained, 30 for `--fit adam`).
-    #[arg(long)]
+    #[arg(long, value_parser = wrenchpilot::arg_range::size(1, 100_000))]
     epochs: Option<usize>,
     /// Seed of sampling, initialisation and shuffling.
     #[arg(long, default_value_t = 0)]
@@ -143,10 +143,10 @@ struct EvalArgs {
     airframe: Option<PathBuf>,
     #[arg(long, default_value = "high")]
     fidelity: Fidelity,
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = 100, value_parser = wrenchpilot::arg_range::size(1, 1_000_000))]
     episodes: usize,
     /// Episode length, s (≥ 5).
-    #[arg(long, default_value_t = 8.0)]
+    #[arg(long, default_value_t = 8.0, value_parser = wrenchpilot::arg_range::real(5.0, 3600.0))]
     duration: f64,
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -202,24 +202,24 @@ struct TrainArgs {
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Stop after this many environment interactions.
-    #[arg(long, default_value_t = 20_000_000)]
+    #[arg(long, default_value_t = 20_000_000, value_parser = wrenchpilot::arg_range::count(1, 100_000_000_000))]
     max_steps: u64,
     /// Stop once an iteration's mean episode return reaches this.
-    #[arg(long)]
+    #[arg(long, value_parser = wrenchpilot::arg_range::real(-1e12, 1e12))]
     target_reward: Option<f64>,
     /// Stop once the deterministic success measure (the mean action on 100
     /// fixed episodes over the full yaw circle, flown every 5 iterations)
     /// reaches this (0–1).
-    #[arg(long)]
+    #[arg(long, value_parser = wrenchpilot::arg_range::real(0.0, 1.0))]
     target_success: Option<f64>,
     /// Parallel environments.
-    #[arg(long, default_value_t = 4096)]
+    #[arg(long, default_value_t = 4096, value_parser = wrenchpilot::arg_range::size(1, 65_536))]
     n_envs: usize,
     /// Steps per environment per iteration.
-    #[arg(long)]
+    #[arg(long, value_parser = wrenchpilot::arg_range::size(1, 100_000))]
     rollout_steps: Option<usize>,
     /// PPO epochs per iteration.
-    #[arg(long)]
+    #[arg(long, value_parser = wrenchpilot::arg_range::size(1, 100_000))]
     epochs: Option<usize>,
     /// Lower the learning rate's cap linearly to 10 % over --max-steps
     /// (off by default).
@@ -248,13 +248,13 @@ struct AllocTableArgs {
     #[arg(long, default_value = "params/airframes")]
     airframes: PathBuf,
     /// Training samples of the constrained nets.
-    #[arg(long, default_value_t = 1_000_000)]
+    #[arg(long, default_value_t = 1_000_000, value_parser = wrenchpilot::arg_range::size(1, 50_000_000))]
     constrained_samples: usize,
     /// Epochs of the constrained nets.
-    #[arg(long, default_value_t = 40)]
+    #[arg(long, default_value_t = 40, value_parser = wrenchpilot::arg_range::size(1, 100_000))]
     epochs: usize,
     /// Fresh evaluation samples per net.
-    #[arg(long, default_value_t = 100_000)]
+    #[arg(long, default_value_t = 100_000, value_parser = wrenchpilot::arg_range::size(1, 10_000_000))]
     eval_samples: usize,
     /// Only the unconstrained nets (seconds instead of minutes).
     #[arg(long)]
@@ -270,7 +270,7 @@ struct SimulateArgs {
     #[arg(long)]
     thrusts_csv: PathBuf,
     /// Control period = integration step, s.
-    #[arg(long, default_value_t = 0.01)]
+    #[arg(long, default_value_t = 0.01, value_parser = wrenchpilot::arg_range::real(1e-5, 0.1))]
     dt: f64,
     /// `low` (point-mass inertia, no motor lag) or `high` (given inertia,
     /// motor lag; its sensor noise does not affect the printed true state).
@@ -583,11 +583,14 @@ fn bench(quick: bool, airframe: Option<PathBuf>, train: bool, flight: bool) -> R
         )?);
         bar.finish_and_clear();
     }
-    println!(
+    wrenchpilot::outln!(
         "# medians over {} repeats; plant: high fidelity (given inertia, motor lag), sensor noise not drawn in step",
         opts.repeats
     );
-    print!("{}", format_table(&rows));
+    {
+        use std::io::Write as _;
+        write!(std::io::stdout().lock(), "{}", format_table(&rows)).context("writing to stdout")?;
+    }
     Ok(())
 }
 
@@ -657,7 +660,7 @@ fn run_training(opts: &TrainAllocOptions) -> Result<TrainAllocOutcome> {
 fn train_alloc(args: &TrainAllocArgs) -> Result<()> {
     let opts = train_alloc_options(args)?;
     let o = run_training(&opts)?;
-    println!(
+    wrenchpilot::outln!(
         "{} allocation net: max |e| {:.3e}, mean |e| {:.3e} over {} fresh samples (labelling {:.1} s, training {:.1} s) -> {}",
         o.kind,
         o.accuracy.max_abs,
@@ -705,14 +708,14 @@ fn alloc_table(args: &AllocTableArgs) -> Result<()> {
             u.accuracy.mean_abs,
             u.label_s + u.train_s
         ));
-        println!("{}", lines.last().expect("just pushed"));
+        wrenchpilot::outln!("{}", lines.last().expect("just pushed"));
     }
     let table = lines.join("\n") + "\n";
     let path = args.out.join("alloc_table.md");
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     std::fs::write(&path, &table).with_context(|| format!("writing {}", path.display()))?;
-    println!("\n{table}\nwritten to {}", path.display());
+    wrenchpilot::outln!("\n{table}\nwritten to {}", path.display());
     Ok(())
 }
 
@@ -773,7 +776,7 @@ fn train_controller(args: &TrainArgs) -> Result<()> {
     })?;
     bar.finish();
     let written = ppo::write_outputs(&mut setup, &opts, &outcome)?;
-    println!(
+    wrenchpilot::outln!(
         "stopped ({}) after {} interactions in {:.1} s: {:.0} interactions/s",
         outcome.stopped,
         outcome.env_steps,
@@ -781,20 +784,20 @@ fn train_controller(args: &TrainArgs) -> Result<()> {
         outcome.env_steps as f64 / outcome.wall_s
     );
     if let Some(p) = outcome.last {
-        println!(
+        wrenchpilot::outln!(
             "last iteration: mean return {:.2}, success rate {:.1}%",
             p.mean_return,
             100.0 * p.success_rate
         );
     }
     if opts.export == ppo::ExportIterate::Best {
-        println!(
+        wrenchpilot::outln!(
             "exported the validated best of {} candidate iterate(s) and the last: see validation.csv and bundle.toml",
             outcome.candidates.len()
         );
     }
     for f in written {
-        println!("wrote {}", f.display());
+        wrenchpilot::outln!("wrote {}", f.display());
     }
     Ok(())
 }
@@ -842,9 +845,9 @@ fn eval_bundle(args: &EvalArgs) -> Result<()> {
     }
     .map_err(|e| anyhow!(e))?;
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        wrenchpilot::outln!("{}", serde_json::to_string_pretty(&report)?);
     } else {
-        println!(
+        wrenchpilot::outln!(
             "{} episodes of {} s, {} fidelity: success {:.1}% ({} crashes), final error mean {:.3} m, p95 {:.3} m, settling time {:.2} s, mean final offset [{:.3}, {:.3}, {:.3}] m",
             report.episodes,
             report.duration_s,

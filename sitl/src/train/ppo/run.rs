@@ -107,6 +107,9 @@ impl std::str::FromStr for ExportIterate {
 /// iteration's return is a mean over about a hundred episodes, noisy).
 pub const BEST_WINDOW: usize = 5;
 
+/// Most parallel environments a run may ask for.
+pub const MAX_ENVS: usize = 1 << 16;
+
 /// Candidate iterates kept for validation by window return.
 pub const CANDIDATES: usize = 4;
 
@@ -235,6 +238,13 @@ pub struct Setup {
 
 /// Loads everything `opts` names and builds the trainer.
 pub fn setup(opts: &TrainOptions) -> Result<Setup, TrainError> {
+    step("PPO settings", opts.ppo.validate())?;
+    if !(1..=MAX_ENVS).contains(&opts.n_envs) {
+        return Err(TrainError::Step {
+            step: "settings",
+            message: format!("n_envs = {} is outside 1..={MAX_ENVS}", opts.n_envs),
+        });
+    }
     let airframe = step("airframe", Airframe::load(&opts.airframe))?;
     let alloc_dir = opts.alloc_dir.clone().unwrap_or_else(|| {
         Path::new(env!("CARGO_MANIFEST_DIR"))

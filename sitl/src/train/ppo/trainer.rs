@@ -153,14 +153,63 @@ impl PpoConfig {
                 e.to_string().lines().next().unwrap_or_default()
             )
         })?;
-        if !(config.caps_fraction > 0.0 && config.caps_fraction <= 1.0) {
+        config
+            .validate()
+            .map_err(|e| format!("{}: {e}", path.display()))?;
+        Ok(config)
+    }
+
+    /// Checks every field's range; the message names the field.
+    pub fn validate(&self) -> Result<(), String> {
+        let int = |name: &str, v: usize, lo: usize, hi: usize| {
+            if (lo..=hi).contains(&v) {
+                Ok(())
+            } else {
+                Err(format!("{name} = {v} is outside {lo}..={hi}"))
+            }
+        };
+        let real = |name: &str, v: f64, lo: f64, hi: f64| {
+            if v.is_finite() && (lo..=hi).contains(&v) {
+                Ok(())
+            } else {
+                Err(format!("{name} = {v} is outside {lo}..={hi}"))
+            }
+        };
+        int("rollout_steps", self.rollout_steps, 1, 100_000)?;
+        int("epochs", self.epochs, 1, 1000)?;
+        int("minibatch", self.minibatch, 1, 1 << 24)?;
+        int("chunk_rows", self.chunk_rows, 1, 1 << 20)?;
+        real("gamma", self.gamma, 0.0, 1.0)?;
+        real("lambda", self.lambda, 0.0, 1.0)?;
+        real("clip", self.clip, 0.0, 10.0)?;
+        real("entropy_coef", self.entropy_coef, 0.0, 10.0)?;
+        real("lr_actor", self.lr_actor, 0.0, 1.0)?;
+        real("lr_critic", self.lr_critic, 0.0, 1.0)?;
+        real("kl_target", self.kl_target, 0.0, 10.0)?;
+        real("lr_min", self.lr_min, 0.0, 1.0)?;
+        real("lr_max", self.lr_max, self.lr_min, 1.0)?;
+        real("max_grad_norm", self.max_grad_norm, 0.0, 1e6)?;
+        real("init_log_std", self.init_log_std, -20.0, 5.0)?;
+        real("caps_temporal", self.caps_temporal, 0.0, 1e3)?;
+        real("caps_spatial", self.caps_spatial, 0.0, 1e3)?;
+        real("caps_sigma", self.caps_sigma, 0.0, 10.0)?;
+        if !(self.caps_fraction > 0.0 && self.caps_fraction <= 1.0) {
             return Err(format!(
-                "{}: caps_fraction = {} is outside (0, 1]",
-                path.display(),
-                config.caps_fraction
+                "caps_fraction = {} is outside (0, 1]",
+                self.caps_fraction
             ));
         }
-        Ok(config)
+        for (name, widths) in [
+            ("actor_hidden", &self.actor_hidden),
+            ("critic_hidden", &self.critic_hidden),
+        ] {
+            if widths.len() > 16 || widths.iter().any(|w| !(1..=4096).contains(w)) {
+                return Err(format!(
+                    "{name} = {widths:?}: at most 16 layers of 1..=4096 units"
+                ));
+            }
+        }
+        Ok(())
     }
 
     /// The actor's shape (identity output: the mean of the Gaussian).
