@@ -30,7 +30,7 @@ pub use reference::{
 };
 pub use run::{
     DaemonControl, EndReason, FailsafeReason, ModelSwap, NoSink, Percentiles, Phase, RunError,
-    RunReport, SwapCounts, TickRecord, TickSink, run,
+    RunReport, SwapCounts, TIMING_SAMPLES, TickRecord, TickSink, run,
 };
 pub use step::{
     ControlStep, IntegralAction, MAX_INTEGRAL_DT_S, MAX_MOTORS, MotorCommand, StepBuildError,

@@ -188,6 +188,35 @@ impl Percentiles {
     }
 }
 
+/// Timing samples kept for the report's percentiles: the last
+/// [`TIMING_SAMPLES`] (4.4 min at 250 Hz), so a run without end keeps its
+/// memory flat.
+pub const TIMING_SAMPLES: usize = 1 << 16;
+
+/// The last [`TIMING_SAMPLES`] values pushed (a ring).
+struct Window {
+    values: Vec<f64>,
+    next: usize,
+}
+
+impl Window {
+    fn new() -> Self {
+        Window {
+            values: Vec::with_capacity(TIMING_SAMPLES),
+            next: 0,
+        }
+    }
+
+    fn push(&mut self, v: f64) {
+        if self.values.len() < TIMING_SAMPLES {
+            self.values.push(v);
+        } else {
+            self.values[self.next] = v;
+            self.next = (self.next + 1) % TIMING_SAMPLES;
+        }
+    }
+}
+
 /// What a run did.
 #[derive(Clone, Debug, Serialize)]
 pub struct RunReport {
@@ -205,9 +234,10 @@ pub struct RunReport {
     pub guard: GuardCounts,
     /// Late ticks.
     pub deadline_misses: u64,
-    /// State frame received → setpoint frame sent, offboard ticks.
+    /// State frame received → setpoint frame sent, offboard ticks (the last
+    /// [`TIMING_SAMPLES`]).
     pub latency_us: Percentiles,
-    /// The control step alone, offboard ticks.
+    /// The control step alone, offboard ticks (the last [`TIMING_SAMPLES`]).
     pub compute_us: Percentiles,
     /// What the receive task counted.
     pub link: LinkCounters,
@@ -543,8 +573,8 @@ struct Flight<'c> {
     offboard_ticks: u64,
     misses_in_row: u32,
     deadline_misses: u64,
-    latencies: Vec<f64>,
-    computes: Vec<f64>,
+    latencies: Window,
+    computes: Window,
     last_fallback_log: Option<Instant>,
     model: u32,
     swaps: SwapCounts,
@@ -575,9 +605,6 @@ fn cmd_of(m: &MavMessage) -> MavCmd {
 impl<'c> Flight<'c> {
     fn new(config: &'c DaemonConfig, outbox: Arc<Outbox>) -> Self {
         let period = Duration::from_secs_f64(config.period_s());
-        let capacity = config
-            .duration_s
-            .map_or(1 << 16, |d| (d * config.rate_hz) as usize + 1024);
         Flight {
             config,
             outbox,
@@ -603,8 +630,8 @@ impl<'c> Flight<'c> {
             offboard_ticks: 0,
             misses_in_row: 0,
             deadline_misses: 0,
-            latencies: Vec::with_capacity(capacity),
-            computes: Vec::with_capacity(capacity),
+            latencies: Window::new(),
+            computes: Window::new(),
             last_fallback_log: None,
             model: 0,
             swaps: SwapCounts::default(),
@@ -1224,13 +1251,33 @@ impl<'c> Flight<'c> {
             offboard_s: self.offboard_s,
             guard: step.guard_counts(),
             deadline_misses: self.deadline_misses,
-            latency_us: Percentiles::of(&self.latencies),
-            compute_us: Percentiles::of(&self.computes),
+            latency_us: Percentiles::of(&self.latencies.values),
+            compute_us: Percentiles::of(&self.computes.values),
             link,
             swaps: self.swaps.clone(),
             engagements: self.engagements,
             clock_faults: self.clock_faults,
             envelope_holds: self.envelope_holds,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_timing_window_keeps_the_last_samples_only() {
+        let mut w = Window::new();
+        for k in 0..(TIMING_SAMPLES + 10) {
+            w.push(k as f64);
+        }
+        assert_eq!(w.values.len(), TIMING_SAMPLES);
+        let min = w.values.iter().copied().fold(f64::INFINITY, f64::min);
+        assert_eq!(min, 10.0, "the oldest ten were replaced");
+        assert_eq!(
+            Percentiles::of(&w.values).max,
+            (TIMING_SAMPLES + 9) as f64 * 1e6
+        );
     }
 }

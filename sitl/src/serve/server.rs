@@ -14,6 +14,10 @@ use super::vehicle::SimVehicle;
 /// Component id of the simulated autopilot (MAV_COMP_ID_AUTOPILOT1).
 pub const AUTOPILOT_COMPONENT: u8 = 1;
 
+/// How long the peer a listening vehicle talks to may be silent before
+/// another may take its place.
+pub const PEER_SILENCE: std::time::Duration = std::time::Duration::from_secs(3);
+
 /// Component id of the gimbal the garbage fault impersonates
 /// (MAV_COMP_ID_GIMBAL).
 pub const GIMBAL_COMPONENT: u8 = 154;
@@ -121,6 +125,8 @@ pub async fn serve(
     // period (the loop was just engaged, or a frame was lost) ⇒ resend the
     // state so the daemon ticks again.
     let mut steps_since_tick = 0u64;
+    let learns_peer = wire.peer.is_none();
+    let mut peer_heard: Option<Instant> = None;
     loop {
         tokio::select! {
             biased;
@@ -140,12 +146,23 @@ pub async fn serve(
                 let now = Instant::now();
                 let mut stepped = false;
                 for (from, f) in frames.drain(..) {
-                    if wire.peer.is_none() {
+                    // Listening (udpin), the vehicle answers the sender it
+                    // heard first; when that one has been silent for
+                    // PEER_SILENCE, the next to send a heartbeat takes over
+                    // (a daemon restarted on another port is not locked out).
+                    let silent = peer_heard.is_none_or(|t| now.duration_since(t) > PEER_SILENCE);
+                    if learns_peer
+                        && Some(from) != wire.peer
+                        && (wire.peer.is_none()
+                            || (silent && matches!(f.message, MavMessage::HEARTBEAT(_))))
+                    {
+                        tracing::info!(peer = %from, "vehicle: talking to a new peer");
                         wire.peer = Some(from);
                     }
                     if Some(from) != wire.peer {
                         continue;
                     }
+                    peer_heard = Some(now);
                     let sender = (f.header.system_id as u8, f.header.component_id);
                     let (reply, answers) = vehicle.handle(&f.message, sender, now);
                     wire.out.extend(reply);

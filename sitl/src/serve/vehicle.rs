@@ -84,6 +84,9 @@ pub struct VehicleConfig {
     pub faults: FaultPlan,
     /// The simulated pilot.
     pub pilot: PilotPlan,
+    /// Keep the truth log of every physics step (flights read it; a
+    /// long-running `serve` does not, and keeps memory flat).
+    pub keep_truth: bool,
 }
 
 /// What a simulated pilot does with the mode switch, each on the wall
@@ -111,6 +114,7 @@ impl Default for VehicleConfig {
             no_odometry: false,
             faults: FaultPlan::default(),
             pilot: PilotPlan::default(),
+            keep_truth: true,
         }
     }
 }
@@ -335,11 +339,14 @@ impl SimVehicle {
             }
             MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
                 let id = c.param1 as u32;
-                // −1 disables, 0 means the default rate (taken as the physics rate).
+                // −1 disables, 0 means the default rate (taken as the physics
+                // rate); anything else must be an interval of at most 10 s
+                // (a NaN or absurd one is denied and changes nothing).
                 let us = match c.param2 {
-                    x if x < 0.0 => 0.0,
+                    -1.0 => 0.0,
                     0.0 => 1e6 / self.config.rate_hz,
-                    x => x as f64,
+                    x if x.is_finite() && x > 0.0 && x <= 1e7 => x as f64,
+                    _ => return MavResult::MAV_RESULT_DENIED,
                 };
                 match id {
                     ODOMETRY_ID if self.config.no_odometry => MavResult::MAV_RESULT_UNSUPPORTED,
@@ -452,12 +459,14 @@ impl SimVehicle {
         for (t, u) in thrusts.iter_mut().zip(self.plant.rotor_thrusts()) {
             *t = *u;
         }
-        self.truth.push(TruthSample {
-            time_usec: self.time_usec(),
-            state: self.plant.state(),
-            thrusts,
-            offboard: self.mode == Px4Mode::Offboard,
-        });
+        if self.config.keep_truth {
+            self.truth.push(TruthSample {
+                time_usec: self.time_usec(),
+                state: self.plant.state(),
+                thrusts,
+                offboard: self.mode == Px4Mode::Offboard,
+            });
+        }
         Ok(())
     }
 
@@ -606,5 +615,71 @@ fn attitude_quaternion(s: &VehicleState, time_usec: u64) -> ATTITUDE_QUATERNION_
         pitchspeed: w[1],
         yawspeed: w[2],
         repr_offset_q: [0.0; 4],
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use wrenchpilot::link::set_message_interval;
+
+    fn quad() -> Airframe {
+        Airframe::load(
+            &std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("../params/airframes/quad_x.toml"),
+        )
+        .unwrap()
+    }
+
+    fn odometry_count(v: &mut SimVehicle, now: Instant) -> usize {
+        let mut out = Vec::new();
+        for _ in 0..10 {
+            v.step().unwrap();
+            v.outgoing(now, false, &mut out);
+        }
+        out.iter()
+            .filter(|m| matches!(m, MavMessage::ODOMETRY(_)))
+            .count()
+    }
+
+    #[test]
+    fn a_nan_or_absurd_message_interval_is_denied_and_changes_nothing() {
+        let mut v = SimVehicle::new(&quad(), VehicleConfig::default()).unwrap();
+        let now = Instant::now();
+        let ack = |v: &mut SimVehicle, us: f32| match v
+            .handle(
+                &set_message_interval((1, 1), ODOMETRY_ID, us),
+                (1, 191),
+                now,
+            )
+            .0
+        {
+            Some(MavMessage::COMMAND_ACK(a)) => a.result,
+            other => panic!("{other:?}"),
+        };
+        assert_eq!(ack(&mut v, 4000.0), MavResult::MAV_RESULT_ACCEPTED);
+        assert_eq!(odometry_count(&mut v, now), 10);
+        for bad in [f32::NAN, f32::INFINITY, -5.0, 1e12] {
+            assert_eq!(ack(&mut v, bad), MavResult::MAV_RESULT_DENIED, "{bad}");
+            assert_eq!(odometry_count(&mut v, now), 10, "{bad} stopped the stream");
+        }
+        assert_eq!(ack(&mut v, -1.0), MavResult::MAV_RESULT_ACCEPTED);
+        assert_eq!(odometry_count(&mut v, now), 0, "−1 disables");
+    }
+
+    #[test]
+    fn a_vehicle_without_a_truth_log_keeps_its_memory_flat() {
+        let mut v = SimVehicle::new(
+            &quad(),
+            VehicleConfig {
+                keep_truth: false,
+                ..VehicleConfig::default()
+            },
+        )
+        .unwrap();
+        for _ in 0..1000 {
+            v.step().unwrap();
+        }
+        assert!(v.truth().is_empty());
     }
 }

@@ -225,6 +225,7 @@ pub fn serve_cmd(args: &ServeArgs) -> Result<()> {
         start_armed: !args.disarmed,
         velocity_frame,
         no_odometry: args.no_odometry,
+        keep_truth: false,
         ..VehicleConfig::default()
     };
     let vehicle = SimVehicle::new(&airframe, config)?;
