@@ -231,3 +231,28 @@ fn a_tick_on_the_net_allocates_nothing() {
     assert_eq!(after.fallbacks(), before.fallbacks(), "the guard fell back");
     assert_eq!(n, 0, "{n} allocations in 200 ticks");
 }
+
+#[test]
+fn a_far_set_point_is_seen_at_the_trained_distance_in_its_direction() {
+    use wrenchpilot::daemon::MAX_OBSERVED_ERROR_M;
+    let mut step = step_for("quad_x");
+    let s = at(Vector3::zeros());
+    let dir = Vector3::new(1.0, -2.0, 0.5).normalize();
+    let near = step
+        .step(&s, &Reference::hold(dir * MAX_OBSERVED_ERROR_M), Duration::ZERO)
+        .unwrap();
+    for far in [10.0, 1e6, 1e300] {
+        let c = step
+            .step(&s, &Reference::hold(dir * far), Duration::ZERO)
+            .unwrap();
+        assert_eq!(c.observation, near.observation, "{far} m");
+        assert_eq!(c.active_controls(), near.active_controls(), "{far} m");
+    }
+    // Huge rates are shown at the bound.
+    let mut spin = s;
+    spin.body_rates = Vector3::new(3e38, 0.0, 0.0);
+    let c = step
+        .step(&spin, &Reference::hold(Vector3::zeros()), Duration::ZERO)
+        .unwrap();
+    assert!(c.observation.iter().all(|x| x.is_finite() && x.abs() <= 35.0));
+}

@@ -33,8 +33,8 @@ pub use run::{
     RunReport, SwapCounts, TIMING_SAMPLES, TickRecord, TickSink, run,
 };
 pub use step::{
-    ControlStep, IntegralAction, MAX_INTEGRAL_DT_S, MAX_MOTORS, MotorCommand, StepBuildError,
-    StepFault,
+    ControlStep, IntegralAction, MAX_INTEGRAL_DT_S, MAX_MOTORS, MAX_OBSERVED_ERROR_M,
+    MAX_OBSERVED_RATE, MAX_OBSERVED_SPEED, MotorCommand, StepBuildError, StepFault,
 };
 pub use validate::{
     BundleCheck, MAX_OVER_BOUND, PROBE_STATES, PROBE_WRENCHES, ValidationError, validate_bundle,

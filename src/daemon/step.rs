@@ -400,11 +400,16 @@ impl ControlStep {
         if self.feedforward {
             target += self.feedforward_shift(state, &reference.acceleration);
         }
+        // What the net sees stays within what it was trained on: a far
+        // set-point is seen MAX_OBSERVED_ERROR_M away in its direction, and
+        // speeds and rates (which the daemon's envelope bounds anyway) are
+        // clipped in norm.
+        let target = state.position + clip_norm(target - state.position, MAX_OBSERVED_ERROR_M);
         let observation = self.frame.observe(
             &state.position,
-            &state.velocity,
+            &clip_norm(state.velocity, MAX_OBSERVED_SPEED),
             &state.attitude,
-            &state.body_rates,
+            &clip_norm(state.body_rates, MAX_OBSERVED_RATE),
             &target,
             &reference.velocity,
             reference.yaw,
@@ -445,6 +450,26 @@ impl ControlStep {
         }
         Ok(command)
     }
+}
+
+/// Largest position error the controller is shown, m: the training's
+/// initial states reach √3·2 ≈ 3.46 m.
+pub const MAX_OBSERVED_ERROR_M: f64 = 3.5;
+/// Largest speed the controller is shown, m/s (the training's crash bound).
+pub const MAX_OBSERVED_SPEED: f64 = 15.0;
+/// Largest body rate the controller is shown, rad/s (the crash bound).
+pub const MAX_OBSERVED_RATE: f64 = 35.0;
+
+/// `v` scaled down to norm `max` if longer (the norm taken without
+/// overflow, so a 1e300 m error keeps its direction).
+fn clip_norm(v: Vector3<f64>, max: f64) -> Vector3<f64> {
+    let m = v.amax();
+    if !(m > 0.0 && m.is_finite()) {
+        return v;
+    }
+    let u = v / m;
+    let nu = u.norm();
+    if m * nu > max { u * (max / nu) } else { v }
 }
 
 fn check_state(s: &VehicleEstimate) -> Result<(), StepFault> {
