@@ -239,7 +239,11 @@ fn a_far_set_point_is_seen_at_the_trained_distance_in_its_direction() {
     let s = at(Vector3::zeros());
     let dir = Vector3::new(1.0, -2.0, 0.5).normalize();
     let near = step
-        .step(&s, &Reference::hold(dir * MAX_OBSERVED_ERROR_M), Duration::ZERO)
+        .step(
+            &s,
+            &Reference::hold(dir * MAX_OBSERVED_ERROR_M),
+            Duration::ZERO,
+        )
         .unwrap();
     for far in [10.0, 1e6, 1e300] {
         let c = step
@@ -254,5 +258,9 @@ fn a_far_set_point_is_seen_at_the_trained_distance_in_its_direction() {
     let c = step
         .step(&spin, &Reference::hold(Vector3::zeros()), Duration::ZERO)
         .unwrap();
-    assert!(c.observation.iter().all(|x| x.is_finite() && x.abs() <= 35.0));
+    assert!(
+        c.observation
+            .iter()
+            .all(|x| x.is_finite() && x.abs() <= 35.0)
+    );
 }

@@ -207,6 +207,11 @@ pub struct ServeArgs {
     /// Start disarmed (frozen until armed).
     #[arg(long)]
     disarmed: bool,
+    /// A simulated pilot arms and switches to offboard this many seconds
+    /// after the daemon's setpoint stream starts (for a daemon that waits
+    /// for the operator, its default).
+    #[arg(long, value_parser = parse_pilot_delay)]
+    pilot_after: Option<f64>,
 }
 
 pub fn serve_cmd(args: &ServeArgs) -> Result<()> {
@@ -226,6 +231,10 @@ pub fn serve_cmd(args: &ServeArgs) -> Result<()> {
         velocity_frame,
         no_odometry: args.no_odometry,
         keep_truth: false,
+        pilot: wrenchpilot_sitl::serve::PilotPlan {
+            offboard_after_s: args.pilot_after,
+            hold_after_s: None,
+        },
         ..VehicleConfig::default()
     };
     let vehicle = SimVehicle::new(&airframe, config)?;
