@@ -113,7 +113,7 @@ impl Default for DaemonConfig {
             component_id: 191,
             vehicle_system_id: None,
             vehicle_address: None,
-            stale_periods: 3.0,
+            stale_periods: 10.0,
             link_timeout_s: 3.0,
             deadline_us: None,
             deadline_misses: 3,
@@ -416,7 +416,7 @@ mod tests {
         let c = DaemonConfig::load(&path).unwrap();
         c.validate().unwrap();
         assert_eq!(c.rate_hz, 250.0);
-        assert_eq!(c.stale_periods, 3.0);
+        assert_eq!(c.stale_periods, 10.0);
     }
 
     #[test]

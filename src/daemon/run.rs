@@ -246,11 +246,16 @@ pub struct RunReport {
     /// Times control was taken (each pilot switch into offboard, or the
     /// daemon's own engagement).
     pub engagements: u64,
-    /// States dropped for their stamp (backwards, or leaping ahead).
+    /// States dropped for their stamp (far backwards, or leaping ahead).
     pub clock_faults: u64,
+    /// States dropped as late datagrams (stamped behind the last one flown).
+    pub out_of_order: u64,
     /// Ticks not streamed before engagement because the state was outside
     /// the envelope (or the set-point too far).
     pub envelope_holds: u64,
+    /// For a stale-state or link-lost failsafe: how long the last state
+    /// (or heartbeat) was old when it fired, ms.
+    pub failsafe_after_ms: Option<f64>,
 }
 
 /// Largest step of the vehicle's stamps between two states flown on, µs;
@@ -591,7 +596,9 @@ struct Flight<'c> {
     window_fallbacks: u32,
     engagements: u64,
     clock_faults: u64,
+    out_of_order: u64,
     envelope_holds: u64,
+    failsafe_after_ms: Option<f64>,
     last_warn: Option<Instant>,
 }
 
@@ -644,7 +651,9 @@ impl<'c> Flight<'c> {
             window_fallbacks: 0,
             engagements: 0,
             clock_faults: 0,
+            out_of_order: 0,
             envelope_holds: 0,
+            failsafe_after_ms: None,
             last_warn: None,
         }
     }
@@ -833,12 +842,19 @@ impl<'c> Flight<'c> {
     }
 
     /// Checks a state's stamp against the last one accepted: `false` drops
-    /// it. In control, a stamp that goes backwards or leaps ahead is
-    /// dropped and counted; before control the clock is simply re-synced.
+    /// it. A stamp up to [`MAX_STAMP_STEP_US`] behind is a late datagram,
+    /// dropped and counted as out of order. In control, a stamp further
+    /// behind or leaping ahead is dropped and counted as a clock fault;
+    /// before control the clock is re-synced to it (a rebooted vehicle).
     /// In control a repeated stamp is flown but is not fresh (before it,
     /// the simulator's frozen lockstep start repeats its stamp).
     fn clock_ok(&mut self, s: &VehicleEstimate, at: Instant) -> bool {
         if let Some(prev) = self.last_stamp {
+            if s.time_usec < prev && prev - s.time_usec <= MAX_STAMP_STEP_US {
+                // A late (reordered) or replayed datagram: never flown.
+                self.out_of_order += 1;
+                return false;
+            }
             let sane = s.time_usec >= prev && s.time_usec - prev <= MAX_STAMP_STEP_US;
             if !sane && self.took_control() {
                 self.clock_faults += 1;
@@ -1177,15 +1193,15 @@ impl<'c> Flight<'c> {
         if !self.watched() {
             return;
         }
-        if self
-            .last_state
-            .is_some_and(|t| now.duration_since(t) > self.stale_after)
+        if let Some(t) = self.last_state
+            && now.duration_since(t) > self.stale_after
         {
+            self.failsafe_after_ms = Some(now.duration_since(t).as_secs_f64() * 1e3);
             self.failsafe(FailsafeReason::StaleState).await;
-        } else if self
-            .last_heartbeat
-            .is_some_and(|t| now.duration_since(t).as_secs_f64() > self.config.link_timeout_s)
+        } else if let Some(t) = self.last_heartbeat
+            && now.duration_since(t).as_secs_f64() > self.config.link_timeout_s
         {
+            self.failsafe_after_ms = Some(now.duration_since(t).as_secs_f64() * 1e3);
             self.failsafe(FailsafeReason::LinkLost).await;
         }
     }
@@ -1257,7 +1273,9 @@ impl<'c> Flight<'c> {
             swaps: self.swaps.clone(),
             engagements: self.engagements,
             clock_faults: self.clock_faults,
+            out_of_order: self.out_of_order,
             envelope_holds: self.envelope_holds,
+            failsafe_after_ms: self.failsafe_after_ms,
         })
     }
 }

@@ -31,7 +31,9 @@ use wrenchpilot::link::{Peer, udp_halves};
 
 use crate::plant::Fidelity;
 use crate::report::{PlotSpec, Series, panel_plot};
-use crate::serve::{Pacing, SimVehicle, TruthSample, VehicleConfig, serve};
+use crate::serve::{
+    FaultProxy, LinkFaults, Pacing, ProxyCounts, SimVehicle, TruthSample, VehicleConfig, serve,
+};
 
 /// Why a flight could not be flown.
 #[derive(Debug, thiserror::Error)]
@@ -137,6 +139,8 @@ pub struct FlyOptions {
     /// Record every tick to this MCAP file as the flight goes (created
     /// before the flight: it must not exist; a directory gets a new file).
     pub record: Option<PathBuf>,
+    /// Damage the link through a [`FaultProxy`] between the two.
+    pub link_faults: Option<LinkFaults>,
 }
 
 impl FlyOptions {
@@ -159,6 +163,7 @@ impl FlyOptions {
                 ..VehicleConfig::default()
             },
             record: None,
+            link_faults: None,
         }
     }
 }
@@ -213,6 +218,8 @@ pub struct Flight {
     pub ticks: Vec<TickRecord>,
     /// Every physics step of the vehicle.
     pub truth: Vec<TruthSample>,
+    /// What the fault proxy did (to the daemon, to the vehicle), if one ran.
+    pub proxy: Option<[ProxyCounts; 2]>,
 }
 
 /// A loopback UDP address nobody is using right now.
@@ -284,7 +291,12 @@ pub async fn fly_with(
     };
     let vehicle = SimVehicle::new(&airframe, opts.vehicle.clone())?;
     let socket = tokio::net::UdpSocket::bind("127.0.0.1:0").await?;
-    let (rx, tx, peer) = udp_halves(Arc::new(socket), Some(Peer::Udp(daemon_addr)));
+    let proxy = match opts.link_faults {
+        Some(f) => Some(FaultProxy::start(daemon_addr, f).await?),
+        None => None,
+    };
+    let vehicle_sends_to = proxy.as_ref().map_or(daemon_addr, |p| p.vehicle_side);
+    let (rx, tx, peer) = udp_halves(Arc::new(socket), Some(Peer::Udp(vehicle_sends_to)));
     let (stop_vehicle, stop_rx) = watch::channel(false);
     let vehicle_task = tokio::spawn(serve(vehicle, opts.pacing, rx, tx, peer, stop_rx));
     let started = Instant::now();
@@ -318,6 +330,10 @@ pub async fn fly_with(
     let mut vehicle = vehicle_task
         .await
         .map_err(|e| FlyError::Task(e.to_string()))?;
+    let proxy = match proxy {
+        Some(p) => Some(p.stop().await),
+        None => None,
+    };
     let daemon = result?;
     let truth = vehicle.take_truth();
     let report = summarize(opts, &ticks, &truth, daemon, wall_s);
@@ -325,6 +341,7 @@ pub async fn fly_with(
         report,
         ticks,
         truth,
+        proxy,
     })
 }
 

@@ -1,9 +1,11 @@
 //! The plant as a MAVLink vehicle (a PX4 stand-in, DESIGN.md §8): the
 //! synchronous [`SimVehicle`] and the [`serve`] loop that puts it on a link.
 
+mod fault_proxy;
 mod server;
 mod vehicle;
 
+pub use fault_proxy::{FaultProxy, LinkFaults, ProxyCounts};
 pub use server::{AUTOPILOT_COMPONENT, Pacing, serve};
 pub use vehicle::{
     FaultPlan, OFFBOARD_TIMEOUT_S, PilotPlan, SimVehicle, TruthSample, VehicleConfig, odometry,
