@@ -8,11 +8,8 @@ use std::path::{Path, PathBuf};
 
 use wrenchpilot::Airframe;
 use wrenchpilot::daemon::{ValidationError, validate_bundle};
-use wrenchpilot::policy::onnx_export::{ExportSpec, to_bytes};
-use wrenchpilot::policy::{
-    CONTROLLER_INPUT, CONTROLLER_OUTPUT, DenseActivation, DenseLayerWeights, NetSpec,
-    OBSERVATION_WIDTH, OnnxNet, PolicyError, sha256_hex,
-};
+use wrenchpilot::policy::{DenseActivation, DenseLayerWeights, PolicyError};
+use wrenchpilot_sitl::fly::tamper;
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -22,37 +19,21 @@ fn quad() -> Airframe {
     Airframe::load(&root().join("params/airframes/quad_x.toml")).unwrap()
 }
 
-/// A copy of the shipped quad_x bundle whose controller is `bytes`, with
-/// bundle.toml's checksum updated.
+fn shipped_bundle() -> PathBuf {
+    root().join("models/quad_x")
+}
+
 fn bundle_with_controller(tag: &str, bytes: &[u8]) -> PathBuf {
-    let src = root().join("models/quad_x");
     let dir = std::env::temp_dir().join(format!("wp-broken-{tag}-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    for f in ["allocation.toml", "allocation.onnx"] {
-        std::fs::copy(src.join(f), dir.join(f)).unwrap();
-    }
-    let old = std::fs::read(src.join("controller.onnx")).unwrap();
-    let toml = std::fs::read_to_string(src.join("bundle.toml"))
-        .unwrap()
-        .replace(&sha256_hex(&old), &sha256_hex(bytes));
-    std::fs::write(dir.join("bundle.toml"), toml).unwrap();
-    std::fs::write(dir.join("controller.onnx"), bytes).unwrap();
-    dir
+    tamper::bundle_with_controller(&shipped_bundle(), &dir, bytes).unwrap()
 }
 
 fn shipped_layers() -> Vec<DenseLayerWeights> {
-    let spec = NetSpec::named(CONTROLLER_INPUT, CONTROLLER_OUTPUT, OBSERVATION_WIDTH, 6);
-    let net = OnnxNet::load(&root().join("models/quad_x/controller.onnx"), &spec).unwrap();
-    net.dense_layers().expect("a dense chain").to_vec()
+    tamper::controller_layers(&shipped_bundle()).unwrap()
 }
 
 fn export(layers: Vec<DenseLayerWeights>) -> Vec<u8> {
-    to_bytes(&ExportSpec::new(
-        CONTROLLER_INPUT,
-        CONTROLLER_OUTPUT,
-        layers,
-    ))
-    .unwrap()
+    tamper::controller_bytes(layers).unwrap()
 }
 
 fn refuse(dir: &Path) -> ValidationError {
@@ -75,18 +56,7 @@ fn the_shipped_bundle_re_exported_passes() {
 
 #[test]
 fn a_nan_bias_is_refused_naming_the_weight() {
-    // The writer refuses non-finite values, so write a marker and patch
-    // its bytes to NaN, as a corrupted or hand-edited file would be.
-    let marker = 1234.5f32;
-    let mut layers = shipped_layers();
-    layers[0].bias[3] = marker;
-    let mut bytes = export(layers);
-    let m = marker.to_le_bytes();
-    let at = bytes
-        .windows(4)
-        .position(|w| w == m)
-        .expect("the marker is in the file");
-    bytes[at..at + 4].copy_from_slice(&f32::NAN.to_le_bytes());
+    let bytes = tamper::nan_bias_controller(&shipped_bundle()).unwrap();
     let dir = bundle_with_controller("nan", &bytes);
     let e = refuse(&dir);
     assert!(

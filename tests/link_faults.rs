@@ -6,6 +6,7 @@
 use std::path::PathBuf;
 
 use wrenchpilot::daemon::{EndReason, FailsafeReason, Phase};
+use wrenchpilot_sitl::fly::reliability::in_order;
 use wrenchpilot_sitl::fly::{Flight, FlyOptions, Scenario, fly};
 use wrenchpilot_sitl::serve::{LinkFaults, Pacing, PilotPlan};
 
@@ -38,14 +39,6 @@ fn go(o: &FlyOptions) -> Flight {
         .unwrap_or_else(|e| panic!("{e}"))
 }
 
-/// Every state the daemon flew on is newer than or as new as the one
-/// before: a late (reordered) or replayed datagram is never flown.
-fn never_flew_an_older_state(f: &Flight) -> bool {
-    f.ticks
-        .windows(2)
-        .all(|w| w[1].state.time_usec >= w[0].state.time_usec)
-}
-
 #[test]
 fn ten_percent_loss_and_5_ms_jitter_still_hover() {
     let f = go(&options(
@@ -67,7 +60,7 @@ fn ten_percent_loss_and_5_ms_jitter_still_hover() {
         r.daemon.link.dropped.values().sum::<u64>() > 0,
         "corrupt frames counted"
     );
-    assert!(never_flew_an_older_state(&f));
+    assert!(in_order(&f));
 }
 
 #[test]
@@ -88,7 +81,7 @@ fn thirty_percent_loss_holds_or_fails_safe_and_never_flies_old_state() {
         }
         other => panic!("{other:?}: {r:?}"),
     }
-    assert!(never_flew_an_older_state(&f));
+    assert!(in_order(&f));
 }
 
 #[test]

@@ -14,6 +14,8 @@
 //! transient). Steady-state error: the mean over the last 3 s.
 
 pub mod bench;
+pub mod reliability;
+pub mod tamper;
 
 use std::net::{SocketAddr, UdpSocket as StdUdpSocket};
 use std::path::{Path, PathBuf};

@@ -100,6 +100,16 @@ enum Command {
         /// hex_x.
         #[arg(long)]
         flight: bool,
+        /// Only the reliability table (issue #12): link faults through a
+        /// fault proxy in real time, vehicle faults, the pilot's switch,
+        /// broken bundles, a record cut short; each input tried, what
+        /// happened, what was lost. About a minute; writes reliability.csv
+        /// and reliability.md to --out.
+        #[arg(long)]
+        reliability: bool,
+        /// Directory for the reliability table's files.
+        #[arg(long, default_value = "out")]
+        out: PathBuf,
     },
 }
 
@@ -322,10 +332,16 @@ fn run(cli: Cli) -> Result<()> {
         Command::Train(args) => train_controller(&args),
         Command::Eval(args) => eval_bundle(&args),
         Command::Bench {
+            reliability: true,
+            out,
+            ..
+        } => bench_reliability(&out),
+        Command::Bench {
             quick,
             airframe,
             train,
             flight,
+            ..
         } => bench(quick, airframe, train, flight),
         Command::TrainAlloc(args) => train_alloc(&args),
         Command::AllocTable(args) => alloc_table(&args),
@@ -590,6 +606,46 @@ fn bench(quick: bool, airframe: Option<PathBuf>, train: bool, flight: bool) -> R
     {
         use std::io::Write as _;
         write!(std::io::stdout().lock(), "{}", format_table(&rows)).context("writing to stdout")?;
+    }
+    Ok(())
+}
+
+fn bench_reliability(out: &Path) -> Result<()> {
+    use wrenchpilot_sitl::fly::reliability::{csv_rows, format_rows, reliability_rows};
+    if cfg!(debug_assertions) {
+        eprintln!(
+            "warning: debug build; run with `cargo run --release -p wrenchpilot-sitl -- bench --reliability`"
+        );
+    }
+    let bar = ProgressBar::new_spinner();
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} {spinner} {msg}").expect("template"),
+    );
+    bar.set_message(
+        "link faults in real time, vehicle faults, the pilot, broken bundles, a cut record …",
+    );
+    bar.enable_steady_tick(std::time::Duration::from_millis(200));
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let rows = reliability_rows(&repo)?;
+    bar.finish_and_clear();
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let md = format_rows(&rows);
+    std::fs::write(out.join("reliability.csv"), csv_rows(&rows))?;
+    std::fs::write(out.join("reliability.md"), &md)?;
+    {
+        use std::io::Write as _;
+        write!(std::io::stdout().lock(), "{md}").context("writing to stdout")?;
+    }
+    let failed = rows.iter().filter(|r| !r.ok).count();
+    wrenchpilot::outln!(
+        "{} cases, {} not as required; wrote {} and {}",
+        rows.len(),
+        failed,
+        out.join("reliability.csv").display(),
+        out.join("reliability.md").display()
+    );
+    if failed > 0 {
+        anyhow::bail!("{failed} reliability case(s) not as required");
     }
     Ok(())
 }
