@@ -15,6 +15,10 @@ pub const RANK_TOLERANCE: f64 = 1e-9;
 /// ([`AllocationProblem::meets`]).
 pub const EXACT_TOLERANCE: f64 = 1e-6;
 
+/// How many times the slack weights of Fz, τx, τy exceed the others' once a
+/// rotor has failed ([`AllocationProblem::without_rotor`]).
+pub const FAILED_ROTOR_PRIORITY: f64 = 100.0;
+
 /// Effectiveness matrix, thrust bounds, and the metric in which a wrench that
 /// cannot be met is missed.
 ///
@@ -114,6 +118,30 @@ impl AllocationProblem {
             scaled,
             min_wrench,
         })
+    }
+
+    /// The same problem with rotor `i` failed (it produces nothing): its
+    /// column of F is zeroed, so every method here plans without it, and a
+    /// caller commands it at its lower bound. Yaw is what a vehicle missing
+    /// a rotor gives up first (as PX4's allocator does when saturated): the
+    /// slack weights of Fz, τx and τy are raised [`FAILED_ROTOR_PRIORITY`]
+    /// times over the others.
+    pub fn without_rotor(&self, i: usize) -> Result<Self, AllocationError> {
+        let n = self.rotor_count();
+        if i >= n {
+            return Err(AllocationError::Dimension {
+                what: "failed rotor index",
+                expected: n,
+                found: i,
+            });
+        }
+        let mut f = self.effectiveness.clone();
+        f.column_mut(i).fill(0.0);
+        let mut q = self.slack_weights;
+        for axis in [Axis::Fz, Axis::Tx, Axis::Ty] {
+            q[axis.index()] *= FAILED_ROTOR_PRIORITY;
+        }
+        Self::with_slack_weights(f, self.thrust_min.clone(), self.thrust_max.clone(), q)
     }
 
     /// The problem of an airframe with unit slack weights.

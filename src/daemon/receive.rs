@@ -30,6 +30,8 @@ pub enum Event {
     Refused(StateRefusal),
     /// A command acknowledgement.
     Ack(MavCmd, MavResult),
+    /// ESC telemetry: the index of the first ESC and four rpm values.
+    Esc(u8, [i32; 4]),
     /// The link failed (the task ends after this).
     LinkError(String),
 }
@@ -114,6 +116,10 @@ impl Receiver {
             }
             MavMessage::COMMAND_ACK(a) => {
                 self.emit(counters, Event::Ack(a.command, a.result));
+                return;
+            }
+            MavMessage::ESC_STATUS(e) => {
+                self.emit(counters, Event::Esc(e.index, e.rpm));
                 return;
             }
             MavMessage::ODOMETRY(o) => {

@@ -55,10 +55,10 @@ use tokio::sync::{mpsc, watch};
 use tracing::{info, warn};
 
 use crate::link::{
-    ATTITUDE_QUATERNION_ID, Encoder, LINK_HEARTBEAT_PERIOD, LOCAL_POSITION_NED_ID, LinkAddress,
-    LinkSender, LockedVehicle, MAX_FRAME_LEN, ODOMETRY_ID, Peer, Px4Mode, StateRefusal,
-    VehicleEstimate, VehicleLock, VehicleStatus, actuator_setpoint, arm, onboard_heartbeat, open,
-    set_message_interval, set_mode, status_text,
+    ATTITUDE_QUATERNION_ID, ESC_STATUS_ID, Encoder, LINK_HEARTBEAT_PERIOD, LOCAL_POSITION_NED_ID,
+    LinkAddress, LinkSender, LockedVehicle, MAX_FRAME_LEN, ODOMETRY_ID, Peer, Px4Mode,
+    StateRefusal, VehicleEstimate, VehicleLock, VehicleStatus, actuator_setpoint, arm,
+    onboard_heartbeat, open, set_message_interval, set_mode, status_text,
 };
 
 use super::config::{DaemonConfig, Engage};
@@ -66,7 +66,7 @@ use super::envelope::{Breach, Envelope};
 use super::guard::GuardCounts;
 use super::receive::{Event, LinkCounters, receive_task};
 use super::reference::{Reference, Trajectory};
-use super::step::{ControlStep, MotorCommand, StepFault};
+use super::step::{ControlStep, MAX_MOTORS, MotorCommand, StepFault};
 use super::validate::validate_bundle;
 use crate::Airframe;
 
@@ -256,11 +256,25 @@ pub struct RunReport {
     /// For a stale-state or link-lost failsafe: how long the last state
     /// (or heartbeat) was old when it fired, ms.
     pub failsafe_after_ms: Option<f64>,
+    /// Motors declared failed from ESC telemetry (index from 0), in order;
+    /// from then on allocated around through the QP expert.
+    pub failed_motors: Vec<usize>,
 }
 
 /// Largest step of the vehicle's stamps between two states flown on, µs;
 /// a state stamped farther ahead is dropped.
 pub const MAX_STAMP_STEP_US: u64 = 1_000_000;
+
+/// Interval of the ESC telemetry asked for, µs (50 Hz).
+pub const ESC_INTERVAL_US: f32 = 20_000.0;
+
+/// A motor is declared failed when its ESC reports under this fraction of
+/// the thrust commanded …
+pub const MOTOR_LOW_FRACTION: f64 = 0.25;
+/// … while at least this fraction of its thrust range is commanded …
+pub const MOTOR_CHECK_FROM: f64 = 0.15;
+/// … in this many ESC reports in a row (60 ms at 50 Hz, past the motor lag).
+pub const MOTOR_LOW_REPORTS: u32 = 3;
 
 /// Window over which guard fallbacks are counted, s.
 pub const FALLBACK_WINDOW_S: f64 = 1.0;
@@ -463,6 +477,11 @@ pub async fn run(
                         new_step.guard_mut().force_fallback(config.force_qp);
                         new_step.set_feedforward(config.feedforward);
                         new_step.set_integral(config.integral());
+                        for &m in step.failed_motors() {
+                            if let Err(e) = new_step.fail_motor(m) {
+                                warn!(motor = m + 1, error = %e, "failed motor not carried over the swap");
+                            }
+                        }
                         let old = step.guard_counts();
                         guard_before.net += old.net;
                         guard_before.qp += old.qp;
@@ -600,6 +619,12 @@ struct Flight<'c> {
     envelope_holds: u64,
     failsafe_after_ms: Option<f64>,
     last_warn: Option<Instant>,
+    /// The last command's thrusts and upper bounds, N.
+    last_thrusts: [f64; MAX_MOTORS],
+    /// Consecutive low ESC reports per motor.
+    motor_low: [u32; MAX_MOTORS],
+    /// Motors failed, to carry over a model swap.
+    failed_motors: Vec<usize>,
 }
 
 fn cmd_of(m: &MavMessage) -> MavCmd {
@@ -655,6 +680,9 @@ impl<'c> Flight<'c> {
             envelope_holds: 0,
             failsafe_after_ms: None,
             last_warn: None,
+            last_thrusts: [0.0; MAX_MOTORS],
+            motor_low: [0; MAX_MOTORS],
+            failed_motors: Vec::new(),
         }
     }
 
@@ -707,7 +735,13 @@ impl<'c> Flight<'c> {
         self.phase = Phase::RequestStreams;
         let interval_us = (self.config.period_s() * 1e6) as f32;
         let target = self.target();
-        self.queue = vec![set_message_interval(target, ODOMETRY_ID, interval_us)];
+        // ESC telemetry first (for motor-failure detection; refused by
+        // vehicles without it, which changes nothing else), the state last:
+        // its refusal is what asks for the 31 + 32 pair.
+        self.queue = vec![
+            set_message_interval(target, ESC_STATUS_ID, ESC_INTERVAL_US),
+            set_message_interval(target, ODOMETRY_ID, interval_us),
+        ];
         self.next_queued().await;
     }
 
@@ -733,6 +767,7 @@ impl<'c> Flight<'c> {
                 }
             }
             Event::Ack(command, result) => self.ack(command, result).await,
+            Event::Esc(index, rpm) => self.esc(index, rpm, step).await,
             Event::State(s, at) => self.state(s, at, step, sink).await,
             Event::Refused(r) => {
                 if matches!(
@@ -1045,6 +1080,7 @@ impl<'c> Flight<'c> {
                 return;
             }
         };
+        self.last_thrusts = command.thrusts;
         let m = actuator_setpoint(self.target(), s.time_usec, command.controls);
         self.send(&m).await;
         let latency = at.elapsed().as_secs_f64();
@@ -1126,6 +1162,55 @@ impl<'c> Flight<'c> {
             }
             if t >= d || backstop {
                 self.hand_back(EndReason::Completed).await;
+            }
+        }
+    }
+
+    /// ESC telemetry while flying: a motor that turns far slower than
+    /// commanded for [`MOTOR_LOW_REPORTS`] reports is declared failed and
+    /// allocated around from the next tick.
+    async fn esc(&mut self, index: u8, rpm: [i32; 4], step: &mut ControlStep) {
+        if self.phase != Phase::Offboard {
+            return;
+        }
+        for (j, r) in rpm.iter().enumerate() {
+            let m = index as usize + j;
+            if m >= step.motors() || self.failed_motors.contains(&m) {
+                continue;
+            }
+            let commanded = self.last_thrusts[m];
+            let measured = step.thrust_at_rpm(m, *r as f64);
+            let checked = commanded >= MOTOR_CHECK_FROM * step.thrust_max()[m];
+            if checked && measured < MOTOR_LOW_FRACTION * commanded {
+                self.motor_low[m] += 1;
+            } else {
+                self.motor_low[m] = 0;
+            }
+            if self.motor_low[m] >= MOTOR_LOW_REPORTS {
+                match step.fail_motor(m) {
+                    Ok(()) => {
+                        warn!(
+                            motor = m + 1,
+                            rpm = r,
+                            commanded_n = commanded,
+                            "motor failure: allocating around it through the QP expert"
+                        );
+                        self.failed_motors.push(m);
+                        self.status_text(
+                            MavSeverity::MAV_SEVERITY_CRITICAL,
+                            &format!("wrenchpilot: motor {} failed, flying without it", m + 1),
+                        )
+                        .await;
+                    }
+                    Err(e) => {
+                        self.failsafe(FailsafeReason::StepFault(format!(
+                            "motor {} failed and cannot be allocated around: {e}",
+                            m + 1
+                        )))
+                        .await;
+                        return;
+                    }
+                }
             }
         }
     }
@@ -1276,6 +1361,7 @@ impl<'c> Flight<'c> {
             out_of_order: self.out_of_order,
             envelope_holds: self.envelope_holds,
             failsafe_after_ms: self.failsafe_after_ms,
+            failed_motors: self.failed_motors.clone(),
         })
     }
 }

@@ -147,6 +147,14 @@ pub struct ControlStep {
     guard: Guard,
     box_raw: [f32; 6],
     thrusts: Vec<f64>,
+    /// Rotors declared failed: allocated around through the QP, commanded
+    /// at their lower bound.
+    failed: Vec<usize>,
+    /// Thrust coefficient c_t per rotor, N/(rad/s)² (ESC rpm → thrust).
+    thrust_coeff: Vec<f64>,
+    guard_bound: f64,
+    /// Decisions of guards replaced by [`ControlStep::fail_motor`].
+    guard_before: GuardCounts,
 }
 
 impl ControlStep {
@@ -175,6 +183,10 @@ impl ControlStep {
             allocation: bundle.allocation,
             box_raw: [0.0; 6],
             thrusts: vec![0.0; n],
+            failed: Vec::new(),
+            thrust_coeff: airframe.rotors.iter().map(|r| r.thrust_coeff).collect(),
+            guard_bound: bundle.meta.guard_residual_bound,
+            guard_before: GuardCounts::default(),
         };
         step.position_gain = step.identify_position_gain(airframe.mass);
         let tau = airframe.rotors.iter().map(|r| r.time_constant).sum::<f64>() / n as f64;
@@ -371,6 +383,41 @@ impl ControlStep {
         }
     }
 
+    /// Declares rotor `i` failed: from the next tick the QP expert allocates
+    /// with that rotor producing nothing (the net was trained with every
+    /// rotor), and the rotor is commanded at its lower bound.
+    pub fn fail_motor(&mut self, i: usize) -> Result<(), crate::allocation::AllocationError> {
+        if self.failed.contains(&i) {
+            return Ok(());
+        }
+        let problem = self.problem.without_rotor(i)?;
+        let mut guard = Guard::new(problem.clone(), self.guard_bound)?;
+        guard.force_fallback(true);
+        self.problem = problem;
+        let old = std::mem::replace(&mut self.guard, guard).counts();
+        self.guard_before.net += old.net;
+        self.guard_before.qp += old.qp;
+        self.guard_before.pinv += old.pinv;
+        self.failed.push(i);
+        Ok(())
+    }
+
+    /// Upper thrust bound per rotor, N.
+    pub fn thrust_max(&self) -> &[f64] {
+        self.problem.thrust_max().as_slice()
+    }
+
+    /// Rotors declared failed, in the order they were.
+    pub fn failed_motors(&self) -> &[usize] {
+        &self.failed
+    }
+
+    /// The thrust of rotor `i` turning at `rpm`, N (`c_t ω²`).
+    pub fn thrust_at_rpm(&self, i: usize, rpm: f64) -> f64 {
+        let w = rpm * std::f64::consts::TAU / 60.0;
+        self.thrust_coeff.get(i).map_or(f64::NAN, |c| c * w * w)
+    }
+
     /// The guard (counts, forcing the fallback).
     pub fn guard_mut(&mut self) -> &mut Guard {
         &mut self.guard
@@ -378,7 +425,12 @@ impl ControlStep {
 
     /// Guard decisions so far.
     pub fn guard_counts(&self) -> GuardCounts {
-        self.guard.counts()
+        let c = self.guard.counts();
+        GuardCounts {
+            net: c.net + self.guard_before.net,
+            qp: c.qp + self.guard_before.qp,
+            pinv: c.pinv + self.guard_before.pinv,
+        }
     }
 
     /// Motors commanded.
@@ -405,14 +457,24 @@ impl ControlStep {
         // speeds and rates (which the daemon's envelope bounds anyway) are
         // clipped in norm.
         let target = state.position + clip_norm(target - state.position, MAX_OBSERVED_ERROR_M);
+        // Missing a rotor, the vehicle gives up its heading: the net is
+        // told to hold the heading it has (it still damps the yaw rate, and
+        // the QP gives yaw up first), so it spends nothing on a heading it
+        // cannot hold.
+        let rates = clip_norm(state.body_rates, MAX_OBSERVED_RATE);
+        let yaw_ref = if self.failed.is_empty() {
+            reference.yaw
+        } else {
+            crate::policy::heading(&state.attitude)
+        };
         let observation = self.frame.observe(
             &state.position,
             &clip_norm(state.velocity, MAX_OBSERVED_SPEED),
             &state.attitude,
-            &clip_norm(state.body_rates, MAX_OBSERVED_RATE),
+            &rates,
             &target,
             &reference.velocity,
-            reference.yaw,
+            yaw_ref,
         );
         self.controller
             .run(&observation, &mut self.box_raw)
@@ -430,6 +492,9 @@ impl ControlStep {
             .allocate_into(&wrench, &mut self.thrusts)
             .is_ok();
         let decision = self.guard.check(&wrench, &mut self.thrusts, net_ok);
+        for &i in &self.failed {
+            self.thrusts[i] = self.problem.thrust_min()[i];
+        }
         let achieved = self.problem.achieved(&self.thrusts);
         let n = self.thrusts.len();
         let mut command = MotorCommand {

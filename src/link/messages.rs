@@ -15,6 +15,9 @@ pub const LINK_HEARTBEAT_PERIOD: std::time::Duration = std::time::Duration::from
 pub const ODOMETRY_ID: u32 = 331;
 /// ATTITUDE_QUATERNION, the fallback attitude source.
 pub const ATTITUDE_QUATERNION_ID: u32 = 31;
+/// ESC_STATUS (rpm, voltage, current of 4 ESCs per message; PX4 streams it
+/// to a companion on request).
+pub const ESC_STATUS_ID: u32 = 291;
 /// LOCAL_POSITION_NED, the fallback position source.
 pub const LOCAL_POSITION_NED_ID: u32 = 32;
 

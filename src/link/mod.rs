@@ -21,9 +21,9 @@ pub use frames::{
 };
 pub use lock::{LockedVehicle, VehicleLock, Verdict};
 pub use messages::{
-    ATTITUDE_QUATERNION_ID, LINK_HEARTBEAT_PERIOD, LOCAL_POSITION_NED_ID, ODOMETRY_ID, Px4Mode,
-    VehicleStatus, actuator_setpoint, arm, autopilot_heartbeat, command_ack, onboard_heartbeat,
-    set_message_interval, set_mode, status_text,
+    ATTITUDE_QUATERNION_ID, ESC_STATUS_ID, LINK_HEARTBEAT_PERIOD, LOCAL_POSITION_NED_ID,
+    ODOMETRY_ID, Px4Mode, VehicleStatus, actuator_setpoint, arm, autopilot_heartbeat, command_ack,
+    onboard_heartbeat, set_message_interval, set_mode, status_text,
 };
 pub use state::{StateRefusal, VehicleEstimate, from_attitude_and_position, from_odometry};
 pub use transport::{LinkReceiver, LinkSender, Peer, open, udp_halves};

@@ -56,6 +56,8 @@ pub struct FaultPlan {
     pub stamp_jump_at_s: Option<f64>,
     /// Freeze the stamps of the state stream from here on.
     pub frozen_clock_from_s: Option<f64>,
+    /// Motor (index from 0) stuck at zero thrust from this time on, s.
+    pub motor_failure: Option<(usize, f64)>,
 }
 
 /// Settings of the simulated vehicle.
@@ -154,6 +156,10 @@ pub struct SimVehicle {
     odometry_us: f64,
     attitude_us: f64,
     position_us: f64,
+    esc_us: f64,
+    next_esc: f64,
+    /// c_t per rotor, N/(rad/s)² (thrust → the rpm ESC_STATUS reports).
+    thrust_coeff: Vec<f64>,
     next_odometry: f64,
     next_attitude: f64,
     next_position: f64,
@@ -203,6 +209,9 @@ impl SimVehicle {
             odometry_us: 0.0,
             attitude_us: 0.0,
             position_us: 0.0,
+            esc_us: 0.0,
+            next_esc: 0.0,
+            thrust_coeff: airframe.rotors.iter().map(|r| r.thrust_coeff).collect(),
             next_odometry: 0.0,
             next_attitude: 0.0,
             next_position: 0.0,
@@ -362,6 +371,10 @@ impl SimVehicle {
                         self.position_us = us;
                         MavResult::MAV_RESULT_ACCEPTED
                     }
+                    wrenchpilot::link::ESC_STATUS_ID => {
+                        self.esc_us = us;
+                        MavResult::MAV_RESULT_ACCEPTED
+                    }
                     _ => MavResult::MAV_RESULT_UNSUPPORTED,
                 }
             }
@@ -417,6 +430,33 @@ impl SimVehicle {
         }
     }
 
+    /// ESC_STATUS messages (4 ESCs each) with each rotor's rpm from its
+    /// actual thrust, `ω = √(u / c_t)`.
+    fn push_esc_status(&self, out: &mut Vec<MavMessage>) {
+        let thrusts = self.plant.rotor_thrusts();
+        for (k, chunk) in thrusts.chunks(4).enumerate() {
+            let mut rpm = [0i32; 4];
+            for (j, u) in chunk.iter().enumerate() {
+                let c = self.thrust_coeff[4 * k + j];
+                let w = if c > 0.0 {
+                    (u.max(0.0) / c).sqrt()
+                } else {
+                    0.0
+                };
+                rpm[j] = (w * 60.0 / std::f64::consts::TAU).round() as i32;
+            }
+            out.push(MavMessage::ESC_STATUS(
+                mavlink::dialects::common::ESC_STATUS_DATA {
+                    index: (4 * k) as u8,
+                    time_usec: self.time_usec(),
+                    rpm,
+                    voltage: [16.0; 4],
+                    current: [0.0; 4],
+                },
+            ));
+        }
+    }
+
     /// Drops to hold when offboard setpoints stopped (wall clock).
     pub fn check_offboard_loss(&mut self, now: Instant) {
         if self.mode == Px4Mode::Offboard
@@ -453,6 +493,12 @@ impl SimVehicle {
                     self.cmd.copy_from_slice(&self.thrust_min);
                 }
             }
+        }
+        if let Some((i, from)) = self.config.faults.motor_failure
+            && self.fault_active(Some(from))
+            && i < self.cmd.len()
+        {
+            self.cmd[i] = 0.0;
         }
         self.plant.step(&self.cmd)?;
         let mut thrusts = [0.0; 8];
@@ -504,6 +550,13 @@ impl SimVehicle {
         let send_a = due(&mut a, self.attitude_us);
         let send_p = due(&mut p, self.position_us);
         (self.next_odometry, self.next_attitude, self.next_position) = (o, a, p);
+        let mut e = self.next_esc;
+        // ESC telemetry at its own interval (forced state sends skip it).
+        if self.esc_us > 0.0 && t + 1e-3 >= e {
+            e = t + self.esc_us;
+            self.push_esc_status(out);
+        }
+        self.next_esc = e;
         if !(send_o || send_a || send_p) {
             return;
         }
