@@ -240,6 +240,48 @@ pub fn reliability_rows(repo: &Path) -> Result<Vec<ReliabilityRow>, FlyError> {
         });
     }
 
+    // A motor stuck at zero at 3 s (ESC telemetry tells the daemon).
+    for (name, seconds, must_hold) in [("hex_x", 30.0, true), ("quad_x", 20.0, false)] {
+        let mut o = FlyOptions::new(
+            &repo.join(format!("params/airframes/{name}.toml")),
+            &repo.join(format!("models/{name}")),
+            Scenario::Hover,
+        );
+        o.duration_s = Some(seconds);
+        o.vehicle.faults = FaultPlan {
+            motor_failure: Some((0, 3.0)),
+            ..FaultPlan::default()
+        };
+        let f = rt.block_on(fly(&o))?;
+        let r = &f.report;
+        let detected_ms = f
+            .ticks
+            .iter()
+            .find(|k| k.t > 3.0 && k.command.thrusts[0] == 0.0)
+            .map_or(f64::NAN, |k| (k.t - 3.0) * 1e3);
+        let ok = r.daemon.failed_motors == [0]
+            && if must_hold {
+                r.end == EndReason::Completed && r.steady_state_error < 0.3
+            } else {
+                matches!(r.end, EndReason::Failsafe(_)) && r.handed_back
+            };
+        rows.push(ReliabilityRow {
+            case: format!("{name}: motor 1 stuck at zero at 3 s"),
+            tried: format!("{:.0} s flown", r.flight_s),
+            outcome: format!(
+                "detected in {detected_ms:.0} ms, QP without it; {}, error at the end {:.3} m",
+                end_text(&r.end),
+                r.steady_state_error
+            ),
+            lost: if must_hold {
+                "the heading (the hex turns slowly)".into()
+            } else {
+                "the vehicle's attitude: handed back to PX4".into()
+            },
+            ok,
+        });
+    }
+
     // The pilot decides.
     {
         let mut o = base(Scenario::Hover);
