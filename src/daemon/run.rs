@@ -498,6 +498,7 @@ pub async fn run(
                     info!(bundle = %path.display(), "model swap requested: validating");
                     let tx = swap_done_tx.clone();
                     tokio::task::spawn_blocking(move || {
+                        lower_this_threads_priority();
                         let r = validate_bundle(&af, &path).map(|(s, _)| s).map_err(|e| e.to_string());
                         let _ = tx.blocking_send((path, r));
                     });
@@ -542,6 +543,19 @@ pub async fn run(
     receiver.abort();
     heartbeat.abort();
     result
+}
+
+/// Gives the calling thread the lowest scheduling priority (nice 19), so a
+/// swap's validation (QP probes, probe flights: tens of milliseconds of
+/// CPU) never delays a control tick. Linux: per-thread nice; elsewhere a
+/// no-op.
+fn lower_this_threads_priority() {
+    #[cfg(target_os = "linux")]
+    // SAFETY: plain syscalls on the calling thread's own id.
+    unsafe {
+        let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
+        let _ = libc::setpriority(libc::PRIO_PROCESS, tid, 19);
+    }
 }
 
 async fn next_request(r: &mut Option<mpsc::Receiver<PathBuf>>) -> Option<PathBuf> {

@@ -15,6 +15,7 @@
 
 pub mod bench;
 pub mod reliability;
+pub mod soak;
 pub mod tamper;
 
 use std::net::{SocketAddr, UdpSocket as StdUdpSocket};
@@ -143,6 +144,9 @@ pub struct FlyOptions {
     pub record: Option<PathBuf>,
     /// Damage the link through a [`FaultProxy`] between the two.
     pub link_faults: Option<LinkFaults>,
+    /// Keep every tick in memory for the report (off for soak runs, whose
+    /// ticks go to the record only; the report's errors are then NaN).
+    pub keep_ticks: bool,
 }
 
 impl FlyOptions {
@@ -166,6 +170,7 @@ impl FlyOptions {
             },
             record: None,
             link_faults: None,
+            keep_ticks: true,
         }
     }
 }
@@ -222,6 +227,8 @@ pub struct Flight {
     pub truth: Vec<TruthSample>,
     /// What the fault proxy did (to the daemon, to the vehicle), if one ran.
     pub proxy: Option<[ProxyCounts; 2]>,
+    /// Ticks written to the record and dropped, if one was written.
+    pub recorded: Option<(u64, u64)>,
 }
 
 /// A loopback UDP address nobody is using right now.
@@ -302,8 +309,11 @@ pub async fn fly_with(
     let (stop_vehicle, stop_rx) = watch::channel(false);
     let vehicle_task = tokio::spawn(serve(vehicle, opts.pacing, rx, tx, peer, stop_rx));
     let started = Instant::now();
-    let mut ticks: Vec<TickRecord> =
-        Vec::with_capacity((duration * config.rate_hz) as usize + 4096);
+    let mut ticks: Vec<TickRecord> = if opts.keep_ticks {
+        Vec::with_capacity(((duration * config.rate_hz) as usize).min(1 << 22) + 4096)
+    } else {
+        Vec::new()
+    };
     let control = DaemonControl {
         shutdown,
         swap: swaps.map(|requests| ModelSwap {
@@ -317,15 +327,17 @@ pub async fn fly_with(
         control,
         &mut Tee {
             ticks: &mut ticks,
+            keep: opts.keep_ticks,
             recorder: recorder.as_mut(),
             // Lockstep time waits for the writer; real time never does.
             wait: opts.pacing == Pacing::Lockstep,
         },
     )
     .await;
-    if let Some(r) = recorder {
-        r.finish()?;
-    }
+    let recorded = match recorder {
+        Some(r) => Some(r.finish()?),
+        None => None,
+    };
     let wall_s = started.elapsed().as_secs_f64();
     // Let the vehicle answer the hand-back, then stop it.
     let _ = stop_vehicle.send(true);
@@ -344,19 +356,23 @@ pub async fn fly_with(
         ticks,
         truth,
         proxy,
+        recorded,
     })
 }
 
 /// The flight's ticks kept in memory and, with a record, streamed to it.
 struct Tee<'a> {
     ticks: &'a mut Vec<TickRecord>,
+    keep: bool,
     recorder: Option<&'a mut McapRecorder>,
     wait: bool,
 }
 
 impl TickSink for Tee<'_> {
     fn record(&mut self, tick: &TickRecord) {
-        self.ticks.push(*tick);
+        if self.keep {
+            self.ticks.push(*tick);
+        }
         match self.recorder.as_deref_mut() {
             Some(r) if self.wait => r.record_waiting(tick),
             Some(r) => r.record(tick),

@@ -107,7 +107,16 @@ enum Command {
         /// and reliability.md to --out.
         #[arg(long)]
         reliability: bool,
-        /// Directory for the reliability table's files.
+        /// Only the soak run: a lockstep Lissajous flight of --minutes
+        /// simulated minutes, a model swap every 7 s of wall time, every tick
+        /// recorded to an MCAP file in --out, resident memory sampled each
+        /// second; writes soak.toml to --out.
+        #[arg(long)]
+        soak: bool,
+        /// Simulated minutes of the soak run.
+        #[arg(long, default_value_t = 60.0, value_parser = wrenchpilot::arg_range::real(0.1, 1440.0))]
+        minutes: f64,
+        /// Directory for the reliability table's and the soak's files.
         #[arg(long, default_value = "out")]
         out: PathBuf,
     },
@@ -336,6 +345,12 @@ fn run(cli: Cli) -> Result<()> {
             out,
             ..
         } => bench_reliability(&out),
+        Command::Bench {
+            soak: true,
+            minutes,
+            out,
+            ..
+        } => bench_soak(minutes, &out),
         Command::Bench {
             quick,
             airframe,
@@ -607,6 +622,35 @@ fn bench(quick: bool, airframe: Option<PathBuf>, train: bool, flight: bool) -> R
         use std::io::Write as _;
         write!(std::io::stdout().lock(), "{}", format_table(&rows)).context("writing to stdout")?;
     }
+    Ok(())
+}
+
+fn bench_soak(minutes: f64, out: &Path) -> Result<()> {
+    if cfg!(debug_assertions) {
+        eprintln!(
+            "warning: debug build; run with `cargo run --release -p wrenchpilot-sitl -- bench --soak`"
+        );
+    }
+    let bar = ProgressBar::new_spinner();
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} {spinner} {msg}").expect("template"),
+    );
+    bar.set_message(format!(
+        "soak: {minutes} simulated minutes of Lissajous, swapping models, recording …"
+    ));
+    bar.enable_steady_tick(std::time::Duration::from_millis(200));
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let r =
+        wrenchpilot_sitl::fly::soak::soak(&repo, minutes, std::time::Duration::from_secs(7), out)?;
+    bar.finish_and_clear();
+    std::fs::create_dir_all(out)?;
+    let toml = toml::to_string(&r)?;
+    std::fs::write(out.join("soak.toml"), &toml)?;
+    {
+        use std::io::Write as _;
+        write!(std::io::stdout().lock(), "{toml}").context("writing to stdout")?;
+    }
+    wrenchpilot::outln!("wrote {}", out.join("soak.toml").display());
     Ok(())
 }
 
