@@ -76,7 +76,10 @@ fn thirty_percent_loss_holds_or_fails_safe_and_never_flies_old_state() {
     let r = &f.report;
     match &r.end {
         EndReason::Completed => assert!(r.steady_state_error < 0.15, "{r:?}"),
-        EndReason::Failsafe(FailsafeReason::StaleState) => {
+        // Three heartbeats lost in a row (1 Hz, 2.7 % at this loss) is
+        // the link-lost failsafe; ten states in a row the stale one.
+        EndReason::Failsafe(FailsafeReason::StaleState)
+        | EndReason::Failsafe(FailsafeReason::LinkLost) => {
             assert!(r.daemon.failsafe_after_ms.unwrap() >= 40.0, "{r:?}")
         }
         other => panic!("{other:?}: {r:?}"),
