@@ -115,7 +115,7 @@ pub fn reliability_rows(repo: &Path) -> Result<Vec<ReliabilityRow>, FlyError> {
         let [up, down] = f.proxy.unwrap_or_default();
         let ok = match &r.end {
             EndReason::Completed => r.steady_state_error < 0.08 || faults.drop > 0.2,
-            EndReason::Failsafe(FailsafeReason::StaleState) => {
+            EndReason::Failsafe(FailsafeReason::StaleState | FailsafeReason::LinkLost) => {
                 faults.drop > 0.2 || faults.blackout_from_s.is_some()
             }
             _ => false,
