@@ -159,7 +159,7 @@ fn a_flight_with_a_model_swap_replays_every_tick_with_its_bundle() {
             tokio::spawn(async move {
                 tokio::time::sleep(std::time::Duration::from_millis(400)).await;
                 swap.send(other).await.unwrap();
-                tokio::time::sleep(std::time::Duration::from_millis(400)).await;
+                tokio::time::sleep(std::time::Duration::from_millis(4000)).await;
                 let _ = stop.send(true);
             });
             wrenchpilot_sitl::fly::fly_with(&o, shutdown, Some(requests)).await

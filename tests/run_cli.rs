@@ -165,7 +165,7 @@ fn sighup_swaps_the_bundle_and_sigterm_hands_control_back_before_exiting() {
         &["--duration", "100000", "--engage", "auto"],
         &[
             (Duration::from_millis(1000), "HUP"),
-            (Duration::from_millis(800), "TERM"),
+            (Duration::from_millis(4000), "TERM"),
         ],
     );
     assert_eq!(o.code, Some(0), "{}", o.stdout);

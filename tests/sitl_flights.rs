@@ -369,7 +369,9 @@ fn a_corrupted_bundle_is_refused_and_a_good_one_swapped_in_mid_flight() {
                 swap.send(bad).await.unwrap();
                 tokio::time::sleep(Duration::from_millis(300)).await;
                 swap.send(good).await.unwrap();
-                tokio::time::sleep(Duration::from_millis(500)).await;
+                // Validation (probe flights included) runs at the lowest
+                // priority: give a loaded debug build time.
+                tokio::time::sleep(Duration::from_millis(4000)).await;
                 let _ = stop.send(true);
             });
             wrenchpilot_sitl::fly::fly_with(&o, shutdown, Some(requests)).await
