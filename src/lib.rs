@@ -30,3 +30,37 @@ macro_rules! outln {
         })?
     }};
 }
+
+/// An error and its causes on one line, for the binaries' `error:` line:
+/// each cause is appended unless the message already carries it (the
+/// library errors print their cause in their own message, and anyhow's
+/// chain would repeat it).
+pub fn error_line(e: &anyhow::Error) -> String {
+    let mut line = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string().replace('\n', " ");
+        if line.is_empty() {
+            line = text;
+        } else if !line.contains(&text) {
+            line.push_str(": ");
+            line.push_str(&text);
+        }
+    }
+    line
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn an_error_line_names_each_cause_once() {
+        let io = std::io::Error::new(std::io::ErrorKind::NotFound, "no such file");
+        let e = anyhow::Error::new(crate::AirframeError::Io {
+            file: "a.toml".into(),
+            source: io,
+        });
+        let line = super::error_line(&e);
+        assert_eq!(line.matches("no such file").count(), 1, "{line}");
+        let e = anyhow::anyhow!("inner cause").context("outer");
+        assert_eq!(super::error_line(&e), "outer: inner cause");
+    }
+}

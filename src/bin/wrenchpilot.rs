@@ -155,10 +155,7 @@ fn main() -> ExitCode {
 
 /// The error and its causes on one line.
 fn one_line(e: &anyhow::Error) -> String {
-    e.chain()
-        .map(|c| c.to_string())
-        .collect::<Vec<_>>()
-        .join(": ")
+    wrenchpilot::error_line(e)
 }
 
 fn run(cli: Cli) -> Result<ExitCode> {
