@@ -336,3 +336,31 @@ fn a_killed_daemon_leaves_a_record_readable_up_to_its_last_chunk() {
     assert!(rec.truncated.is_some(), "no footer after SIGKILL");
     assert!(rec.ticks.len() > 100, "{} ticks salvaged", rec.ticks.len());
 }
+
+#[test]
+fn a_vehicle_left_in_offboard_by_a_previous_run_is_not_taken_over() {
+    // As after a daemon restart mid-flight: the vehicle is still in
+    // offboard. The new daemon must not stream into it (the vehicle would
+    // fly its setpoints unengaged); only a switch out and back in engages.
+    let o = flight(
+        VehicleConfig {
+            start_offboard: true,
+            // A long COM_OF_LOSS_T: still in offboard when the daemon is up.
+            offboard_timeout_s: 30.0,
+            ..VehicleConfig::default()
+        },
+        &[],
+        &[(Duration::from_millis(2500), "TERM")],
+    );
+    assert_eq!(o.code, Some(0), "{}", o.stdout);
+    let v = json(&o);
+    assert_eq!(v["engagements"], 0, "{v}");
+    assert_eq!(v["offboard_ticks"], 0, "{v}");
+    assert_eq!(
+        v["ticks"],
+        0,
+        "streamed into an offboard vehicle ({:?}): {v}",
+        o.vehicle.mode()
+    );
+    assert!(v["envelope_holds"].as_u64().unwrap() > 0, "{v}");
+}

@@ -250,8 +250,9 @@ pub struct RunReport {
     pub clock_faults: u64,
     /// States dropped as late datagrams (stamped behind the last one flown).
     pub out_of_order: u64,
-    /// Ticks not streamed before engagement because the state was outside
-    /// the envelope (or the set-point too far).
+    /// Ticks not streamed before engagement: the state was outside the
+    /// envelope, the set-point too far, or the vehicle in offboard without
+    /// an operator switch seen.
     pub envelope_holds: u64,
     /// For a stale-state or link-lost failsafe: how long the last state
     /// (or heartbeat) was old when it fired, ms.
@@ -1043,6 +1044,20 @@ impl<'c> Flight<'c> {
             }
         }
         if !self.streaming() {
+            return;
+        }
+        if self.phase == Phase::AwaitOperator && !self.operator_out {
+            // The vehicle is in offboard without a switch the daemon saw (a
+            // restart mid-flight, another offboard source): streaming would
+            // have it fly this daemon's setpoints unengaged. Nothing is sent;
+            // PX4's offboard-loss failsafe takes the vehicle, and a switch
+            // out and back in engages.
+            self.envelope_holds += 1;
+            if self.warn_due() {
+                warn!(
+                    "the vehicle is in offboard without an operator switch seen: not streaming until it leaves offboard"
+                );
+            }
             return;
         }
         if self.phase == Phase::AwaitOperator && self.config.setpoint.is_none() {

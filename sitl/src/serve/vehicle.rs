@@ -89,6 +89,13 @@ pub struct VehicleConfig {
     /// Keep the truth log of every physics step (flights read it; a
     /// long-running `serve` does not, and keeps memory flat).
     pub keep_truth: bool,
+    /// Start armed in offboard, as if a companion had just stopped
+    /// streaming (a daemon restarted mid-flight): offboard holds for
+    /// `offboard_timeout_s` without setpoints.
+    pub start_offboard: bool,
+    /// How long offboard survives without setpoints, and how recent one
+    /// must be to enter it, s (PX4's COM_OF_LOSS_T; [`OFFBOARD_TIMEOUT_S`]).
+    pub offboard_timeout_s: f64,
 }
 
 /// What a simulated pilot does with the mode switch, each on the wall
@@ -117,8 +124,20 @@ impl Default for VehicleConfig {
             faults: FaultPlan::default(),
             pilot: PilotPlan::default(),
             keep_truth: true,
+            start_offboard: false,
+            offboard_timeout_s: OFFBOARD_TIMEOUT_S,
         }
     }
+}
+
+/// The normalized setpoints of hover thrust (what a companion that just
+/// stopped last sent).
+fn hover_controls(hover: &[f64], thrust_max: &[f64]) -> [f32; 8] {
+    let mut c = [f32::NAN; 8];
+    for (i, (h, m)) in hover.iter().zip(thrust_max).enumerate().take(8) {
+        c[i] = (h / m) as f32;
+    }
+    c
 }
 
 /// One physics step of the truth, for flight reports.
@@ -190,7 +209,7 @@ impl SimVehicle {
         plant.reset_with_thrusts(start, &hover)?;
         let wrench_box = WrenchBox::of(&problem).map_err(|e| PlantError::Config(e.to_string()))?;
         let n = airframe.rotor_count();
-        Ok(SimVehicle {
+        let mut v = SimVehicle {
             hold_ctrl: GeometricController::new(airframe, wrench_box, GeometricGains::default())
                 .with_yaw(config.start_yaw),
             pinv: PinvAllocator::new(problem.clone()),
@@ -223,7 +242,14 @@ impl SimVehicle {
             stamp_jumped: false,
             frozen_stamp: None,
             config,
-        })
+        };
+        if v.config.start_offboard {
+            v.armed = true;
+            v.last_setpoint = Some(Instant::now());
+            v.setpoint = Some(hover_controls(&hover, &v.thrust_max));
+            v.enter(Px4Mode::Offboard);
+        }
+        Ok(v)
     }
 
     /// The MAVLink system id.
@@ -331,7 +357,7 @@ impl SimVehicle {
                 match mode {
                     Px4Mode::Offboard => {
                         let fresh = self.last_setpoint.is_some_and(|t| {
-                            now.duration_since(t).as_secs_f64() < OFFBOARD_TIMEOUT_S
+                            now.duration_since(t).as_secs_f64() < self.config.offboard_timeout_s
                         });
                         if !(self.armed && fresh) {
                             return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
@@ -407,9 +433,9 @@ impl SimVehicle {
             self.pilot_offboard_at,
         ) && now.duration_since(first).as_secs_f64() >= after
         {
-            let fresh = self
-                .last_setpoint
-                .is_some_and(|t| now.duration_since(t).as_secs_f64() < OFFBOARD_TIMEOUT_S);
+            let fresh = self.last_setpoint.is_some_and(|t| {
+                now.duration_since(t).as_secs_f64() < self.config.offboard_timeout_s
+            });
             if fresh {
                 tracing::info!("pilot: arm and switch to offboard");
                 self.armed = true;
@@ -460,9 +486,9 @@ impl SimVehicle {
     /// Drops to hold when offboard setpoints stopped (wall clock).
     pub fn check_offboard_loss(&mut self, now: Instant) {
         if self.mode == Px4Mode::Offboard
-            && self
-                .last_setpoint
-                .is_none_or(|t| now.duration_since(t).as_secs_f64() > OFFBOARD_TIMEOUT_S)
+            && self.last_setpoint.is_none_or(|t| {
+                now.duration_since(t).as_secs_f64() > self.config.offboard_timeout_s
+            })
         {
             tracing::warn!("offboard setpoints lost: hold");
             self.enter(Px4Mode::Hold);
