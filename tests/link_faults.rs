@@ -41,7 +41,7 @@ fn go(o: &FlyOptions) -> Flight {
 
 #[test]
 fn ten_percent_loss_and_5_ms_jitter_still_hover() {
-    let f = go(&options(
+    let mut o = options(
         LinkFaults {
             drop: 0.10,
             jitter_ms: 5.0,
@@ -50,7 +50,12 @@ fn ten_percent_loss_and_5_ms_jitter_still_hover() {
             ..LinkFaults::default()
         },
         5.0,
-    ));
+    );
+    // Heartbeats come at 1 Hz: at 12 % loss, three in a row are lost now
+    // and then (0.2 % per window), which the 3 s default reads as a lost
+    // link. A lossy link wants a longer heartbeat timeout.
+    o.daemon.link_timeout_s = 6.0;
+    let f = go(&o);
     let r = &f.report;
     assert_eq!(r.end, EndReason::Completed, "{r:?}");
     assert!(r.steady_state_error < 0.08, "{r:?}");

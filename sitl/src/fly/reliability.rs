@@ -110,6 +110,9 @@ pub fn reliability_rows(repo: &Path) -> Result<Vec<ReliabilityRow>, FlyError> {
         o.pacing = Pacing::RealTime;
         o.duration_s = Some(seconds);
         o.link_faults = Some(faults);
+        // 1 Hz heartbeats on a lossy link: a longer timeout than the 3 s
+        // default (three lost in a row would read as a lost link).
+        o.daemon.link_timeout_s = 6.0;
         let f = rt.block_on(fly(&o))?;
         let r = &f.report;
         let [up, down] = f.proxy.unwrap_or_default();
