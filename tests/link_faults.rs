@@ -87,6 +87,9 @@ fn thirty_percent_loss_holds_or_fails_safe_and_never_flies_old_state() {
         | EndReason::Failsafe(FailsafeReason::LinkLost) => {
             assert!(r.daemon.failsafe_after_ms.unwrap() >= 40.0, "{r:?}")
         }
+        // Half of all command round trips fail at this loss: five in a row
+        // (3.5 %) and the engagement is given up, having flown nothing.
+        EndReason::CommandFailed(_) => assert_eq!(r.daemon.offboard_ticks, 0, "{r:?}"),
         other => panic!("{other:?}: {r:?}"),
     }
     assert!(in_order(&f));

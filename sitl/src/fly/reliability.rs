@@ -121,6 +121,8 @@ pub fn reliability_rows(repo: &Path) -> Result<Vec<ReliabilityRow>, FlyError> {
             EndReason::Failsafe(FailsafeReason::StaleState | FailsafeReason::LinkLost) => {
                 faults.drop > 0.2 || faults.blackout_from_s.is_some()
             }
+            // The engagement given up on a lossy link, nothing flown.
+            EndReason::CommandFailed(_) => faults.drop > 0.2 && r.daemon.offboard_ticks == 0,
             _ => false,
         } && in_order(&f);
         rows.push(ReliabilityRow {
