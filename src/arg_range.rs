@@ -3,11 +3,17 @@
 //! a usage error naming the flag, not a panic or a huge allocation later.
 //! For clap: `#[arg(long, value_parser = arg_range::real(1.0, 2000.0))]`.
 
+/// Whether `v` is finite and within `lo..=hi`: the one range test of
+/// flags (here) and of settings files (daemon, PPO).
+pub fn within(v: f64, lo: f64, hi: f64) -> bool {
+    v.is_finite() && (lo..=hi).contains(&v)
+}
+
 /// A parser of finite reals within `lo..=hi`.
 pub fn real(lo: f64, hi: f64) -> impl Fn(&str) -> Result<f64, String> + Clone + Send + Sync {
     move |s: &str| {
         let v: f64 = s.trim().parse().map_err(|e| format!("`{s}`: {e}"))?;
-        if v.is_finite() && (lo..=hi).contains(&v) {
+        if within(v, lo, hi) {
             Ok(v)
         } else {
             Err(format!("{v} is outside {lo}..={hi}"))

@@ -267,7 +267,7 @@ impl DaemonConfig {
             })
         };
         let range = |key, value: f64, lo: f64, hi: f64, reason| {
-            if value.is_finite() && (lo..=hi).contains(&value) {
+            if crate::arg_range::within(value, lo, hi) {
                 Ok(())
             } else {
                 bad(key, value, reason)

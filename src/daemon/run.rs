@@ -634,12 +634,10 @@ struct Flight<'c> {
     envelope_holds: u64,
     failsafe_after_ms: Option<f64>,
     last_warn: Option<Instant>,
-    /// The last command's thrusts and upper bounds, N.
+    /// The last command's thrusts, N.
     last_thrusts: [f64; MAX_MOTORS],
     /// Consecutive low ESC reports per motor.
     motor_low: [u32; MAX_MOTORS],
-    /// Motors failed, to carry over a model swap.
-    failed_motors: Vec<usize>,
 }
 
 fn cmd_of(m: &MavMessage) -> MavCmd {
@@ -697,7 +695,6 @@ impl<'c> Flight<'c> {
             last_warn: None,
             last_thrusts: [0.0; MAX_MOTORS],
             motor_low: [0; MAX_MOTORS],
-            failed_motors: Vec::new(),
         }
     }
 
@@ -856,12 +853,18 @@ impl<'c> Flight<'c> {
 
     /// Control begins (either engagement).
     fn taken(&mut self, step: &mut ControlStep) {
+        self.begin_control();
+        step.reset();
+    }
+
+    /// The flight clock, the engagement count and the fallback window
+    /// start over (either engagement).
+    fn begin_control(&mut self) {
         self.t0_usec = None;
         self.offboard_since = Some(Instant::now());
         self.engagements += 1;
         self.window_ticks = 0;
         self.window_fallbacks = 0;
-        step.reset();
     }
 
     /// The vehicle left offboard (or was disarmed) while the daemon flew.
@@ -960,11 +963,7 @@ impl<'c> Flight<'c> {
             Phase::Engaging if ok => {
                 info!("offboard engaged");
                 self.phase = Phase::Offboard;
-                self.t0_usec = None;
-                self.offboard_since = Some(Instant::now());
-                self.engagements += 1;
-                self.window_ticks = 0;
-                self.window_fallbacks = 0;
+                self.begin_control();
                 self.status_text(
                     MavSeverity::MAV_SEVERITY_INFO,
                     "wrenchpilot: offboard control engaged",
@@ -1204,7 +1203,7 @@ impl<'c> Flight<'c> {
         }
         for (j, r) in rpm.iter().enumerate() {
             let m = index as usize + j;
-            if m >= step.motors() || self.failed_motors.contains(&m) {
+            if m >= step.motors() || step.failed_motors().contains(&m) {
                 continue;
             }
             let commanded = self.last_thrusts[m];
@@ -1224,7 +1223,6 @@ impl<'c> Flight<'c> {
                             commanded_n = commanded,
                             "motor failure: allocating around it through the QP expert"
                         );
-                        self.failed_motors.push(m);
                         self.status_text(
                             MavSeverity::MAV_SEVERITY_CRITICAL,
                             &format!("wrenchpilot: motor {} failed, flying without it", m + 1),
@@ -1390,7 +1388,7 @@ impl<'c> Flight<'c> {
             out_of_order: self.out_of_order,
             envelope_holds: self.envelope_holds,
             failsafe_after_ms: self.failsafe_after_ms,
-            failed_motors: self.failed_motors.clone(),
+            failed_motors: step.failed_motors().to_vec(),
         })
     }
 }

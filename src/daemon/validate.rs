@@ -162,7 +162,7 @@ pub fn validate_bundle(
             gap = gap.max((u_net[i] - u_qp[i]).abs() / problem.thrust_range(i));
         }
     }
-    let check = BundleCheck {
+    let mut check = BundleCheck {
         dir: dir.to_path_buf(),
         airframe: airframe.name.clone(),
         allocation_kind: bundle.meta.allocation_kind.name().into(),
@@ -225,7 +225,6 @@ pub fn validate_bundle(
             flight: Box::new(bad.clone()),
         });
     }
-    let mut check = check;
     check.probe_flights = flights;
     step.guard_mut().reset_counts();
     Ok((step, check))

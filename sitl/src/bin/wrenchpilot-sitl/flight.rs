@@ -64,7 +64,7 @@ pub struct FlyArgs {
     #[arg(long, default_value = "auto")]
     engage: wrenchpilot::daemon::Engage,
     /// With `--engage operator`: the simulated pilot's delay, s (wall clock).
-    #[arg(long, default_value_t = 0.5, value_parser = parse_pilot_delay)]
+    #[arg(long, default_value_t = 0.5, value_parser = wrenchpilot::arg_range::real(0.0, 600.0))]
     pilot_after: f64,
     /// Write every daemon tick to this MCAP file (Foxglove opens it;
     /// `wrenchpilot replay` checks it).
@@ -76,15 +76,6 @@ pub struct FlyArgs {
     /// Print the report as JSON.
     #[arg(long)]
     json: bool,
-}
-
-fn parse_pilot_delay(s: &str) -> Result<f64, String> {
-    let v: f64 = s.parse().map_err(|e| format!("{e}"))?;
-    if v.is_finite() && (0.0..=600.0).contains(&v) {
-        Ok(v)
-    } else {
-        Err(format!("{v}: must be within 0..=600 s"))
-    }
 }
 
 pub fn fly_cmd(args: &FlyArgs) -> Result<()> {
@@ -210,7 +201,7 @@ pub struct ServeArgs {
     /// A simulated pilot arms and switches to offboard this many seconds
     /// after the daemon's setpoint stream starts (for a daemon that waits
     /// for the operator, its default).
-    #[arg(long, value_parser = parse_pilot_delay)]
+    #[arg(long, value_parser = wrenchpilot::arg_range::real(0.0, 600.0))]
     pilot_after: Option<f64>,
 }
 

@@ -169,7 +169,7 @@ impl PpoConfig {
             }
         };
         let real = |name: &str, v: f64, lo: f64, hi: f64| {
-            if v.is_finite() && (lo..=hi).contains(&v) {
+            if wrenchpilot::arg_range::within(v, lo, hi) {
                 Ok(())
             } else {
                 Err(format!("{name} = {v} is outside {lo}..={hi}"))
