@@ -7,7 +7,7 @@ use std::path::PathBuf;
 
 use wrenchpilot::daemon::{EndReason, FailsafeReason, Phase};
 use wrenchpilot_sitl::fly::reliability::in_order;
-use wrenchpilot_sitl::fly::{Flight, FlyOptions, Scenario, fly};
+use wrenchpilot_sitl::fly::{Flight, FlyOptions, Scenario, fly_blocking};
 use wrenchpilot_sitl::serve::{LinkFaults, Pacing, PilotPlan};
 
 fn root() -> PathBuf {
@@ -30,13 +30,7 @@ fn options(faults: LinkFaults, seconds: f64) -> FlyOptions {
 }
 
 fn go(o: &FlyOptions) -> Flight {
-    tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .unwrap()
-        .block_on(fly(o))
-        .unwrap_or_else(|e| panic!("{e}"))
+    fly_blocking(o).unwrap_or_else(|e| panic!("{e}"))
 }
 
 #[test]

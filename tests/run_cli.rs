@@ -53,7 +53,15 @@ fn flight(vehicle: VehicleConfig, extra: &[&str], signals: &[(Duration, &str)]) 
         .block_on(tokio::net::UdpSocket::bind("127.0.0.1:0"))
         .unwrap();
     let (rx, tx, peer) = udp_halves(Arc::new(socket), Some(Peer::Udp(addr)));
-    let task = rt.spawn(serve(vehicle, Pacing::Lockstep, rx, tx, peer, stop_rx));
+    let task = rt.spawn(serve(
+        vehicle,
+        Pacing::Lockstep,
+        rx,
+        tx,
+        peer,
+        None,
+        stop_rx,
+    ));
     let link = format!("udpin:{addr}");
     // The shipped settings, with staleness widened as `fly` does in
     // lockstep (LOCKSTEP_STALE_S): the vehicle waits for each setpoint, and

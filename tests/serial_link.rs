@@ -53,7 +53,15 @@ fn a_hover_over_a_serial_line() {
         let (rx, tx, peer) = open(&vehicle_end).await.unwrap();
         let vehicle = SimVehicle::new(&af, VehicleConfig::default()).unwrap();
         let (stop, stop_rx) = tokio::sync::watch::channel(false);
-        let task = tokio::spawn(serve(vehicle, Pacing::Lockstep, rx, tx, peer, stop_rx));
+        let task = tokio::spawn(serve(
+            vehicle,
+            Pacing::Lockstep,
+            rx,
+            tx,
+            peer,
+            None,
+            stop_rx,
+        ));
         let (_keep, shutdown) = tokio::sync::watch::channel(false);
         let mut ticks = Vec::new();
         let report =

@@ -130,6 +130,14 @@ struct RunArgs {
     /// with `wrenchpilot replay`).
     #[arg(long)]
     record: Option<PathBuf>,
+    /// MAVLink 2 signing key file (PX4's mavlink-signing-key.bin, 32 raw
+    /// bytes, or 64 hex digits; mode 0600): sign every frame, drop every
+    /// frame that is unsigned, wrongly signed or replayed.
+    #[arg(long)]
+    signing_key: Option<PathBuf>,
+    /// Signing timestamp file (default: the key's path + `.timestamp`).
+    #[arg(long)]
+    signing_timestamp: Option<PathBuf>,
     /// Watch the bundle's bundle.toml and swap the bundle in (after full
     /// validation) whenever it changes. SIGHUP always does the same.
     #[arg(long)]
@@ -366,6 +374,12 @@ fn run_daemon(args: RunArgs) -> Result<ExitCode> {
     }
     if args.record.is_some() {
         config.record = args.record.clone();
+    }
+    if args.signing_key.is_some() {
+        config.signing_key = args.signing_key.clone();
+    }
+    if args.signing_timestamp.is_some() {
+        config.signing_timestamp = args.signing_timestamp.clone();
     }
     config.validate()?;
     let airframe_path = config

@@ -96,6 +96,15 @@ pub struct DaemonConfig {
     /// Failsafe when the guard replaced the allocation net on more than
     /// this fraction of a second's ticks (a net that no longer allocates).
     pub max_fallback_fraction: f64,
+    /// MAVLink 2 signing key file (PX4's 40-byte `mavlink-signing-key.bin`,
+    /// the bare 32 bytes, or 64 hex digits; mode 0600). Set: every frame
+    /// sent is signed and every frame received must be signed with it.
+    pub signing_key: Option<PathBuf>,
+    /// Where the signing timestamp is reserved across restarts (default:
+    /// the key file's path with `.timestamp` appended).
+    pub signing_timestamp: Option<PathBuf>,
+    /// The link id our signed frames carry.
+    pub signing_link_id: u8,
 }
 
 impl Default for DaemonConfig {
@@ -133,6 +142,9 @@ impl Default for DaemonConfig {
             max_body_rate_rad_s: 35.0,
             max_setpoint_distance_m: 3.0,
             max_fallback_fraction: 0.5,
+            signing_key: None,
+            signing_timestamp: None,
+            signing_link_id: 1,
         }
     }
 }
@@ -233,6 +245,16 @@ pub enum ConfigError {
 }
 
 impl DaemonConfig {
+    /// The signing timestamp file: the setting, or beside the key.
+    pub fn signing_timestamp_file(&self) -> Option<PathBuf> {
+        let key = self.signing_key.as_ref()?;
+        Some(self.signing_timestamp.clone().unwrap_or_else(|| {
+            let mut p = key.as_os_str().to_owned();
+            p.push(".timestamp");
+            PathBuf::from(p)
+        }))
+    }
+
     /// Reads a settings file (unknown keys are an error).
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let text = crate::files::read_bounded_string(path, crate::files::TEXT_FILE_LIMIT).map_err(

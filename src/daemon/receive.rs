@@ -53,18 +53,6 @@ pub struct LinkCounters {
     pub events_lost: u64,
 }
 
-fn drop_name(e: &FrameError) -> &'static str {
-    match e {
-        FrameError::Garbage(_) => "garbage",
-        FrameError::Truncated { .. } => "truncated",
-        FrameError::Version1(_) => "mavlink1",
-        FrameError::Flags(_) => "bad_flags",
-        FrameError::UnknownMessage(_) => "unknown_message",
-        FrameError::BadCrc(_) => "bad_crc",
-        FrameError::Payload(_) => "bad_payload",
-    }
-}
-
 fn refusal_name(r: &StateRefusal) -> &'static str {
     match r {
         StateRefusal::PoseFrame(_) => "pose_frame",
@@ -186,7 +174,7 @@ pub async fn receive_task(
         for (peer, f) in batch.drain(..) {
             match f {
                 Ok(frame) => r.frame(&mut c, frame, peer, at),
-                Err(e) => *c.dropped.entry(drop_name(&e).into()).or_default() += 1,
+                Err(e) => *c.dropped.entry(e.name().into()).or_default() += 1,
             }
         }
         if let Err(e) = result {

@@ -56,9 +56,9 @@ use tracing::{info, warn};
 
 use crate::link::{
     ATTITUDE_QUATERNION_ID, ESC_STATUS_ID, Encoder, LINK_HEARTBEAT_PERIOD, LOCAL_POSITION_NED_ID,
-    LinkAddress, LinkSender, LockedVehicle, MAX_FRAME_LEN, ODOMETRY_ID, Peer, Px4Mode,
-    StateRefusal, VehicleEstimate, VehicleLock, VehicleStatus, actuator_setpoint, arm,
-    onboard_heartbeat, open, set_message_interval, set_mode, status_text,
+    LinkAddress, LinkSender, LockedVehicle, MAX_FRAME_LEN, ODOMETRY_ID, Peer, Px4Mode, Signing,
+    SigningKey, StateRefusal, UnsignedPolicy, VehicleEstimate, VehicleLock, VehicleStatus,
+    actuator_setpoint, arm, onboard_heartbeat, open, set_message_interval, set_mode, status_text,
 };
 
 use super::config::{DaemonConfig, Engage};
@@ -147,6 +147,9 @@ pub enum RunError {
         /// The cause.
         source: io::Error,
     },
+    /// Signing was asked for and cannot be set up.
+    #[error(transparent)]
+    Signing(#[from] crate::link::SigningError),
     /// No vehicle heartbeat in time.
     #[error("no autopilot heartbeat on {address} within {seconds} s")]
     NoVehicle {
@@ -436,10 +439,28 @@ pub async fn run(
         feedforward = config.feedforward,
         "control step ready"
     );
-    let (rx, tx, known_peer) = open(&address).await.map_err(|source| RunError::Link {
+    let signing = match &config.signing_key {
+        Some(path) => {
+            let (key, stored) = SigningKey::load(path)?;
+            let signing = Signing::new(
+                key,
+                config.signing_link_id,
+                config.signing_timestamp_file().as_deref(),
+                stored,
+            )?;
+            info!(key = %path.display(), link_id = config.signing_link_id,
+                "MAVLink 2 signing on: unsigned and wrongly signed frames are dropped");
+            Some(signing)
+        }
+        None => None,
+    };
+    let (mut rx, tx, known_peer) = open(&address).await.map_err(|source| RunError::Link {
         address: address.to_string(),
         source,
     })?;
+    if let Some(s) = &signing {
+        rx.verify_with(s.verifier(UnsignedPolicy::Refuse));
+    }
     let want_peer = config.vehicle_address.map(Peer::Udp).or(known_peer);
     let lock = VehicleLock::new(config.vehicle_system_id, want_peer);
     let counters = Arc::new(Mutex::new(LinkCounters::default()));
@@ -447,10 +468,10 @@ pub async fn run(
     let receiver = tokio::spawn(receive_task(rx, lock, events_tx, counters.clone()));
     let outbox = Arc::new(Outbox {
         tx,
-        encoder: Arc::new(Mutex::new(Encoder::new(
-            config.system_id,
-            config.component_id,
-        ))),
+        encoder: Arc::new(Mutex::new(match signing {
+            Some(s) => Encoder::signed(config.system_id, config.component_id, s),
+            None => Encoder::new(config.system_id, config.component_id),
+        })),
     });
     let (peer_tx, peer_rx) = watch::channel(known_peer);
     let heartbeat = tokio::spawn(heartbeat_task(outbox.clone(), peer_rx));

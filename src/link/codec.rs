@@ -6,9 +6,15 @@
 //! so the caller can count it and go on: garbage never stops the stream.
 //! MAVLink 1 frames are skipped whole (and reported) when their length is
 //! readable.
+//!
+//! With a [`Verifier`] (signing on), each decoded frame must also pass the
+//! signature and replay checks of [`super::signing`]; without one, a signed
+//! frame is taken as an unsigned one would be (its signature unchecked).
 
 use mavlink::dialects::common::MavMessage;
 use mavlink::{MAVLinkV2MessageRaw, MavHeader, MavlinkVersion, Message, calculate_crc};
+
+use super::signing::{Signing, Verifier, wall_ticks};
 
 /// MAVLink 2 start-of-frame marker.
 pub const STX_V2: u8 = 0xFD;
@@ -20,7 +26,7 @@ const HEADER_LEN: usize = 10;
 /// CRC bytes after the payload.
 const CRC_LEN: usize = 2;
 /// Signature bytes after the CRC when the frame is signed.
-const SIGNATURE_LEN: usize = 13;
+const SIGNATURE_LEN: usize = super::signing::SIGNATURE_LEN;
 /// The only incompatibility flag of MAVLink 2: the frame is signed.
 const IFLAG_SIGNED: u8 = 0x01;
 /// Largest MAVLink 2 frame, bytes.
@@ -64,6 +70,38 @@ pub enum FrameError {
     /// The payload does not decode (bad enum value, too long).
     #[error("message {0} does not decode")]
     Payload(u32),
+    /// Signing is on and the frame is unsigned (and not allowed unsigned).
+    #[error("unsigned message {0} while signing is on")]
+    Unsigned(u32),
+    /// The signature does not match the key.
+    #[error("bad signature on message {0}")]
+    BadSignature(u32),
+    /// A validly signed frame whose timestamp is not newer than its
+    /// stream's last (or, opening a stream, over a minute old): a replay.
+    #[error("replayed message {0} (signing timestamp not newer)")]
+    Replay(u32),
+    /// A validly signed frame that would open one stream too many.
+    #[error("message {0} opens a signing stream beyond the table")]
+    TooManyStreams(u32),
+}
+
+impl FrameError {
+    /// Its name in counters (`garbage`, `bad_crc`, `unsigned`, …).
+    pub fn name(&self) -> &'static str {
+        match self {
+            FrameError::Garbage(_) => "garbage",
+            FrameError::Truncated { .. } => "truncated",
+            FrameError::Version1(_) => "mavlink1",
+            FrameError::Flags(_) => "bad_flags",
+            FrameError::UnknownMessage(_) => "unknown_message",
+            FrameError::BadCrc(_) => "bad_crc",
+            FrameError::Payload(_) => "bad_payload",
+            FrameError::Unsigned(_) => "unsigned",
+            FrameError::BadSignature(_) => "bad_signature",
+            FrameError::Replay(_) => "replay",
+            FrameError::TooManyStreams(_) => "signing_streams_full",
+        }
+    }
 }
 
 /// The result of looking at the front of a buffer.
@@ -162,14 +200,30 @@ pub fn decode_front(buf: &[u8]) -> Decoded {
     }
 }
 
+/// A decoded frame through the verifier, when there is one.
+fn verified(
+    verifier: &mut Option<&mut Verifier>,
+    frame: Frame,
+    raw: &[u8],
+) -> Result<Frame, FrameError> {
+    match verifier {
+        Some(v) => v.check(raw).map(|()| frame),
+        None => Ok(frame),
+    }
+}
+
 /// Decodes every frame of one datagram, calling `on` with each frame or
-/// error in order.
-pub fn decode_datagram(mut buf: &[u8], mut on: impl FnMut(Result<Frame, FrameError>)) {
+/// error in order; with `verifier`, frames that fail signing are errors.
+pub fn decode_datagram(
+    mut buf: &[u8],
+    mut verifier: Option<&mut Verifier>,
+    mut on: impl FnMut(Result<Frame, FrameError>),
+) {
     loop {
         match decode_front(buf) {
             Decoded::Empty => return,
             Decoded::Frame(frame, used) => {
-                on(Ok(frame));
+                on(verified(&mut verifier, frame, &buf[..used]));
                 buf = &buf[used..];
             }
             Decoded::Dropped(error, used) => {
@@ -198,15 +252,21 @@ impl StreamDecoder {
         }
     }
 
-    /// Appends `bytes` and calls `on` for every complete frame or error.
-    pub fn push(&mut self, bytes: &[u8], mut on: impl FnMut(Result<Frame, FrameError>)) {
+    /// Appends `bytes` and calls `on` for every complete frame or error;
+    /// with `verifier`, frames that fail signing are errors.
+    pub fn push(
+        &mut self,
+        bytes: &[u8],
+        mut verifier: Option<&mut Verifier>,
+        mut on: impl FnMut(Result<Frame, FrameError>),
+    ) {
         self.pending.extend_from_slice(bytes);
         let mut at = 0;
         loop {
             match decode_front(&self.pending[at..]) {
                 Decoded::Empty | Decoded::Incomplete(_) => break,
                 Decoded::Frame(frame, used) => {
-                    on(Ok(frame));
+                    on(verified(&mut verifier, frame, &self.pending[at..at + used]));
                     at += used;
                 }
                 Decoded::Dropped(error, used) => {
@@ -219,12 +279,15 @@ impl StreamDecoder {
     }
 }
 
-/// Encodes messages as one sender (system, component), numbering them.
+/// Encodes messages as one sender (system, component), numbering them,
+/// and signing them when it has a [`Signing`].
 pub struct Encoder {
     system_id: u8,
     component_id: u8,
     sequence: u8,
     raw: MAVLinkV2MessageRaw,
+    signing: Option<Signing>,
+    signed: [u8; MAX_FRAME_LEN],
 }
 
 impl Encoder {
@@ -235,6 +298,16 @@ impl Encoder {
             component_id,
             sequence: 0,
             raw: MAVLinkV2MessageRaw::new(),
+            signing: None,
+            signed: [0; MAX_FRAME_LEN],
+        }
+    }
+
+    /// The same sender, signing every frame.
+    pub fn signed(system_id: u8, component_id: u8, signing: Signing) -> Self {
+        Encoder {
+            signing: Some(signing),
+            ..Encoder::new(system_id, component_id)
         }
     }
 
@@ -259,7 +332,27 @@ impl Encoder {
         self.sequence = self.sequence.wrapping_add(1);
         self.raw = MAVLinkV2MessageRaw::new();
         self.raw.serialize_message(header, message);
-        self.raw.raw_bytes()
+        let Some(signing) = &self.signing else {
+            return self.raw.raw_bytes();
+        };
+        // The same frame with the signed flag (which the CRC covers), then
+        // link id, timestamp and signature.
+        let raw = self.raw.raw_bytes();
+        let crc_at = raw.len() - CRC_LEN;
+        let out = &mut self.signed;
+        out[..crc_at].copy_from_slice(&raw[..crc_at]);
+        out[2] |= IFLAG_SIGNED;
+        let msgid = u32::from_le_bytes([out[7], out[8], out[9], 0]);
+        let crc = calculate_crc(&out[1..crc_at], MavMessage::extra_crc(msgid));
+        out[crc_at..crc_at + CRC_LEN].copy_from_slice(&crc.to_le_bytes());
+        let mut at = crc_at + CRC_LEN;
+        out[at] = signing.link_id();
+        let ts = signing.next_timestamp(wall_ticks());
+        out[at + 1..at + 7].copy_from_slice(&ts.to_le_bytes()[..6]);
+        at += 7;
+        let signature = signing.key().signature(&out[..at]);
+        out[at..at + 6].copy_from_slice(&signature);
+        &out[..at + 6]
     }
 }
 
@@ -284,7 +377,7 @@ mod tests {
 
     fn collect(buf: &[u8]) -> Vec<Result<Frame, FrameError>> {
         let mut out = Vec::new();
-        decode_datagram(buf, |f| out.push(f));
+        decode_datagram(buf, None, |f| out.push(f));
         out
     }
 
@@ -366,8 +459,8 @@ mod tests {
         for cut in 0..stream.len() {
             let mut dec = StreamDecoder::new();
             let mut got = Vec::new();
-            dec.push(&stream[..cut], |f| got.push(f));
-            dec.push(&stream[cut..], |f| got.push(f));
+            dec.push(&stream[..cut], None, |f| got.push(f));
+            dec.push(&stream[cut..], None, |f| got.push(f));
             assert_eq!(got.len(), samples().len(), "cut at {cut}");
             assert!(got.iter().all(|f| f.is_ok()), "cut at {cut}: {got:?}");
         }
@@ -387,8 +480,8 @@ mod tests {
                     if x % 5 == 0 { STX_V2 } else { x as u8 }
                 })
                 .collect();
-            decode_datagram(&buf, |_| {});
-            StreamDecoder::new().push(&buf, |_| {});
+            decode_datagram(&buf, None, |_| {});
+            StreamDecoder::new().push(&buf, None, |_| {});
         }
     }
 }

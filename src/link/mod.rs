@@ -1,12 +1,14 @@
 //! The MAVLink side: addresses and transports (UDP, serial), framing,
 //! the wire contract's messages, locking onto one vehicle, and the
-//! NED/FRD ⇄ ENU/FLU conversion (here and nowhere else).
+//! NED/FRD ⇄ ENU/FLU conversion (here and nowhere else), and MAVLink 2
+//! message signing.
 
 mod address;
 mod codec;
 mod frames;
 mod lock;
 mod messages;
+mod signing;
 mod state;
 mod transport;
 
@@ -24,6 +26,11 @@ pub use messages::{
     ATTITUDE_QUATERNION_ID, ESC_STATUS_ID, LINK_HEARTBEAT_PERIOD, LOCAL_POSITION_NED_ID,
     ODOMETRY_ID, Px4Mode, VehicleStatus, actuator_setpoint, arm, autopilot_heartbeat, command_ack,
     onboard_heartbeat, set_message_interval, set_mode, status_text,
+};
+pub use signing::{
+    EPOCH_UNIX_S, KEY_LEN, MAX_STREAMS, NEW_STREAM_WINDOW, PX4_UNSIGNED_ALLOWLIST, RESERVATION,
+    SIGNATURE_LEN, Signing, SigningError, SigningKey, TICKS_PER_S, UnsignedPolicy, Verifier,
+    wall_ticks,
 };
 pub use state::{StateRefusal, VehicleEstimate, from_attitude_and_position, from_odometry};
 pub use transport::{LinkReceiver, LinkSender, Peer, open, udp_halves};

@@ -17,6 +17,7 @@ use tokio::sync::mpsc;
 
 use super::address::LinkAddress;
 use super::codec::{Frame, FrameError, StreamDecoder, decode_datagram};
+use super::signing::Verifier;
 
 /// Where a frame came from, or where one goes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -40,6 +41,7 @@ impl std::fmt::Display for Peer {
 pub struct LinkReceiver {
     inner: RxInner,
     buf: Vec<u8>,
+    verifier: Option<Verifier>,
 }
 
 enum RxInner {
@@ -92,6 +94,7 @@ pub fn udp_halves(
         LinkReceiver {
             inner: RxInner::Udp(socket.clone()),
             buf: vec![0; 65536],
+            verifier: None,
         },
         LinkSender {
             inner: TxInner::Udp(socket),
@@ -151,6 +154,7 @@ fn open_serial(device: &str, baud: u32) -> io::Result<(LinkReceiver, LinkSender,
                 decoder: StreamDecoder::new(),
             },
             buf: Vec::new(),
+            verifier: None,
         },
         LinkSender {
             inner: TxInner::Serial(tx),
@@ -160,6 +164,12 @@ fn open_serial(device: &str, baud: u32) -> io::Result<(LinkReceiver, LinkSender,
 }
 
 impl LinkReceiver {
+    /// Checks every frame's signature from now on (signing on): frames
+    /// that fail come to `recv` as errors.
+    pub fn verify_with(&mut self, verifier: Verifier) {
+        self.verifier = Some(verifier);
+    }
+
     /// Waits for the next datagram (or serial chunk) and calls `on` for
     /// each frame or framing error in it, with its sender.
     pub async fn recv(
@@ -169,12 +179,14 @@ impl LinkReceiver {
         match &mut self.inner {
             RxInner::Udp(socket) => {
                 let (n, from) = socket.recv_from(&mut self.buf).await?;
-                decode_datagram(&self.buf[..n], |f| on(Peer::Udp(from), f));
+                decode_datagram(&self.buf[..n], self.verifier.as_mut(), |f| {
+                    on(Peer::Udp(from), f)
+                });
                 Ok(())
             }
             RxInner::Serial { chunks, decoder } => match chunks.recv().await {
                 Some(Ok(bytes)) => {
-                    decoder.push(&bytes, |f| on(Peer::Serial, f));
+                    decoder.push(&bytes, self.verifier.as_mut(), |f| on(Peer::Serial, f));
                     Ok(())
                 }
                 Some(Err(e)) => Err(e),

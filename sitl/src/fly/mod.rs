@@ -30,7 +30,7 @@ use wrenchpilot::daemon::{
     DaemonConfig, DaemonControl, EndReason, McapRecorder, ModelSwap, Percentiles, Phase,
     RecordMeta, RunReport, TickRecord, TickSink, Trajectory, record_file, run, validate_bundle,
 };
-use wrenchpilot::link::{Peer, udp_halves};
+use wrenchpilot::link::{Peer, Signing, SigningKey, udp_halves};
 
 use crate::plant::Fidelity;
 use crate::report::{PlotSpec, Series, panel_plot};
@@ -144,6 +144,9 @@ pub struct FlyOptions {
     pub record: Option<PathBuf>,
     /// Damage the link through a [`FaultProxy`] between the two.
     pub link_faults: Option<LinkFaults>,
+    /// The vehicle's MAVLink 2 signing key file (the daemon's is
+    /// `daemon.signing_key`; a flight normally gives both the same one).
+    pub vehicle_signing_key: Option<PathBuf>,
     /// Keep every tick in memory for the report (off for soak runs, whose
     /// ticks go to the record only; the report's errors are then NaN).
     pub keep_ticks: bool,
@@ -170,6 +173,7 @@ impl FlyOptions {
             },
             record: None,
             link_faults: None,
+            vehicle_signing_key: None,
             keep_ticks: true,
         }
     }
@@ -215,6 +219,8 @@ pub struct FlyReport {
     pub fidelity: String,
     /// The daemon's full report.
     pub daemon: RunReport,
+    /// Frames the vehicle's link layer dropped, by reason.
+    pub vehicle_link_drops: std::collections::BTreeMap<String, u64>,
 }
 
 /// Everything a flight produced.
@@ -242,6 +248,16 @@ pub fn free_loopback() -> Result<SocketAddr, FlyError> {
 pub async fn fly(opts: &FlyOptions) -> Result<Flight, FlyError> {
     let (_keep, shutdown) = watch::channel(false);
     fly_until(opts, shutdown).await
+}
+
+/// [`fly`] on a runtime of its own (two workers, as the daemon runs), for
+/// callers that are not async.
+pub fn fly_blocking(opts: &FlyOptions) -> Result<Flight, FlyError> {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?
+        .block_on(fly(opts))
 }
 
 /// [`fly`], handing back early when `shutdown` turns true (what SIGINT
@@ -299,6 +315,14 @@ pub async fn fly_with(
         None => None,
     };
     let vehicle = SimVehicle::new(&airframe, opts.vehicle.clone())?;
+    let vehicle_signing = match &opts.vehicle_signing_key {
+        Some(path) => {
+            let (key, stored) =
+                SigningKey::load(path).map_err(wrenchpilot::daemon::RunError::from)?;
+            Some(Signing::new(key, 0, None, stored).map_err(wrenchpilot::daemon::RunError::from)?)
+        }
+        None => None,
+    };
     let socket = tokio::net::UdpSocket::bind("127.0.0.1:0").await?;
     let proxy = match opts.link_faults {
         Some(f) => Some(FaultProxy::start(daemon_addr, f).await?),
@@ -307,7 +331,15 @@ pub async fn fly_with(
     let vehicle_sends_to = proxy.as_ref().map_or(daemon_addr, |p| p.vehicle_side);
     let (rx, tx, peer) = udp_halves(Arc::new(socket), Some(Peer::Udp(vehicle_sends_to)));
     let (stop_vehicle, stop_rx) = watch::channel(false);
-    let vehicle_task = tokio::spawn(serve(vehicle, opts.pacing, rx, tx, peer, stop_rx));
+    let vehicle_task = tokio::spawn(serve(
+        vehicle,
+        opts.pacing,
+        rx,
+        tx,
+        peer,
+        vehicle_signing,
+        stop_rx,
+    ));
     let started = Instant::now();
     let mut ticks: Vec<TickRecord> = if opts.keep_ticks {
         Vec::with_capacity(((duration * config.rate_hz) as usize).min(1 << 22) + 4096)
@@ -350,7 +382,8 @@ pub async fn fly_with(
     };
     let daemon = result?;
     let truth = vehicle.take_truth();
-    let report = summarize(opts, &ticks, &truth, daemon, wall_s);
+    let mut report = summarize(opts, &ticks, &truth, daemon, wall_s);
+    report.vehicle_link_drops = vehicle.link_drops().clone();
     Ok(Flight {
         report,
         ticks,
@@ -453,6 +486,7 @@ fn summarize(
         },
         fidelity: opts.vehicle.fidelity.name().into(),
         daemon,
+        vehicle_link_drops: Default::default(),
     }
 }
 

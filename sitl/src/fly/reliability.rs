@@ -151,6 +151,55 @@ pub fn reliability_rows(repo: &Path) -> Result<Vec<ReliabilityRow>, FlyError> {
         });
     }
 
+    // An attacker on the link; signing on at both ends.
+    {
+        let dir = std::env::temp_dir().join(format!("wp-reliability-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir)?;
+        let key = dir.join("mavlink-signing-key.bin");
+        wrenchpilot::link::SigningKey::from_passphrase("reliability").save(&key, 0)?;
+        let mut o = base(Scenario::Hover);
+        o.pacing = Pacing::RealTime;
+        o.duration_s = Some(10.0);
+        o.daemon.signing_key = Some(key.clone());
+        o.vehicle_signing_key = Some(key);
+        o.link_faults = Some(LinkFaults {
+            attack: true,
+            ..LinkFaults::default()
+        });
+        let f = rt.block_on(fly(&o))?;
+        let _ = std::fs::remove_dir_all(&dir);
+        let r = &f.report;
+        let [to_daemon, to_vehicle] = f.proxy.unwrap_or_default();
+        let (a, b) = (to_daemon.injected, to_vehicle.injected);
+        let drops = |m: &std::collections::BTreeMap<String, u64>| {
+            ["unsigned", "bad_signature", "replay"].map(|k| m.get(k).copied().unwrap_or(0))
+        };
+        let (d, v) = (drops(&r.daemon.link.dropped), drops(&r.vehicle_link_drops));
+        rows.push(ReliabilityRow {
+            case: "attacker on the link: unsigned, forged, tampered and replayed frames both ways (signing on)".into(),
+            tried: format!(
+                "{} frames injected (unsigned {}, forged {}, tampered {}, replayed {})",
+                a.unsigned + a.forged + a.tampered + a.replayed
+                    + b.unsigned + b.forged + b.tampered + b.replayed,
+                a.unsigned + b.unsigned,
+                a.forged + b.forged,
+                a.tampered + b.tampered,
+                a.replayed + b.replayed
+            ),
+            outcome: format!(
+                "{}, hover error {:.3} m; dropped as unsigned/bad signature/replay by the daemon {}/{}/{}, by the vehicle {}/{}/{}",
+                end_text(&r.end),
+                r.steady_state_error,
+                d[0], d[1], d[2], v[0], v[1], v[2]
+            ),
+            lost: "nothing: no injected frame was acted on".into(),
+            ok: r.end == EndReason::Completed
+                && r.steady_state_error < 0.08
+                && d.iter().chain(&v).all(|&n| n > 0),
+        });
+    }
+
     // Vehicle faults, lockstep.
     let faults: [(&str, FaultPlan, f64); 6] = [
         (

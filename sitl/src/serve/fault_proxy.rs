@@ -16,6 +16,8 @@ use tokio::net::UdpSocket;
 use tokio::sync::watch;
 use tokio::time::Instant;
 
+use super::attacker::{Attacker, Injected};
+
 /// What the proxy does to each datagram (each direction alike).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LinkFaults {
@@ -36,6 +38,9 @@ pub struct LinkFaults {
     pub blackout_until_s: Option<f64>,
     /// Seed of the fault draws.
     pub seed: u64,
+    /// An [`Attacker`] rides on the proxy, injecting unsigned, forged,
+    /// tampered and replayed frames both ways (not subject to the faults).
+    pub attack: bool,
 }
 
 impl Default for LinkFaults {
@@ -49,6 +54,7 @@ impl Default for LinkFaults {
             blackout_from_s: None,
             blackout_until_s: None,
             seed: 7,
+            attack: false,
         }
     }
 }
@@ -64,6 +70,8 @@ pub struct ProxyCounts {
     pub duplicated: u64,
     /// With a flipped byte.
     pub corrupted: u64,
+    /// Frames the attacker injected.
+    pub injected: Injected,
 }
 
 /// The running proxy.
@@ -115,6 +123,7 @@ impl FaultProxy {
             let mut vehicle: Option<SocketAddr> = None;
             let mut queue: BinaryHeap<Pending> = BinaryHeap::new();
             let mut seq = 0u64;
+            let mut attacker = faults.attack.then(Attacker::new);
             let (mut a, mut b) = (vec![0u8; 65536], vec![0u8; 65536]);
             loop {
                 let next_due = queue.peek().map(|p| p.due);
@@ -140,11 +149,13 @@ impl FaultProxy {
                         let Ok((n, from)) = r else { continue };
                         vehicle = Some(from);
                         let bytes = a[..n].to_vec();
+                        inject(attacker.as_mut(), &mut queue, &mut seq, true, &bytes, &c);
                         schedule(&mut queue, &mut seq, &mut rng, &faults, start, true, bytes, &c);
                     }
                     r = to_daemon.recv_from(&mut b) => {
                         let Ok((n, _)) = r else { continue };
                         let bytes = b[..n].to_vec();
+                        inject(attacker.as_mut(), &mut queue, &mut seq, false, &bytes, &c);
                         schedule(&mut queue, &mut seq, &mut rng, &faults, start, false, bytes, &c);
                     }
                 }
@@ -170,6 +181,31 @@ impl FaultProxy {
         let _ = self.task.await;
         *counts.lock().unwrap_or_else(|p| p.into_inner())
     }
+}
+
+/// Queues what the attacker makes of a passing datagram, at once (before
+/// the datagram itself when that is delayed).
+fn inject(
+    attacker: Option<&mut Attacker>,
+    queue: &mut BinaryHeap<Pending>,
+    seq: &mut u64,
+    to_daemon: bool,
+    bytes: &[u8],
+    counts: &Mutex<[ProxyCounts; 2]>,
+) {
+    let Some(attacker) = attacker else { return };
+    let now = Instant::now();
+    for bytes in attacker.on_datagram(to_daemon, bytes, now.into_std()) {
+        *seq += 1;
+        queue.push(Pending {
+            due: now,
+            seq: *seq,
+            to_daemon,
+            bytes,
+        });
+    }
+    let k = usize::from(!to_daemon);
+    counts.lock().unwrap_or_else(|p| p.into_inner())[k].injected = attacker.injected[k];
 }
 
 #[allow(clippy::too_many_arguments)]

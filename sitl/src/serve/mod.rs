@@ -1,10 +1,13 @@
 //! The plant as a MAVLink vehicle (a PX4 stand-in, DESIGN.md §8): the
-//! synchronous [`SimVehicle`] and the [`serve`] loop that puts it on a link.
+//! synchronous [`SimVehicle`] and the [`serve`] loop that puts it on a link;
+//! the [`FaultProxy`] that damages that link and can carry an [`Attacker`].
 
+mod attacker;
 mod fault_proxy;
 mod server;
 mod vehicle;
 
+pub use attacker::{ATTACK_PERIOD, Attacker, Injected, REPLAY_AGE};
 pub use fault_proxy::{FaultProxy, LinkFaults, ProxyCounts};
 pub use server::{AUTOPILOT_COMPONENT, Pacing, serve};
 pub use vehicle::{

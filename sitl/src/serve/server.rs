@@ -7,7 +7,9 @@ use std::time::Instant;
 use mavlink::dialects::common::MavMessage;
 use tokio::sync::watch;
 use tokio::time::{MissedTickBehavior, interval};
-use wrenchpilot::link::{Encoder, LinkReceiver, LinkSender, Peer, Px4Mode};
+use wrenchpilot::link::{
+    Encoder, LinkReceiver, LinkSender, Peer, Px4Mode, Signing, UnsignedPolicy,
+};
 
 use super::vehicle::SimVehicle;
 
@@ -100,18 +102,27 @@ impl Wire {
 }
 
 /// Serves `vehicle` on the link until `shutdown` turns true; returns it
-/// (with its truth log).
+/// (with its truth log and link drop counts). With `signing`, it signs all
+/// it sends and takes unsigned only what PX4 v1.18 takes unsigned.
 pub async fn serve(
     mut vehicle: SimVehicle,
     pacing: Pacing,
     mut rx: LinkReceiver,
     tx: LinkSender,
     peer: Option<Peer>,
+    signing: Option<Signing>,
     mut shutdown: watch::Receiver<bool>,
 ) -> SimVehicle {
+    let encoder = match signing {
+        Some(s) => {
+            rx.verify_with(s.verifier(UnsignedPolicy::Px4Allowlist));
+            Encoder::signed(vehicle.system_id(), AUTOPILOT_COMPONENT, s)
+        }
+        None => Encoder::new(vehicle.system_id(), AUTOPILOT_COMPONENT),
+    };
     let mut wire = Wire {
         tx,
-        encoder: Encoder::new(vehicle.system_id(), AUTOPILOT_COMPONENT),
+        encoder,
         system_id: vehicle.system_id(),
         peer,
         out: Vec::with_capacity(8),
@@ -120,6 +131,7 @@ pub async fn serve(
     let mut timer = interval(vehicle.period());
     timer.set_missed_tick_behavior(MissedTickBehavior::Skip);
     let mut frames = Vec::with_capacity(16);
+    let mut drops: Vec<&'static str> = Vec::with_capacity(16);
     let mut last_garbage = Instant::now();
     // Lockstep offboard: steps since the last timer tick. None in a whole
     // period (the loop was just engaged, or a frame was lost) ⇒ resend the
@@ -135,13 +147,15 @@ pub async fn serve(
                     return vehicle;
                 }
             }
-            r = rx.recv(|from, f| {
-                if let Ok(f) = f {
-                    frames.push((from, f));
-                }
+            r = rx.recv(|from, f| match f {
+                Ok(f) => frames.push((from, f)),
+                Err(e) => drops.push(e.name()),
             }) => {
                 if let Err(e) = r {
                     tracing::debug!(error = %e, "vehicle receive error");
+                }
+                for reason in drops.drain(..) {
+                    vehicle.note_link_drop(reason);
                 }
                 let now = Instant::now();
                 let mut stepped = false;

@@ -31,7 +31,7 @@ use wrenchpilot::link::{
 };
 
 use crate::env::{GeometricController, GeometricGains};
-use crate::plant::{Fidelity, Plant, PlantConfig, PlantError, VehicleState};
+use crate::plant::{Fidelity, Gusts, Plant, PlantConfig, PlantError, VehicleState, Wind};
 
 /// How long a setpoint keeps offboard alive, and how recent one must be to
 /// enter offboard, s (PX4's COM_OF_LOSS_T is 1 s by default; 0.5 s here).
@@ -58,6 +58,8 @@ pub struct FaultPlan {
     pub frozen_clock_from_s: Option<f64>,
     /// Motor (index from 0) stuck at zero thrust from this time on, s.
     pub motor_failure: Option<(usize, f64)>,
+    /// Wind on the vehicle (an external force), from the first step on.
+    pub gusts: Option<Gusts>,
 }
 
 /// Settings of the simulated vehicle.
@@ -189,12 +191,16 @@ pub struct SimVehicle {
     truth: Vec<TruthSample>,
     stamp_jumped: bool,
     frozen_stamp: Option<u64>,
+    /// Frames the link layer dropped, by reason (bad CRC, unsigned, …).
+    link_drops: std::collections::BTreeMap<String, u64>,
+    wind: Option<Wind>,
 }
 
 impl SimVehicle {
     /// A vehicle of `airframe`, hovering at `config.start` in hold.
     pub fn new(airframe: &Airframe, config: VehicleConfig) -> Result<Self, PlantError> {
         let dt = 1.0 / config.rate_hz;
+        let wind = config.faults.gusts.map(Wind::new);
         let mut plant = Plant::new(
             airframe,
             PlantConfig::new(config.fidelity, dt).with_seed(config.seed),
@@ -241,6 +247,8 @@ impl SimVehicle {
             truth: Vec::new(),
             stamp_jumped: false,
             frozen_stamp: None,
+            link_drops: std::collections::BTreeMap::new(),
+            wind,
             config,
         };
         if v.config.start_offboard {
@@ -270,6 +278,23 @@ impl SimVehicle {
     /// The true state.
     pub fn state(&self) -> VehicleState {
         self.plant.state()
+    }
+
+    /// Counts a frame the link layer dropped (a [`FrameError`] name).
+    ///
+    /// [`FrameError`]: wrenchpilot::link::FrameError
+    pub fn note_link_drop(&mut self, reason: &str) {
+        match self.link_drops.get_mut(reason) {
+            Some(n) => *n += 1,
+            None => {
+                self.link_drops.insert(reason.to_string(), 1);
+            }
+        }
+    }
+
+    /// Frames the link layer dropped, by reason.
+    pub fn link_drops(&self) -> &std::collections::BTreeMap<String, u64> {
+        &self.link_drops
     }
 
     /// Every physics step so far.
@@ -525,6 +550,10 @@ impl SimVehicle {
             && i < self.cmd.len()
         {
             self.cmd[i] = 0.0;
+        }
+        if let Some(w) = &mut self.wind {
+            let dt = 1.0 / self.config.rate_hz;
+            self.plant.set_disturbance(w.step(dt))?;
         }
         self.plant.step(&self.cmd)?;
         let mut thrusts = [0.0; 8];

@@ -70,6 +70,10 @@ pub struct FlyArgs {
     /// `wrenchpilot replay` checks it).
     #[arg(long)]
     record: Option<PathBuf>,
+    /// MAVLink 2 signing key file for both ends (mode 0600; see `wrenchpilot
+    /// run --signing-key`).
+    #[arg(long)]
+    signing_key: Option<PathBuf>,
     /// Write the flight plot here (PNG).
     #[arg(long)]
     plot: Option<PathBuf>,
@@ -107,6 +111,10 @@ pub fn fly_cmd(args: &FlyArgs) -> Result<()> {
     opts.vehicle.seed = args.seed;
     opts.vehicle.start_yaw = args.yaw.to_radians();
     opts.record = args.record.clone();
+    if args.signing_key.is_some() {
+        opts.daemon.signing_key = args.signing_key.clone();
+        opts.vehicle_signing_key = args.signing_key.clone();
+    }
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -203,6 +211,11 @@ pub struct ServeArgs {
     /// for the operator, its default).
     #[arg(long, value_parser = wrenchpilot::arg_range::real(0.0, 600.0))]
     pilot_after: Option<f64>,
+    /// MAVLink 2 signing key file (mode 0600): the vehicle signs all it
+    /// sends and, as PX4 v1.18 does, takes unsigned only HEARTBEAT,
+    /// RADIO_STATUS, ADSB_VEHICLE and COLLISION.
+    #[arg(long)]
+    signing_key: Option<PathBuf>,
 }
 
 pub fn serve_cmd(args: &ServeArgs) -> Result<()> {
@@ -229,6 +242,13 @@ pub fn serve_cmd(args: &ServeArgs) -> Result<()> {
         ..VehicleConfig::default()
     };
     let vehicle = SimVehicle::new(&airframe, config)?;
+    let signing = match &args.signing_key {
+        Some(path) => {
+            let (key, stored) = wrenchpilot::link::SigningKey::load(path)?;
+            Some(wrenchpilot::link::Signing::new(key, 0, None, stored)?)
+        }
+        None => None,
+    };
     let pacing = if args.lockstep {
         Pacing::Lockstep
     } else {
@@ -248,11 +268,11 @@ pub fn serve_cmd(args: &ServeArgs) -> Result<()> {
         };
         let (stop, stop_rx) = watch::channel(false);
         tracing::info!(link = %address, airframe = %airframe.name, "vehicle up");
-        let task = tokio::spawn(serve(vehicle, pacing, rx, tx, peer, stop_rx));
+        let task = tokio::spawn(serve(vehicle, pacing, rx, tx, peer, signing, stop_rx));
         tokio::signal::ctrl_c().await?;
         let _ = stop.send(true);
         let v = task.await?;
-        tracing::info!(steps = v.truth().len(), "vehicle stopped");
+        tracing::info!(steps = v.truth().len(), dropped = ?v.link_drops(), "vehicle stopped");
         anyhow::Ok(())
     })
 }
