@@ -2,7 +2,8 @@
 //! real daemon and the vehicle, the reference moving the whole time (the
 //! Lissajous figure), a model swap every few seconds of wall time
 //! (alternating quad_x and quad_x_constrained), every tick recorded to
-//! MCAP, and the process's resident memory sampled once a second. Ticks are
+//! MCAP, wind gusts on the vehicle the whole time ([`SOAK_GUSTS`]), and the
+//! process's resident memory sampled once a second. Ticks are
 //! not kept in memory (`keep_ticks = false`) and the vehicle keeps no truth
 //! log, so memory must stay flat however long it runs.
 
@@ -14,13 +15,25 @@ use std::time::{Duration, Instant};
 use serde::Serialize;
 
 use super::{FlyError, FlyOptions, Scenario, fly_with};
+use crate::plant::Gusts;
 use wrenchpilot::daemon::GuardCounts;
+
+/// The soak's wind: gusts of σ 0.5 N horizontally and 0.2 N vertically
+/// (about 14 % and 5 % of quad_x's 3.66 N weight), 2 s correlation, seeded.
+pub const SOAK_GUSTS: Gusts = Gusts {
+    mean_n: [0.0; 3],
+    sigma_n: [0.5, 0.5, 0.2],
+    tau_s: 2.0,
+    seed: 5,
+};
 
 /// What the soak measured.
 #[derive(Clone, Debug, Serialize)]
 pub struct SoakReport {
     /// Simulated offboard time, min.
     pub simulated_min: f64,
+    /// The wind on the vehicle.
+    pub wind: String,
     /// Wall time, s.
     pub wall_s: f64,
     /// How the flight ended.
@@ -74,6 +87,7 @@ pub fn soak(
     // of the flight; they are counted, not failed on.
     o.daemon.deadline_misses = 1_000_000;
     o.vehicle.keep_truth = false;
+    o.vehicle.faults.gusts = Some(SOAK_GUSTS);
     std::fs::create_dir_all(out)?;
     o.record = Some(out.to_path_buf());
     let rt = tokio::runtime::Builder::new_multi_thread()
@@ -123,6 +137,10 @@ pub fn soak(
     let (recorded, record_dropped) = flight.recorded.unwrap_or((0, 0));
     Ok(SoakReport {
         simulated_min: r.flight_s / 60.0,
+        wind: format!(
+            "gusts σ {:?} N, τ {} s, seed {}",
+            SOAK_GUSTS.sigma_n, SOAK_GUSTS.tau_s, SOAK_GUSTS.seed
+        ),
         wall_s: started.elapsed().as_secs_f64(),
         end: format!("{:?}", r.end),
         ticks: r.daemon.ticks,

@@ -14,6 +14,7 @@
 mod batch;
 mod error;
 mod fidelity;
+pub mod inputs;
 mod integrator;
 mod lanes;
 mod model;
@@ -23,6 +24,7 @@ mod rotors;
 mod sensors;
 mod single;
 mod state;
+mod wind;
 
 #[cfg(test)]
 mod test_support;
@@ -41,3 +43,4 @@ pub use rotors::{accumulate, body_wrench, rotor_wrench, unit_columns};
 pub use sensors::SensorNoise;
 pub use single::{Plant, PlantConfig};
 pub use state::{RigidBodyState, VehicleState};
+pub use wind::{Gusts, Wind};

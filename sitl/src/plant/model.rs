@@ -90,6 +90,20 @@ impl StepModel {
         cmd: impl Fn(usize) -> T,
     ) {
         let zero = T::splat(0.0);
+        self.step_with_force(x, thrust, cmd, [zero; 3]);
+    }
+
+    /// [`StepModel::step`] with an external force (N, body FLU, held over
+    /// the step) added to the rotors' at every stage: wind, a push.
+    #[inline(always)]
+    pub fn step_with_force<T: Real>(
+        &self,
+        x: &mut RigidBodyState<T>,
+        thrust: &mut [T],
+        cmd: impl Fn(usize) -> T,
+        external: [T; 3],
+    ) {
+        let zero = T::splat(0.0);
         let mut w0 = [zero; 6];
         let mut wm = [zero; 6];
         let mut we = [zero; 6];
@@ -123,7 +137,7 @@ impl StepModel {
             self.accumulate_per_rotor(thrust, cmd, &mut w0, &mut wm, &mut we);
         }
         let stage = |w: [T; 6]| StageWrench {
-            force: [w[0], w[1], w[2]],
+            force: [w[0] + external[0], w[1] + external[1], w[2] + external[2]],
             torque: [w[3], w[4], w[5]],
         };
         let wrenches = StepWrenches {

@@ -1,7 +1,7 @@
 //! The single-vehicle plant: one airframe, one state, stepped one control
 //! period at a time.
 
-use nalgebra::Matrix3;
+use nalgebra::{Matrix3, Vector3};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use wrenchpilot::Airframe;
@@ -9,6 +9,7 @@ use wrenchpilot::Airframe;
 use super::PlantError;
 use super::fidelity::Fidelity;
 use super::model::StepModel;
+use super::rigid_body::rotate;
 use super::sensors::SensorNoise;
 use super::state::{RigidBodyState, VehicleState};
 
@@ -86,6 +87,8 @@ pub struct Plant {
     /// Index of the current noise draw; never rewinds, so episodes after a
     /// reset see fresh noise.
     draw: u64,
+    /// External force on the body, N, world ENU (wind).
+    disturbance: [f64; 3],
 }
 
 impl Plant {
@@ -101,6 +104,7 @@ impl Plant {
             thrust,
             steps: 0,
             draw: 0,
+            disturbance: [0.0; 3],
         })
     }
 
@@ -109,11 +113,33 @@ impl Plant {
     /// a non-finite entry is refused and changes nothing.
     pub fn step(&mut self, thrust_cmd: &[f64]) -> Result<(), PlantError> {
         check_command(thrust_cmd, self.model.rotor_count(), 0)?;
+        // The world force in the body frame at the start of the step
+        // (R(q)ᵀ f: the rotation by the conjugate quaternion).
+        let q = self.x.q;
+        let body = rotate(&[q[0], -q[1], -q[2], -q[3]], &self.disturbance);
         self.model
-            .step(&mut self.x, &mut self.thrust, |i| thrust_cmd[i]);
+            .step_with_force(&mut self.x, &mut self.thrust, |i| thrust_cmd[i], body);
         self.steps += 1;
         self.draw = self.draw.wrapping_add(1);
         Ok(())
+    }
+
+    /// Sets the external force on the body (N, world ENU), held from the
+    /// next step on until set again: wind gusts, a push. Non-finite
+    /// components are refused (nothing changes).
+    pub fn set_disturbance(&mut self, force: Vector3<f64>) -> Result<(), PlantError> {
+        if !force.iter().all(|f| f.is_finite()) {
+            return Err(PlantError::Config(format!(
+                "disturbance force {force:?} N is not finite"
+            )));
+        }
+        self.disturbance = [force.x, force.y, force.z];
+        Ok(())
+    }
+
+    /// The external force on the body, N, world ENU.
+    pub fn disturbance(&self) -> Vector3<f64> {
+        Vector3::from(self.disturbance)
     }
 
     /// The true state.

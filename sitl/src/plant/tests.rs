@@ -64,6 +64,45 @@ fn free_fall_is_exact() {
     }
 }
 
+/// A constant external force (wind) in free fall from a yawed, tilted rest:
+/// p(t) = p0 + ½ (F/m + g) t², attitude untouched (the force acts at the
+/// centre of mass). RK4 is exact for it: error < 1e-9 m after 2 s.
+#[test]
+fn a_constant_disturbance_force_accelerates_the_body_as_f_over_m() {
+    let af = shipped("quad_x");
+    let force = Vector3::new(2.0, -1.0, 0.5);
+    let mut plant = Plant::new(&af, PlantConfig::new(Fidelity::Low, 0.01)).unwrap();
+    let p0 = Vector3::new(1.0, 2.0, 100.0);
+    let q0 = UnitQuaternion::from_euler_angles(0.2, -0.1, 2.0);
+    plant
+        .reset(VehicleState {
+            attitude: q0,
+            ..VehicleState::at_rest(p0)
+        })
+        .unwrap();
+    plant.set_disturbance(force).unwrap();
+    assert!(
+        plant
+            .set_disturbance(Vector3::new(f64::NAN, 0.0, 0.0))
+            .is_err()
+    );
+    assert_eq!(plant.disturbance(), force);
+    for _ in 0..200 {
+        plant.step(&[0.0; 4]).unwrap();
+    }
+    let t = plant.time();
+    let s = plant.state();
+    let a = force / af.mass - Vector3::new(0.0, 0.0, GRAVITY);
+    let expect = p0 + 0.5 * a * t * t;
+    assert!(
+        (s.position - expect).norm() < 1e-9,
+        "{} vs {expect}",
+        s.position
+    );
+    assert!((s.velocity - a * t).norm() < 1e-9);
+    assert!(s.attitude.angle_to(&q0) < 1e-12);
+}
+
 /// quad_x and hex_x at their minimum-norm hover thrust, high fidelity with
 /// motor lag, motors starting at the hover thrust: after 10 s the true
 /// position is within 1 mm of the start and the attitude within 1e-6 rad.
