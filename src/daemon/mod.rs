@@ -4,6 +4,7 @@
 mod config;
 mod envelope;
 mod guard;
+mod mcap_lengths;
 mod probe_flight;
 mod receive;
 mod record;
@@ -15,6 +16,7 @@ mod validate;
 pub use config::{ConfigError, DaemonConfig, Engage};
 pub use envelope::{Breach, Envelope};
 pub use guard::{BOUND_TOLERANCE, FallbackReason, Guard, GuardCounts, GuardDecision};
+pub use mcap_lengths::first_bad_record;
 pub use probe_flight::{
     PROBE_FLIGHT_S, PROBE_FLIGHTS, PROBE_MAX_EXCURSION_M, PROBE_SETTLED_M, PROBE_SETTLED_SPEED,
     ProbeBody, ProbeFlight, probe_flights,
@@ -22,8 +24,8 @@ pub use probe_flight::{
 pub use receive::{Event, LinkCounters};
 pub use record::{
     COMMAND_TOPIC, FLUSH_INTERVAL, MODEL_TOPIC, McapRecorder, REFERENCE_TOPIC, RecordError,
-    RecordMeta, RecordedTick, Recording, ReplayReport, STATE_TOPIC, TIMING_TOPIC, read_recording,
-    record_file, replay, replay_with, write_recording,
+    RecordMeta, RecordedTick, Recording, ReplayReport, STATE_TOPIC, TIMING_TOPIC, parse_recording,
+    read_recording, record_file, replay, replay_with, write_recording,
 };
 pub use reference::{
     LISSAJOUS_AMPLITUDE_X, LISSAJOUS_AMPLITUDE_Y, LISSAJOUS_PERIOD_S, Reference, Trajectory,

@@ -534,6 +534,11 @@ pub fn read_recording(path: &Path) -> Result<Recording, RecordError> {
                 source,
             }
         })?;
+    parse_recording(&bytes, path)
+}
+
+/// Parses the bytes of a recording (`path` names it in errors).
+pub fn parse_recording(bytes: &[u8], path: &Path) -> Result<Recording, RecordError> {
     let mcap_err = |e: mcap::McapError| RecordError::Mcap {
         path: path.to_path_buf(),
         message: e.to_string(),
@@ -544,13 +549,22 @@ pub fn read_recording(path: &Path) -> Result<Recording, RecordError> {
     let mut meta = None;
     let mut models = BTreeMap::new();
     let mut truncated = None;
-    for m in mcap::MessageStream::new(&bytes).map_err(mcap_err)? {
+    // A record whose declared lengths do not fit in it would make the mcap
+    // crate allocate what it declares: read only what comes before it.
+    let bytes = match super::mcap_lengths::first_bad_record(bytes) {
+        Some((at, why)) => {
+            truncated = Some(why);
+            &bytes[..at]
+        }
+        None => bytes,
+    };
+    for m in mcap::MessageStream::new(bytes).map_err(mcap_err)? {
         let m = match m {
             Ok(m) => m,
             Err(e) => {
                 // What came before is intact (complete chunks); a crash
                 // leaves the rest unfinished.
-                truncated = Some(e.to_string());
+                truncated.get_or_insert(e.to_string());
                 break;
             }
         };

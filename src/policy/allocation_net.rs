@@ -172,7 +172,17 @@ pub(crate) fn read_versioned_toml<T: serde::de::DeserializeOwned>(
             source,
         },
     )?;
-    let table: toml::Table = parse_toml(path, &text)?;
+    parse_versioned_toml(path, &text, expected, outdated)
+}
+
+/// [`read_versioned_toml`] on text already read (`path` names it in errors).
+pub(crate) fn parse_versioned_toml<T: serde::de::DeserializeOwned>(
+    path: &Path,
+    text: &str,
+    expected: u32,
+    outdated: &str,
+) -> Result<T, BundleError> {
+    let table: toml::Table = parse_toml(path, text)?;
     let invalid = |message: String| BundleError::Invalid {
         path: path.into(),
         message,
@@ -191,7 +201,7 @@ pub(crate) fn read_versioned_toml<T: serde::de::DeserializeOwned>(
         }
         Some(_) => {}
     }
-    parse_toml(path, &text)
+    parse_toml(path, text)
 }
 
 /// Writes `value` as a TOML file.

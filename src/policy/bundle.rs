@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use super::allocation_net::{read_versioned_toml, write_toml};
+use super::allocation_net::{parse_versioned_toml, read_versioned_toml, write_toml};
 use super::observation::{
     CONTROLLER_INPUT, CONTROLLER_OUTPUT, HEADING_OBSERVATION_LAYOUT, OBSERVATION_LAYOUT,
     OBSERVATION_WIDTH, ObservationFrame,
@@ -104,6 +104,11 @@ impl BundleMeta {
     /// Reads `bundle.toml`.
     pub fn load(path: &Path) -> Result<Self, BundleError> {
         read_versioned_toml(path, BUNDLE_FORMAT_VERSION, BUNDLE_OUTDATED)
+    }
+
+    /// Parses the text of a `bundle.toml` (`path` names it in errors).
+    pub fn parse(text: &str, path: &Path) -> Result<Self, BundleError> {
+        parse_versioned_toml(path, text, BUNDLE_FORMAT_VERSION, BUNDLE_OUTDATED)
     }
 
     /// Writes it.
