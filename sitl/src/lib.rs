@@ -7,6 +7,7 @@ pub mod bench;
 pub mod env;
 pub mod eval;
 pub mod fly;
+pub mod library;
 pub mod nn;
 pub mod onnx;
 pub mod plant;

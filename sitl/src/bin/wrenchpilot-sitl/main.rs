@@ -8,6 +8,7 @@
 //! - `serve`: the plant as a MAVLink vehicle.
 
 mod flight;
+mod library;
 
 use std::fmt::Write as _;
 use std::io::{BufWriter, Write};
@@ -17,14 +18,13 @@ use std::process::ExitCode;
 use anyhow::{Context, Result, anyhow, bail};
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
-use nalgebra::{Quaternion, UnitQuaternion, Vector3};
-use serde_json::Value;
 use tracing_subscriber::EnvFilter;
 use wrenchpilot::Airframe;
 use wrenchpilot_sitl::bench::{
     PlantBenchOptions, QpBenchOptions, format_table, plant_rows, qp_rows,
 };
-use wrenchpilot_sitl::plant::{Fidelity, Plant, PlantConfig, VehicleState};
+use wrenchpilot_sitl::plant::inputs::{Initial, parse_initial, read_thrusts_csv};
+use wrenchpilot_sitl::plant::{Fidelity, Plant, PlantConfig};
 use wrenchpilot_sitl::train::alloc::{
     LinearFit, PAPER_TABLE_II, TABLE_II_AIRFRAMES, TrainAllocOptions, TrainAllocOutcome,
     train_allocation,
@@ -76,6 +76,9 @@ enum Command {
     /// Fly a model bundle in the plant (no MAVLink) from random initial
     /// states; print success rate, final error and settling time.
     Eval(EvalArgs),
+    /// The policy library (paper §III-C): sample airframes.
+    #[command(subcommand)]
+    Library(library::LibraryCommand),
     /// Print the benchmark table: plant vehicle-steps/s (single vehicle,
     /// batch on 1 and 2 threads), quad_x, RK4, high fidelity with motor lag,
     /// dt 0.01; QP labels/s for quad_x and hex_x (active set on 1 and 2
@@ -185,6 +188,10 @@ struct EvalArgs {
     /// action to fly with (default: the daemon's defaults).
     #[arg(long)]
     config: Option<PathBuf>,
+    /// Exit 1 (after the report) when the success rate is below this
+    /// fraction: the bundle does not fly.
+    #[arg(long, default_value_t = 0.9, value_parser = wrenchpilot::arg_range::real(0.0, 1.0))]
+    min_success: f64,
 }
 
 #[derive(clap::Args, Debug)]
@@ -340,6 +347,9 @@ fn run(cli: Cli) -> Result<()> {
         Command::Simulate(args) => simulate(&args),
         Command::Train(args) => train_controller(&args),
         Command::Eval(args) => eval_bundle(&args),
+        Command::Library(cmd) => {
+            library::library_cmd(&cmd, &Path::new(env!("CARGO_MANIFEST_DIR")).join(".."))
+        }
         Command::Bench {
             reliability: true,
             out,
@@ -415,132 +425,6 @@ fn simulate(args: &SimulateArgs) -> Result<()> {
     }
     out.flush()?;
     Ok(())
-}
-
-/// Reads the thrust rows: `n` finite numbers per row. A first data line
-/// with no numeric cell is a header; `#` starts a comment; blank lines are
-/// skipped.
-fn read_thrusts_csv(path: &Path, n: usize, airframe: &str) -> Result<Vec<Vec<f64>>> {
-    let text = wrenchpilot::files::read_bounded_string(path, wrenchpilot::files::TABLE_FILE_LIMIT)
-        .with_context(|| format!("cannot read thrusts CSV {}", path.display()))?;
-    let file = path.display();
-    let mut rows = Vec::new();
-    let mut first = true;
-    for (k, raw) in text.lines().enumerate() {
-        let line_no = k + 1;
-        let line = raw.split('#').next().unwrap_or("").trim();
-        if line.is_empty() {
-            continue;
-        }
-        let cells: Vec<&str> = line.split(',').map(str::trim).collect();
-        if first {
-            first = false;
-            if cells.iter().all(|c| c.parse::<f64>().is_err()) {
-                continue; // header
-            }
-        }
-        if cells.len() != n {
-            bail!(
-                "{file}: line {line_no}: expected {n} columns (one per rotor of {airframe}), found {}",
-                cells.len()
-            );
-        }
-        let mut row = Vec::with_capacity(n);
-        for (c, cell) in cells.iter().enumerate() {
-            let value: f64 = cell.parse().map_err(|_| {
-                anyhow!(
-                    "{file}: line {line_no}, column {}: `{cell}` is not a number",
-                    c + 1
-                )
-            })?;
-            if !value.is_finite() {
-                bail!(
-                    "{file}: line {line_no}, column {}: `{cell}` is not a finite number",
-                    c + 1
-                );
-            }
-            row.push(value);
-        }
-        rows.push(row);
-    }
-    if rows.is_empty() {
-        bail!("{file}: no thrust rows");
-    }
-    Ok(rows)
-}
-
-#[derive(Debug, Default)]
-struct Initial {
-    t: f64,
-    state: VehicleState,
-    rotor_thrusts: Option<Vec<f64>>,
-}
-
-const INITIAL_KEYS: &str = "t, position, velocity, quaternion, body_rates, rotor_thrusts";
-
-/// Parses `--initial`: inline JSON when it starts with `{`, else a file path.
-fn parse_initial(spec: &str, rotors: usize) -> Result<Initial> {
-    let text = if spec.trim_start().starts_with('{') {
-        spec.to_string()
-    } else {
-        wrenchpilot::files::read_bounded_string(
-            std::path::Path::new(spec),
-            wrenchpilot::files::TEXT_FILE_LIMIT,
-        )
-        .with_context(|| format!("--initial: cannot read {spec}"))?
-    };
-    let value: Value =
-        serde_json::from_str(&text).map_err(|e| anyhow!("--initial: invalid JSON: {e}"))?;
-    let object = value
-        .as_object()
-        .ok_or_else(|| anyhow!("--initial: expected a JSON object with keys {INITIAL_KEYS}"))?;
-    let mut init = Initial::default();
-    for (key, v) in object {
-        match key.as_str() {
-            "t" => init.t = numbers(key, v, 1)?[0],
-            "position" => init.state.position = Vector3::from_column_slice(&numbers(key, v, 3)?),
-            "velocity" => init.state.velocity = Vector3::from_column_slice(&numbers(key, v, 3)?),
-            "body_rates" => {
-                init.state.body_rates = Vector3::from_column_slice(&numbers(key, v, 3)?)
-            }
-            "quaternion" => {
-                let q = numbers(key, v, 4)?;
-                let q = Quaternion::new(q[0], q[1], q[2], q[3]);
-                if (q.norm() - 1.0).abs() > 1e-3 {
-                    bail!(
-                        "--initial: key `quaternion`: norm {} is not 1 (w, x, y, z, unit)",
-                        q.norm()
-                    );
-                }
-                init.state.attitude = UnitQuaternion::from_quaternion(q);
-            }
-            "rotor_thrusts" => init.rotor_thrusts = Some(numbers(key, v, rotors)?),
-            other => bail!("--initial: unknown key `{other}` (expected {INITIAL_KEYS})"),
-        }
-    }
-    Ok(init)
-}
-
-/// `len` finite numbers from a JSON number (len 1) or array.
-fn numbers(key: &str, v: &Value, len: usize) -> Result<Vec<f64>> {
-    let what = if len == 1 {
-        "a finite number".to_string()
-    } else {
-        format!("an array of {len} finite numbers")
-    };
-    let bad = || anyhow!("--initial: key `{key}`: expected {what}, found {v}");
-    let items: Vec<&Value> = match v {
-        Value::Array(a) if len > 1 || a.len() == 1 => a.iter().collect(),
-        Value::Number(_) if len == 1 => vec![v],
-        _ => return Err(bad()),
-    };
-    if items.len() != len {
-        return Err(bad());
-    }
-    items
-        .iter()
-        .map(|x| x.as_f64().filter(|f| f.is_finite()).ok_or_else(bad))
-        .collect()
 }
 
 fn bench(quick: bool, airframe: Option<PathBuf>, train: bool, flight: bool) -> Result<()> {
@@ -960,6 +844,14 @@ fn eval_bundle(args: &EvalArgs) -> Result<()> {
             report.final_offset_mean[0],
             report.final_offset_mean[1],
             report.final_offset_mean[2]
+        );
+    }
+    if report.success_rate < args.min_success {
+        bail!(
+            "{}: success {:.1}% is below --min-success {:.1}%: the bundle does not fly",
+            args.bundle.display(),
+            100.0 * report.success_rate,
+            100.0 * args.min_success
         );
     }
     Ok(())

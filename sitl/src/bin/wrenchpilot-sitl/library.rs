@@ -1,0 +1,144 @@
+//! `wrenchpilot-sitl library …`: the policy library's verbs.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use wrenchpilot::Airframe;
+use wrenchpilot::allocation::Flyability;
+use wrenchpilot_sitl::library::{Sampler, SamplingConfig, airframe_toml};
+
+#[derive(clap::Subcommand, Debug)]
+pub enum LibraryCommand {
+    /// Sample airframes of a family (paper §IV-A): COUNT base airframes in
+    /// the cone stumps around the nominal arms, each with NEIGHBOURS close
+    /// neighbours; writes one airframe TOML per sample, samples.csv and
+    /// sampling-report.toml (rejections by reason) to --out.
+    Sample(SampleArgs),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct SampleArgs {
+    /// Sampling settings.
+    #[arg(long, default_value = "params/sampling.toml")]
+    sampling: PathBuf,
+    /// Family (a [family.NAME] of the settings: quad, hex).
+    #[arg(long)]
+    family: String,
+    /// Base airframes.
+    #[arg(long, value_parser = wrenchpilot::arg_range::size(1, 100_000))]
+    count: usize,
+    /// Close neighbours per base airframe.
+    #[arg(long, default_value_t = 3, value_parser = wrenchpilot::arg_range::size(0, 1000))]
+    neighbours: usize,
+    /// Seed.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Output directory (created; existing sample files are replaced).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+pub fn library_cmd(cmd: &LibraryCommand, repo: &Path) -> Result<()> {
+    match cmd {
+        LibraryCommand::Sample(args) => sample_cmd(args, repo),
+    }
+}
+
+fn sample_cmd(args: &SampleArgs, repo: &Path) -> Result<()> {
+    let config = SamplingConfig::load(&args.sampling, repo)?;
+    let sampler = Sampler::new(&config, &args.family)?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
+    let command = format!(
+        "wrenchpilot-sitl library sample --sampling {} --family {} --count {} --neighbours {} --seed {} --out {}",
+        args.sampling.display(),
+        args.family,
+        args.count,
+        args.neighbours,
+        args.seed,
+        args.out.display()
+    );
+    let bar = ProgressBar::new(args.count as u64);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:30}] {pos}/{len} base airframes {msg}",
+        )
+        .expect("template"),
+    );
+    let mut csv = String::from(
+        "name,base,neighbour,attempts,mean_arm_m,max_tilt_deg,hover_margin,thrust_to_weight\n",
+    );
+    let mut rejected = std::collections::BTreeMap::<String, u64>::new();
+    let mut written = 0usize;
+    // One base (and its neighbours) at a time: the bar moves, and each
+    // base's draws do not depend on the others'.
+    for k in 0..args.count {
+        let set = sampler.sample_one(k, args.neighbours, args.seed)?;
+        for (r, n) in &set.rejected {
+            *rejected.entry(r.clone()).or_default() += n;
+        }
+        for s in &set.samples {
+            let which = match s.neighbour {
+                None => format!("base {}", s.base),
+                Some(j) => format!("neighbour {j} of base {}", s.base),
+            };
+            let header = format!(
+                "# Sampled for the policy library (sitl/src/library/sampling.rs):\n# {command}\n# {which}, accepted at draw {}. Inertia omitted: the point-mass model.\n",
+                s.attempts
+            );
+            let text = airframe_toml(&s.params, &header);
+            let path = args.out.join(format!("{}.toml", s.params.name));
+            std::fs::write(&path, &text)
+                .with_context(|| format!("cannot write {}", path.display()))?;
+            let af = Airframe::from_toml_str(&text, &path)?;
+            let fly = Flyability::of(&af)?;
+            let mean_arm =
+                af.rotors.iter().map(|r| r.position.norm()).sum::<f64>() / af.rotor_count() as f64;
+            let max_tilt = af
+                .rotors
+                .iter()
+                .map(|r| r.axis.z.clamp(-1.0, 1.0).acos().to_degrees())
+                .fold(0.0, f64::max);
+            let _ = writeln!(
+                csv,
+                "{},{},{},{},{mean_arm:.4},{max_tilt:.2},{:.4},{:.3}",
+                af.name,
+                s.base,
+                s.neighbour.map_or(String::new(), |j| j.to_string()),
+                s.attempts,
+                fly.hover_margin,
+                fly.thrust_to_weight
+            );
+            written += 1;
+        }
+        bar.set_message(format!("({written} files)"));
+        bar.inc(1);
+    }
+    bar.finish();
+    std::fs::write(args.out.join("samples.csv"), &csv)?;
+    let mut report = format!(
+        "# {command}\nfamily = \"{}\"\nbases = {}\nneighbours = {}\nseed = {}\nsamples = {written}\n\n[rejected]\n",
+        args.family, args.count, args.neighbours, args.seed
+    );
+    for (r, n) in &rejected {
+        let _ = writeln!(report, "{r} = {n}");
+    }
+    std::fs::write(args.out.join("sampling-report.toml"), &report)?;
+    wrenchpilot::outln!(
+        "{written} airframes of family {} in {} (rejected draws: {})",
+        args.family,
+        args.out.display(),
+        if rejected.is_empty() {
+            "none".to_string()
+        } else {
+            rejected
+                .iter()
+                .map(|(r, n)| format!("{r} {n}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        }
+    );
+    Ok(())
+}

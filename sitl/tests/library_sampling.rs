@@ -1,0 +1,174 @@
+//! The library's airframe sampler (issue #13 §1): every bound respected,
+//! reproducible, rejections counted, every sample a file `check` accepts.
+
+use std::path::{Path, PathBuf};
+
+use nalgebra::Vector3;
+use rand::SeedableRng;
+use rand::rngs::StdRng;
+use wrenchpilot::Airframe;
+use wrenchpilot::allocation::Flyability;
+use wrenchpilot_sitl::library::{
+    Sampler, SamplingConfig, SamplingError, airframe_toml, in_ball, on_cap,
+};
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn config() -> SamplingConfig {
+    SamplingConfig::load(&root().join("params/sampling.toml"), &root()).unwrap()
+}
+
+#[test]
+fn samples_respect_every_bound_and_load_as_flyable_airframes() {
+    let c = config();
+    for family in ["quad", "hex"] {
+        let s = Sampler::new(&c, family).unwrap();
+        let set = s.sample(5, 2, 1).unwrap();
+        assert_eq!(set.samples.len(), 15, "{family}");
+        let nominal = s.nominal();
+        for sample in &set.samples {
+            let text = airframe_toml(&sample.params, "");
+            let af = Airframe::from_toml_str(&text, Path::new("sample.toml"))
+                .unwrap_or_else(|e| panic!("{family}: {e}"));
+            assert!(Flyability::of(&af).unwrap().is_flyable(), "{}", af.name);
+            assert_eq!(af.mass, nominal.mass);
+            assert_eq!(af.rotor_count(), nominal.rotor_count());
+            for (i, (r, n)) in af.rotors.iter().zip(&nominal.rotors).enumerate() {
+                assert_eq!(r.spin, n.spin, "{} rotor {i}", af.name);
+                assert_eq!(r.thrust_max, n.thrust_max);
+                let arm = s.arm_direction(i);
+                let l = r.position.norm();
+                assert!(
+                    (c.arm_min_m - 1e-9..=c.arm_max_m + 1e-9).contains(&l),
+                    "{} rotor {i}: arm {l} m",
+                    af.name
+                );
+                let cone = (r.position.dot(&arm) / l)
+                    .clamp(-1.0, 1.0)
+                    .acos()
+                    .to_degrees();
+                assert!(
+                    cone <= c.cone_half_angle_deg + 1e-6,
+                    "{} rotor {i}: {cone}°",
+                    af.name
+                );
+                let tilt = r.axis.z.clamp(-1.0, 1.0).acos().to_degrees();
+                assert!(
+                    tilt <= c.axis_tilt_max_deg + 1e-6,
+                    "{} rotor {i}: tilt {tilt}°",
+                    af.name
+                );
+            }
+            for a in 0..af.rotors.len() {
+                for b in a + 1..af.rotors.len() {
+                    let d = (af.rotors[a].position - af.rotors[b].position).norm();
+                    assert!(
+                        d >= c.min_rotor_separation_m,
+                        "{}: rotors {a}, {b} {d} m apart",
+                        af.name
+                    );
+                }
+            }
+        }
+        // Neighbours stay within 5° and 5 cm of their base, rotor by rotor.
+        for pair in set.samples.windows(2) {
+            let (base, n) = (&pair[0], &pair[1]);
+            if base.neighbour.is_some() || n.neighbour.is_none() {
+                continue;
+            }
+            for (rb, rn) in base.params.rotor.iter().zip(&n.params.rotor) {
+                let dp = (Vector3::from(rb.position) - Vector3::from(rn.position)).norm();
+                let da = Vector3::from(rb.axis)
+                    .angle(&Vector3::from(rn.axis))
+                    .to_degrees();
+                assert!(
+                    dp <= c.neighbour_position_m + 1e-9,
+                    "{}: moved {dp} m",
+                    n.params.name
+                );
+                assert!(
+                    da <= c.neighbour_axis_deg + 1e-6,
+                    "{}: turned {da}°",
+                    n.params.name
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn sampling_is_reproducible_and_stable_under_a_larger_count() {
+    let c = config();
+    let s = Sampler::new(&c, "quad").unwrap();
+    let text = |set: &wrenchpilot_sitl::library::SampleSet| -> Vec<String> {
+        set.samples
+            .iter()
+            .map(|x| airframe_toml(&x.params, ""))
+            .collect()
+    };
+    let a = text(&s.sample(3, 1, 7).unwrap());
+    let b = text(&s.sample(3, 1, 7).unwrap());
+    assert_eq!(a, b);
+    let more = text(&s.sample(4, 1, 7).unwrap());
+    assert_eq!(a[..], more[..a.len()]);
+    let other = text(&s.sample(3, 1, 8).unwrap());
+    assert_ne!(a, other);
+}
+
+#[test]
+fn tight_checks_reject_and_count_and_impossible_ones_give_up_with_the_reasons() {
+    let mut c = config();
+    c.min_hover_margin = 0.4;
+    let set = Sampler::new(&c, "quad").unwrap().sample(3, 0, 1).unwrap();
+    assert!(
+        set.rejected.get("hover_margin").copied().unwrap_or(0) > 0,
+        "{:?}",
+        set.rejected
+    );
+    c.min_tilt_torque_nm = 50.0;
+    c.max_attempts = 20;
+    match Sampler::new(&c, "quad").unwrap().sample(1, 0, 1) {
+        Err(SamplingError::Exhausted {
+            rejections,
+            attempts,
+            ..
+        }) => {
+            assert_eq!(attempts, 20);
+            assert_eq!(rejections.values().sum::<u64>(), 20, "{rejections:?}");
+        }
+        other => panic!("{other:?}"),
+    }
+    assert!(matches!(
+        Sampler::new(&c, "octo"),
+        Err(SamplingError::UnknownFamily { .. })
+    ));
+}
+
+/// The draws are uniform: on a cap of half-angle γ, cos θ is uniform on
+/// [cos γ, 1] (mean (1 + cos γ)/2) and the azimuth has no preferred side;
+/// in a ball of radius R the mean radius is 3R/4. 20 000 seeded draws,
+/// tolerances about 5 standard errors.
+#[test]
+fn cap_and_ball_draws_are_uniform() {
+    let mut rng = StdRng::seed_from_u64(3);
+    let gamma = 60f64.to_radians();
+    let c = Vector3::new(1.0, 1.0, 0.0).normalize();
+    let n = 20_000;
+    let draws: Vec<Vector3<f64>> = (0..n).map(|_| on_cap(&c, gamma, &mut rng)).collect();
+    let mean_cos = draws.iter().map(|d| d.dot(&c)).sum::<f64>() / n as f64;
+    let expect = 0.5 * (1.0 + gamma.cos());
+    // sd of a uniform on [0.5, 1] is 0.144; se 0.001.
+    assert!((mean_cos - expect).abs() < 0.005, "{mean_cos} vs {expect}");
+    let side = draws.iter().map(|d| d.z).sum::<f64>() / n as f64;
+    assert!(side.abs() < 0.01, "{side}");
+    assert!(
+        draws
+            .iter()
+            .all(|d| (d.norm() - 1.0).abs() < 1e-12 && d.dot(&c) >= gamma.cos() - 1e-12)
+    );
+    let r = 0.05;
+    let mean_r = (0..n).map(|_| in_ball(r, &mut rng).norm()).sum::<f64>() / n as f64;
+    assert!((mean_r / r - 0.75).abs() < 0.01, "{}", mean_r / r);
+}
