@@ -50,10 +50,30 @@ fn train_writes_a_bundle_that_eval_flies() {
     ] {
         assert!(out.join(f).is_file(), "missing {f}");
     }
-    let eval = Command::new(bin())
+    // A few PPO steps do not make a controller that flies: eval prints its
+    // report and fails, unless told what success it may accept.
+    let fails = Command::new(bin())
         .args(["eval", "--bundle"])
         .arg(&out)
         .args(["--episodes", "3", "--duration", "5", "--json"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&fails.stderr);
+    assert_eq!(fails.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("below --min-success"), "{stderr}");
+    assert!(serde_json::from_slice::<Value>(&fails.stdout).is_ok());
+    let eval = Command::new(bin())
+        .args(["eval", "--bundle"])
+        .arg(&out)
+        .args([
+            "--episodes",
+            "3",
+            "--duration",
+            "5",
+            "--min-success",
+            "0",
+            "--json",
+        ])
         .output()
         .unwrap();
     assert!(

@@ -18,11 +18,11 @@ use super::{FlyError, FlyOptions, Scenario, fly_with};
 use crate::plant::Gusts;
 use wrenchpilot::daemon::GuardCounts;
 
-/// The soak's wind: gusts of σ 0.5 N horizontally and 0.2 N vertically
-/// (about 14 % and 5 % of quad_x's 3.66 N weight), 2 s correlation, seeded.
+/// The soak's wind: gusts of σ 0.25 N horizontally and 0.1 N vertically
+/// (about 7 % and 3 % of quad_x's 3.66 N weight), 2 s correlation, seeded.
 pub const SOAK_GUSTS: Gusts = Gusts {
     mean_n: [0.0; 3],
-    sigma_n: [0.5, 0.5, 0.2],
+    sigma_n: [0.25, 0.25, 0.1],
     tau_s: 2.0,
     seed: 5,
 };

@@ -70,6 +70,11 @@ pub struct FlyArgs {
     /// `wrenchpilot replay` checks it).
     #[arg(long)]
     record: Option<PathBuf>,
+    /// Wind gusts on the vehicle: standard deviation of the gust force, N,
+    /// horizontal[,vertical] (default vertical: 40 % of horizontal), 2 s
+    /// correlation, seeded by --seed.
+    #[arg(long)]
+    gusts: Option<String>,
     /// MAVLink 2 signing key file for both ends (mode 0600; see `wrenchpilot
     /// run --signing-key`).
     #[arg(long)]
@@ -111,6 +116,9 @@ pub fn fly_cmd(args: &FlyArgs) -> Result<()> {
     opts.vehicle.seed = args.seed;
     opts.vehicle.start_yaw = args.yaw.to_radians();
     opts.record = args.record.clone();
+    if let Some(g) = &args.gusts {
+        opts.vehicle.faults.gusts = Some(parse_gusts(g, args.seed)?);
+    }
     if args.signing_key.is_some() {
         opts.daemon.signing_key = args.signing_key.clone();
         opts.vehicle_signing_key = args.signing_key.clone();
@@ -275,6 +283,26 @@ pub fn serve_cmd(args: &ServeArgs) -> Result<()> {
         tracing::info!(steps = v.truth().len(), dropped = ?v.link_drops(), "vehicle stopped");
         anyhow::Ok(())
     })
+}
+
+/// `--gusts H[,V]`: gust force standard deviations, N, each in [0, 100].
+fn parse_gusts(s: &str, seed: u64) -> Result<wrenchpilot_sitl::plant::Gusts> {
+    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+    let value = |p: &str| -> Result<f64> {
+        let v: f64 = p
+            .parse()
+            .map_err(|_| anyhow::anyhow!("--gusts `{s}`: `{p}` is not a number of newtons"))?;
+        if !(v.is_finite() && (0.0..=100.0).contains(&v)) {
+            anyhow::bail!("--gusts `{s}`: {v} N must be within [0, 100]");
+        }
+        Ok(v)
+    };
+    let (h, v) = match parts[..] {
+        [h] => (value(h)?, 0.4 * value(h)?),
+        [h, v] => (value(h)?, value(v)?),
+        _ => anyhow::bail!("--gusts `{s}`: expected H or H,V (N)"),
+    };
+    Ok(wrenchpilot_sitl::plant::Gusts::new(h, v, seed))
 }
 
 /// `--yaw`: a finite angle in degrees, within ±360.
