@@ -8,6 +8,9 @@
 #
 #   scripts/fuzz.sh                      # all targets, 10^7 runs each
 #   RUNS=100000 scripts/fuzz.sh mcap_record signing_key
+#
+# No sanitizer: the code fuzzed is safe Rust, where a memory error shows as
+# a panic anyway; AddressSanitizer would cost about 3x the executions.
 set -euo pipefail
 cd "$(dirname "$0")/../fuzz"
 RUNS=${RUNS:-10000000}
@@ -38,14 +41,14 @@ printf '\x02\xfd\x09\x00\x00\x00\x01\x01\x00\x00\x00\x00\x00\x00\x00\x02\x0c\x00
 printf '\x07\xfd\x09\x01\x00\x00\x01\x01\x00\x00\x00\x00\x00\x00\x00\x02\x0c\x00\x03\x03\x00\x00\x01\x00\x00\x00\x00\x00\x01\x00\x00\x00\x00\x00\x00' \
   > seeds/mavlink_receive/signed
 
-cargo +nightly fuzz build --release
+cargo +nightly fuzz build --release --sanitizer none
 echo "target,executions,seconds,exec_per_s,result" > results.csv
 status=0
 for t in "${TARGETS[@]}"; do
   mkdir -p "corpus/$t"
   start=$(date +%s.%N)
   log="fuzz-$t.log"
-  if cargo +nightly fuzz run --release "$t" "corpus/$t" "seeds/$t" -- \
+  if cargo +nightly fuzz run --release --sanitizer none "$t" "corpus/$t" "seeds/$t" -- \
       -runs="$RUNS" -max_len=4096 -print_final_stats=1 -close_fd_mask=3 >"$log" 2>&1; then
     result=clean
   else

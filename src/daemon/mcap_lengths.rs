@@ -13,41 +13,81 @@
 const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
 
 /// Where the well-formed part of `bytes` ends, and why, when a record's
-/// declared lengths do not fit; `None` when every complete record is
-/// consistent (a record cut short at the end of the file is left to the
-/// reader, which reports it).
+/// declared lengths do not fit; `None` when every record is consistent as
+/// far as the file goes (a record cut short at the end of the file, as a
+/// crash leaves it, is checked up to where it stops and left to the
+/// reader's salvage).
 pub fn first_bad_record(bytes: &[u8]) -> Option<(usize, String)> {
     if bytes.len() < MAGIC.len() || &bytes[..MAGIC.len()] != MAGIC {
         return None; // the reader reports a missing magic itself
     }
-    walk(bytes, MAGIC.len(), bytes.len())
+    walk(bytes, MAGIC.len(), bytes.len(), false)
+        .err()
+        .and_then(|stop| match stop {
+            Stop::Bad(at, why) => Some((at, why)),
+            Stop::Truncated => None,
+        })
 }
 
-/// Walks the records in `bytes[start..end]`.
-fn walk(bytes: &[u8], start: usize, end: usize) -> Option<(usize, String)> {
+/// Why a walk stopped early.
+enum Stop {
+    /// The record at this offset does not hold together.
+    Bad(usize, String),
+    /// The file ends (the rest is the reader's salvage).
+    Truncated,
+}
+
+/// Walks the records in `bytes[start..end]` (`nested`: inside a chunk,
+/// where a record may not overrun `end`).
+fn walk(bytes: &[u8], start: usize, end: usize, nested: bool) -> Result<(), Stop> {
     let mut at = start;
     while at < end {
         // opcode (1) + length (8)
         if end - at < 9 {
-            return None;
+            return Err(if end <= bytes.len() && nested {
+                Stop::Bad(at, format!("record header at byte {at} overruns its chunk"))
+            } else {
+                Stop::Truncated
+            });
+        }
+        if bytes.len() - at < 9 {
+            return Err(Stop::Truncated);
         }
         let op = bytes[at];
         let len = u64::from_le_bytes(bytes[at + 1..at + 9].try_into().expect("8 bytes"));
         let body = at + 9;
-        if len > (end - body) as u64 {
-            // Cut short: the reader salvages what came before.
-            return None;
+        let room = (end - body) as u64;
+        if nested && len > room {
+            return Err(Stop::Bad(
+                at,
+                format!(
+                    "record {op:#04x} at byte {at} declares {len} bytes, its chunk has {room} left"
+                ),
+            ));
         }
-        let body_end = body + len as usize;
-        if let Err(why) = check_record(bytes, op, body, body_end) {
-            return Some((at, format!("record {op:#04x} at byte {at}: {why}")));
+        // At the top level a record longer than the file is cut short: its
+        // fields are checked as far as the file goes.
+        let declared_end = body.saturating_add(usize::try_from(len).unwrap_or(usize::MAX));
+        match check_record(bytes, op, body, declared_end) {
+            Ok(()) => {}
+            Err(Stop::Bad(_, why)) => {
+                return Err(Stop::Bad(
+                    at,
+                    format!("record {op:#04x} at byte {at}: {why}"),
+                ));
+            }
+            Err(Stop::Truncated) => return Err(Stop::Truncated),
         }
-        at = body_end;
+        if declared_end > bytes.len() {
+            return Err(Stop::Truncated);
+        }
+        at = declared_end;
     }
-    None
+    Ok(())
 }
 
-/// A cursor over one record's body.
+/// A cursor over one record's body: `end` is where the record says it
+/// ends, the file may end before.
 struct Fields<'a> {
     bytes: &'a [u8],
     at: usize,
@@ -55,18 +95,22 @@ struct Fields<'a> {
 }
 
 impl Fields<'_> {
-    fn skip(&mut self, n: usize, what: &str) -> Result<(), String> {
-        if self.end - self.at < n {
-            return Err(format!(
-                "`{what}` needs {n} bytes, {} remain",
-                self.end - self.at
+    fn skip(&mut self, n: u64, what: &str) -> Result<(), Stop> {
+        let room = (self.end - self.at) as u64;
+        if n > room {
+            return Err(Stop::Bad(
+                self.at,
+                format!("`{what}` declares {n} bytes, {room} remain in the record"),
             ));
         }
-        self.at += n;
+        if n > self.bytes.len().saturating_sub(self.at) as u64 {
+            return Err(Stop::Truncated);
+        }
+        self.at += n as usize;
         Ok(())
     }
 
-    fn u32(&mut self, what: &str) -> Result<u32, String> {
+    fn u32(&mut self, what: &str) -> Result<u32, Stop> {
         let at = self.at;
         self.skip(4, what)?;
         Ok(u32::from_le_bytes(
@@ -74,7 +118,7 @@ impl Fields<'_> {
         ))
     }
 
-    fn u64(&mut self, what: &str) -> Result<u64, String> {
+    fn u64(&mut self, what: &str) -> Result<u64, Stop> {
         let at = self.at;
         self.skip(8, what)?;
         Ok(u64::from_le_bytes(
@@ -83,24 +127,20 @@ impl Fields<'_> {
     }
 
     /// A u32 length and that many bytes; returns where they start.
-    fn prefixed(&mut self, what: &str) -> Result<(usize, usize), String> {
-        let n = self.u32(what)? as usize;
+    fn prefixed(&mut self, what: &str) -> Result<(usize, usize), Stop> {
+        let n = self.u32(what)?;
         let start = self.at;
-        self.skip(n, what)?;
-        Ok((start, n))
+        self.skip(u64::from(n), what)?;
+        Ok((start, n as usize))
     }
 
-    /// A map whose entries are (key, value) as given.
-    fn map(
-        &mut self,
-        what: &str,
-        entry: impl Fn(&mut Fields) -> Result<(), String>,
-    ) -> Result<(), String> {
+    /// A map whose entries are read by `entry`.
+    fn map(&mut self, what: &str, entry: fn(&mut Fields) -> Result<(), Stop>) -> Result<(), Stop> {
         let (start, n) = self.prefixed(what)?;
         let mut inner = Fields {
             bytes: self.bytes,
             at: start,
-            end: start + n,
+            end: start.saturating_add(n),
         };
         while inner.at < inner.end {
             entry(&mut inner)?;
@@ -109,17 +149,17 @@ impl Fields<'_> {
     }
 }
 
-fn string_pair(f: &mut Fields) -> Result<(), String> {
+fn string_pair(f: &mut Fields) -> Result<(), Stop> {
     f.prefixed("map key")?;
     f.prefixed("map value")?;
     Ok(())
 }
 
-fn int_pair(f: &mut Fields) -> Result<(), String> {
+fn int_pair(f: &mut Fields) -> Result<(), Stop> {
     f.skip(2 + 8, "map entry")
 }
 
-fn check_record(bytes: &[u8], op: u8, body: usize, end: usize) -> Result<(), String> {
+fn check_record(bytes: &[u8], op: u8, body: usize, end: usize) -> Result<(), Stop> {
     let mut f = Fields {
         bytes,
         at: body,
@@ -150,41 +190,44 @@ fn check_record(bytes: &[u8], op: u8, body: usize, end: usize) -> Result<(), Str
             f.skip(16, "times")?;
             let uncompressed = f.u64("uncompressed_size")?;
             f.skip(4, "uncompressed_crc")?;
-            let (c, clen) = f.prefixed("compression")?;
+            let (_, clen) = f.prefixed("compression")?;
             let records = f.u64("records length")?;
-            if records > (f.end - f.at) as u64 {
-                return Err(format!(
-                    "records declare {records} bytes, {} remain",
-                    f.end - f.at
+            let room = (f.end - f.at) as u64;
+            if records > room {
+                return Err(Stop::Bad(
+                    f.at,
+                    format!("records declare {records} bytes, {room} remain"),
                 ));
             }
-            if clen == 0 {
-                if uncompressed != records {
-                    return Err(format!(
-                        "uncompressed chunk of {records} bytes declares {uncompressed}"
-                    ));
-                }
-                let start = f.at;
-                if let Some((_, why)) = walk(bytes, start, start + records as usize) {
-                    return Err(format!("inside the chunk: {why}"));
-                }
-                // A record cut short inside a complete chunk is corruption.
-                if !fits_exactly(bytes, start, start + records as usize) {
-                    return Err("the chunk's last record overruns it".into());
-                }
-            } else {
-                let name = String::from_utf8_lossy(&bytes[c..c + clen]);
-                return Err(format!(
-                    "compressed chunk ({name}): not written by wrenchpilot"
+            if clen != 0 {
+                return Err(Stop::Bad(
+                    f.at,
+                    "a compressed chunk: not written by wrenchpilot".into(),
                 ));
             }
+            if uncompressed != records {
+                return Err(Stop::Bad(
+                    f.at,
+                    format!("uncompressed chunk of {records} bytes declares {uncompressed}"),
+                ));
+            }
+            let start = f.at;
+            walk(bytes, start, start.saturating_add(records as usize), true).map_err(|stop| {
+                match stop {
+                    Stop::Bad(_, why) => Stop::Bad(start, format!("inside the chunk: {why}")),
+                    t => t,
+                }
+            })?;
         }
         // Message index: channel id, (time, offset) array.
         0x07 => {
             f.skip(2, "channel_id")?;
             let (_, n) = f.prefixed("records")?;
             if n % 16 != 0 {
-                return Err(format!("index array of {n} bytes is not whole entries"));
+                return Err(Stop::Bad(
+                    f.at,
+                    format!("index array of {n} bytes is not whole entries"),
+                ));
             }
         }
         // Chunk index.
@@ -201,9 +244,7 @@ fn check_record(bytes: &[u8], op: u8, body: usize, end: usize) -> Result<(), Str
             f.prefixed("name")?;
             f.prefixed("media_type")?;
             let n = f.u64("data length")?;
-            if n > (f.end - f.at) as u64 {
-                return Err(format!("data declares {n} bytes, {} remain", f.end - f.at));
-            }
+            f.skip(n, "data")?;
         }
         // Attachment index.
         0x0A => {
@@ -231,22 +272,6 @@ fn check_record(bytes: &[u8], op: u8, body: usize, end: usize) -> Result<(), Str
         _ => {}
     }
     Ok(())
-}
-
-/// Whether the records in `bytes[start..end]` end exactly at `end`.
-fn fits_exactly(bytes: &[u8], start: usize, end: usize) -> bool {
-    let mut at = start;
-    while at < end {
-        if end - at < 9 {
-            return false;
-        }
-        let len = u64::from_le_bytes(bytes[at + 1..at + 9].try_into().expect("8 bytes"));
-        if len > (end - at - 9) as u64 {
-            return false;
-        }
-        at += 9 + len as usize;
-    }
-    true
 }
 
 #[cfg(test)]
@@ -281,7 +306,8 @@ mod tests {
         let (at, why) = first_bad_record(&file).unwrap();
         assert_eq!(at, good_len);
         assert!(why.contains("topic"), "{why}");
-        // A record cut short at the end is the reader's (salvage), not ours.
+        // A record cut short at the end is the reader's (salvage), not ours;
+        // one cut short whose complete part declares too much is ours.
         let mut cut = MAGIC.to_vec();
         cut.extend(record(0x01, &header));
         cut.truncate(cut.len() - 2);
