@@ -3,24 +3,34 @@
 # each run for RUNS executions (default 10^7), seeded from the repository's
 # own airframes, bundles, nets and records. Needs the nightly toolchain and
 # cargo-fuzz (`cargo install cargo-fuzz`). Writes fuzz/results.csv
-# (target, executions, seconds, exec/s, result) and prints it; a crash
+# (target, executions, seconds, exec/s, result; or $RESULTS) and prints it; a crash
 # leaves its input in fuzz/artifacts/TARGET/ and makes the script fail.
 #
 #   scripts/fuzz.sh                      # all targets, 10^7 runs each
 #   RUNS=100000 scripts/fuzz.sh mcap_record signing_key
+#   RESULTS=results-b.csv scripts/fuzz.sh thrusts_csv   # a second run beside the first
 #
 # No sanitizer: the code fuzzed is safe Rust, where a memory error shows as
 # a panic anyway; AddressSanitizer would cost about 3x the executions.
 set -euo pipefail
 cd "$(dirname "$0")/../fuzz"
 RUNS=${RUNS:-10000000}
+RESULTS=${RESULTS:-results.csv}
 TARGETS=("$@")
 if [ ${#TARGETS[@]} -eq 0 ]; then
   mapfile -t TARGETS < <(cargo +nightly fuzz list)
 fi
 
 # Seeds: real inputs of each kind, so the fuzzer starts from valid files.
-seed() { mkdir -p "seeds/$1"; shift; for f in "$@"; do [ -f "$f" ] && cp "$f" "seeds/$1/" || true; done; }
+seed() {
+  local dir="seeds/$1"; shift
+  mkdir -p "$dir"
+  local k=0
+  for f in "$@"; do
+    [ -f "$f" ] && cp "$f" "$dir/$k-$(basename "$f")" && k=$((k + 1))
+  done
+  return 0
+}
 rm -rf seeds
 seed airframe_toml ../params/airframes/*.toml
 seed bundle_toml ../models/*/bundle.toml
@@ -42,7 +52,7 @@ printf '\x07\xfd\x09\x01\x00\x00\x01\x01\x00\x00\x00\x00\x00\x00\x00\x02\x0c\x00
   > seeds/mavlink_receive/signed
 
 cargo +nightly fuzz build --release --sanitizer none
-echo "target,executions,seconds,exec_per_s,result" > results.csv
+echo "target,executions,seconds,exec_per_s,result" > "$RESULTS"
 status=0
 for t in "${TARGETS[@]}"; do
   mkdir -p "corpus/$t"
@@ -59,7 +69,7 @@ for t in "${TARGETS[@]}"; do
   execs=$(grep -o 'stat::number_of_executed_units: *[0-9]*' "$log" | grep -o '[0-9]*$' | tail -1)
   execs=${execs:-0}
   rate=$(echo "$execs / $secs" | bc)
-  echo "$t,$execs,$secs,$rate,$result" | tee -a results.csv
+  echo "$t,$execs,$secs,$rate,$result" | tee -a "$RESULTS"
 done
-column -s, -t results.csv
+column -s, -t "$RESULTS"
 exit $status
