@@ -153,7 +153,8 @@ pub fn reliability_rows(repo: &Path) -> Result<Vec<ReliabilityRow>, FlyError> {
 
     // An attacker on the link; signing on at both ends.
     {
-        let dir = std::env::temp_dir().join(format!("wp-reliability-signing-{}", std::process::id()));
+        let dir =
+            std::env::temp_dir().join(format!("wp-reliability-signing-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir)?;
         let key = dir.join("mavlink-signing-key.bin");
