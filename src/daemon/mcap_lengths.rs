@@ -12,76 +12,53 @@
 /// The MCAP magic.
 const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
 
-/// Where the well-formed part of `bytes` ends, and why, when a record's
-/// declared lengths do not fit; `None` when every record is consistent as
-/// far as the file goes (a record cut short at the end of the file, as a
-/// crash leaves it, is checked up to where it stops and left to the
-/// reader's salvage).
+/// Where the well-formed part of `bytes` ends, and why: the first record
+/// whose declared lengths do not fit, or that the file cuts short (a crash
+/// leaves one; the reader learns nothing from a partial chunk, so cutting
+/// before it loses nothing); `None` when every record holds together up to
+/// the footer.
 pub fn first_bad_record(bytes: &[u8]) -> Option<(usize, String)> {
     if bytes.len() < MAGIC.len() || &bytes[..MAGIC.len()] != MAGIC {
         return None; // the reader reports a missing magic itself
     }
-    walk(bytes, MAGIC.len(), bytes.len(), false)
-        .err()
-        .and_then(|stop| match stop {
-            Stop::Bad(at, why) => Some((at, why)),
-            Stop::Truncated => None,
-        })
+    walk(bytes, MAGIC.len(), bytes.len(), false).err()
 }
 
-/// Why a walk stopped early.
-enum Stop {
-    /// The record at this offset does not hold together.
-    Bad(usize, String),
-    /// The file ends (the rest is the reader's salvage).
-    Truncated,
-}
-
-/// Walks the records in `bytes[start..end]` (`nested`: inside a chunk,
-/// where a record may not overrun `end`).
-fn walk(bytes: &[u8], start: usize, end: usize, nested: bool) -> Result<(), Stop> {
+/// Walks the complete records in `bytes[start..end]` (`nested`: inside a
+/// chunk); stops after the footer at the top level (the end magic follows).
+fn walk(bytes: &[u8], start: usize, end: usize, nested: bool) -> Result<(), (usize, String)> {
     let mut at = start;
+    let place = if nested { "its chunk" } else { "the file" };
     while at < end {
         // opcode (1) + length (8)
         if end - at < 9 {
-            return Err(if end <= bytes.len() && nested {
-                Stop::Bad(at, format!("record header at byte {at} overruns its chunk"))
-            } else {
-                Stop::Truncated
-            });
-        }
-        if bytes.len() - at < 9 {
-            return Err(Stop::Truncated);
+            return Err((
+                at,
+                format!(
+                    "{} bytes at byte {at} are no record: {place} ends (cut short)",
+                    end - at
+                ),
+            ));
         }
         let op = bytes[at];
         let len = u64::from_le_bytes(bytes[at + 1..at + 9].try_into().expect("8 bytes"));
         let body = at + 9;
         let room = (end - body) as u64;
-        if nested && len > room {
-            return Err(Stop::Bad(
+        if len > room {
+            return Err((
                 at,
                 format!(
-                    "record {op:#04x} at byte {at} declares {len} bytes, its chunk has {room} left"
+                    "record {op:#04x} at byte {at} declares {len} bytes, {place} has {room} left (cut short)"
                 ),
             ));
         }
-        // At the top level a record longer than the file is cut short: its
-        // fields are checked as far as the file goes.
-        let declared_end = body.saturating_add(usize::try_from(len).unwrap_or(usize::MAX));
-        match check_record(bytes, op, body, declared_end) {
-            Ok(()) => {}
-            Err(Stop::Bad(_, why)) => {
-                return Err(Stop::Bad(
-                    at,
-                    format!("record {op:#04x} at byte {at}: {why}"),
-                ));
-            }
-            Err(Stop::Truncated) => return Err(Stop::Truncated),
+        let record_end = body + len as usize;
+        check_record(bytes, op, body, record_end)
+            .map_err(|why| (at, format!("record {op:#04x} at byte {at}: {why}")))?;
+        at = record_end;
+        if !nested && op == 0x02 {
+            return Ok(());
         }
-        if declared_end > bytes.len() {
-            return Err(Stop::Truncated);
-        }
-        at = declared_end;
     }
     Ok(())
 }
@@ -95,22 +72,18 @@ struct Fields<'a> {
 }
 
 impl Fields<'_> {
-    fn skip(&mut self, n: u64, what: &str) -> Result<(), Stop> {
+    fn skip(&mut self, n: u64, what: &str) -> Result<(), String> {
         let room = (self.end - self.at) as u64;
         if n > room {
-            return Err(Stop::Bad(
-                self.at,
-                format!("`{what}` declares {n} bytes, {room} remain in the record"),
+            return Err(format!(
+                "`{what}` declares {n} bytes, {room} remain in the record"
             ));
-        }
-        if n > self.bytes.len().saturating_sub(self.at) as u64 {
-            return Err(Stop::Truncated);
         }
         self.at += n as usize;
         Ok(())
     }
 
-    fn u32(&mut self, what: &str) -> Result<u32, Stop> {
+    fn u32(&mut self, what: &str) -> Result<u32, String> {
         let at = self.at;
         self.skip(4, what)?;
         Ok(u32::from_le_bytes(
@@ -118,7 +91,7 @@ impl Fields<'_> {
         ))
     }
 
-    fn u64(&mut self, what: &str) -> Result<u64, Stop> {
+    fn u64(&mut self, what: &str) -> Result<u64, String> {
         let at = self.at;
         self.skip(8, what)?;
         Ok(u64::from_le_bytes(
@@ -127,7 +100,7 @@ impl Fields<'_> {
     }
 
     /// A u32 length and that many bytes; returns where they start.
-    fn prefixed(&mut self, what: &str) -> Result<(usize, usize), Stop> {
+    fn prefixed(&mut self, what: &str) -> Result<(usize, usize), String> {
         let n = self.u32(what)?;
         let start = self.at;
         self.skip(u64::from(n), what)?;
@@ -135,12 +108,16 @@ impl Fields<'_> {
     }
 
     /// A map whose entries are read by `entry`.
-    fn map(&mut self, what: &str, entry: fn(&mut Fields) -> Result<(), Stop>) -> Result<(), Stop> {
+    fn map(
+        &mut self,
+        what: &str,
+        entry: fn(&mut Fields) -> Result<(), String>,
+    ) -> Result<(), String> {
         let (start, n) = self.prefixed(what)?;
         let mut inner = Fields {
             bytes: self.bytes,
             at: start,
-            end: start.saturating_add(n),
+            end: start + n,
         };
         while inner.at < inner.end {
             entry(&mut inner)?;
@@ -149,17 +126,17 @@ impl Fields<'_> {
     }
 }
 
-fn string_pair(f: &mut Fields) -> Result<(), Stop> {
+fn string_pair(f: &mut Fields) -> Result<(), String> {
     f.prefixed("map key")?;
     f.prefixed("map value")?;
     Ok(())
 }
 
-fn int_pair(f: &mut Fields) -> Result<(), Stop> {
+fn int_pair(f: &mut Fields) -> Result<(), String> {
     f.skip(2 + 8, "map entry")
 }
 
-fn check_record(bytes: &[u8], op: u8, body: usize, end: usize) -> Result<(), Stop> {
+fn check_record(bytes: &[u8], op: u8, body: usize, end: usize) -> Result<(), String> {
     let mut f = Fields {
         bytes,
         at: body,
@@ -194,40 +171,26 @@ fn check_record(bytes: &[u8], op: u8, body: usize, end: usize) -> Result<(), Sto
             let records = f.u64("records length")?;
             let room = (f.end - f.at) as u64;
             if records > room {
-                return Err(Stop::Bad(
-                    f.at,
-                    format!("records declare {records} bytes, {room} remain"),
-                ));
+                return Err(format!("records declare {records} bytes, {room} remain"));
             }
             if clen != 0 {
-                return Err(Stop::Bad(
-                    f.at,
-                    "a compressed chunk: not written by wrenchpilot".into(),
-                ));
+                return Err("a compressed chunk: not written by wrenchpilot".into());
             }
             if uncompressed != records {
-                return Err(Stop::Bad(
-                    f.at,
-                    format!("uncompressed chunk of {records} bytes declares {uncompressed}"),
+                return Err(format!(
+                    "uncompressed chunk of {records} bytes declares {uncompressed}"
                 ));
             }
             let start = f.at;
-            walk(bytes, start, start.saturating_add(records as usize), true).map_err(|stop| {
-                match stop {
-                    Stop::Bad(_, why) => Stop::Bad(start, format!("inside the chunk: {why}")),
-                    t => t,
-                }
-            })?;
+            walk(bytes, start, start + records as usize, true)
+                .map_err(|(_, why)| format!("inside the chunk: {why}"))?;
         }
         // Message index: channel id, (time, offset) array.
         0x07 => {
             f.skip(2, "channel_id")?;
             let (_, n) = f.prefixed("records")?;
             if n % 16 != 0 {
-                return Err(Stop::Bad(
-                    f.at,
-                    format!("index array of {n} bytes is not whole entries"),
-                ));
+                return Err(format!("index array of {n} bytes is not whole entries"));
             }
         }
         // Chunk index.
@@ -306,12 +269,24 @@ mod tests {
         let (at, why) = first_bad_record(&file).unwrap();
         assert_eq!(at, good_len);
         assert!(why.contains("topic"), "{why}");
-        // A record cut short at the end is the reader's (salvage), not ours;
-        // one cut short whose complete part declares too much is ours.
+        // A record cut short at the end (a crash) is cut before, whatever
+        // length it declares; a footer ends the walk (the end magic follows).
         let mut cut = MAGIC.to_vec();
         cut.extend(record(0x01, &header));
         cut.truncate(cut.len() - 2);
-        assert_eq!(first_bad_record(&cut), None);
+        let (at, why) = first_bad_record(&cut).unwrap();
+        assert_eq!(at, MAGIC.len());
+        assert!(why.contains("cut short"), "{why}");
+        let mut huge = MAGIC.to_vec();
+        huge.push(0x05);
+        huge.extend_from_slice(&u64::MAX.to_le_bytes());
+        huge.extend_from_slice(b"abc");
+        assert_eq!(first_bad_record(&huge).unwrap().0, MAGIC.len());
+        let mut done = MAGIC.to_vec();
+        done.extend(record(0x01, &header));
+        done.extend(record(0x02, &[0; 20]));
+        done.extend_from_slice(MAGIC);
+        assert_eq!(first_bad_record(&done), None);
         // Inside a chunk.
         let inner = record(0x04, &channel);
         let mut chunk = vec![0u8; 16];
