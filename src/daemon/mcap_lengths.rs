@@ -208,6 +208,7 @@ fn check_record(bytes: &[u8], op: u8, body: usize, end: usize) -> Result<(), Str
             f.prefixed("media_type")?;
             let n = f.u64("data length")?;
             f.skip(n, "data")?;
+            f.skip(4, "crc")?;
         }
         // Attachment index.
         0x0A => {
