@@ -7,7 +7,9 @@ use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use wrenchpilot::Airframe;
 use wrenchpilot::allocation::Flyability;
-use wrenchpilot_sitl::library::{Sampler, SamplingConfig, airframe_toml};
+use wrenchpilot_sitl::library::{
+    EntryProgress, EntrySettings, Sampler, SamplingConfig, airframe_toml, train_entry,
+};
 
 #[derive(clap::Subcommand, Debug)]
 pub enum LibraryCommand {
@@ -16,6 +18,35 @@ pub enum LibraryCommand {
     /// neighbours; writes one airframe TOML per sample, samples.csv and
     /// sampling-report.toml (rejections by reason) to --out.
     Sample(SampleArgs),
+    /// Train one library entry from scratch (low fidelity, position-only
+    /// reward, unconstrained allocation net fitted exactly) once per seed
+    /// into --out: the airframe, its allocation net, per seed the
+    /// checkpoint (actor, critic, Adam states) and learning curve, and
+    /// entry.toml (interactions to the goal per seed, learned or
+    /// discarded). Idempotent: finished seeds and entries are kept.
+    TrainEntry(TrainEntryArgs),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct TrainEntryArgs {
+    /// Airframe file.
+    #[arg(long)]
+    airframe: PathBuf,
+    /// Entry directory.
+    #[arg(long)]
+    out: PathBuf,
+    /// Seeds 0..N.
+    #[arg(long, default_value_t = 3, value_parser = wrenchpilot::arg_range::size(1, 100))]
+    seeds: usize,
+    /// Interactions at most per seed.
+    #[arg(long, default_value_t = 20_000_000, value_parser = wrenchpilot::arg_range::count(1_000, 10_000_000_000))]
+    max_steps: u64,
+    /// The goal: deterministic success a seed stops at.
+    #[arg(long, default_value_t = 0.95, value_parser = wrenchpilot::arg_range::real(0.01, 1.0))]
+    target_success: f64,
+    /// Environments.
+    #[arg(long, default_value_t = 256, value_parser = wrenchpilot::arg_range::size(1, 4096))]
+    n_envs: usize,
 }
 
 #[derive(clap::Args, Debug)]
@@ -43,6 +74,7 @@ pub struct SampleArgs {
 pub fn library_cmd(cmd: &LibraryCommand, repo: &Path) -> Result<()> {
     match cmd {
         LibraryCommand::Sample(args) => sample_cmd(args, repo),
+        LibraryCommand::TrainEntry(args) => train_entry_cmd(args),
     }
 }
 
@@ -138,6 +170,60 @@ fn sample_cmd(args: &SampleArgs, repo: &Path) -> Result<()> {
                 .map(|(r, n)| format!("{r} {n}"))
                 .collect::<Vec<_>>()
                 .join(", ")
+        }
+    );
+    Ok(())
+}
+
+fn train_entry_cmd(args: &TrainEntryArgs) -> Result<()> {
+    let settings = EntrySettings {
+        seeds: (0..args.seeds as u64).collect(),
+        max_steps: args.max_steps,
+        target_success: args.target_success,
+        n_envs: args.n_envs,
+        ..EntrySettings::library()
+    };
+    let bar = ProgressBar::new(args.max_steps);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:30}] {human_pos}/{human_len} interactions {msg}",
+        )
+        .expect("template"),
+    );
+    let record = train_entry(&args.airframe, &args.out, &settings, |p| match p {
+        EntryProgress::SeedDone(s) => bar.println(format!("seed {}: done before", s.seed)),
+        EntryProgress::Iteration(seed, p) => {
+            bar.set_position(p.env_steps);
+            bar.set_message(format!(
+                "seed {seed}: success {:.0}% (deterministic {:.0}%)",
+                100.0 * p.success_rate,
+                100.0 * p.det_success
+            ));
+        }
+    })?;
+    bar.finish_and_clear();
+    for s in &record.seeds {
+        wrenchpilot::outln!(
+            "seed {}: {} after {} interactions ({})",
+            s.seed,
+            match s.interactions_to_goal {
+                Some(n) => format!("goal met at {n} interactions"),
+                None => "goal not met".to_string(),
+            },
+            s.interactions,
+            s.stopped
+        );
+    }
+    wrenchpilot::outln!(
+        "{}: {} ({}), {}",
+        record.airframe,
+        record.status,
+        args.out
+            .join(wrenchpilot_sitl::library::ENTRY_FILE)
+            .display(),
+        match record.median_interactions() {
+            Some(n) => format!("median {n} interactions to the goal"),
+            None => "most seeds did not meet the goal".into(),
         }
     );
     Ok(())

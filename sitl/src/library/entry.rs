@@ -1,0 +1,311 @@
+//! One library entry (paper §IV-A): an airframe trained from scratch once
+//! per seed, as the library trains all of them (low fidelity, position-only
+//! reward, the unconstrained allocation net), kept with everything a later
+//! jump-start needs. An entry is one directory:
+//!
+//! ```text
+//! DIR/airframe.toml          the airframe, byte for byte
+//! DIR/alloc/                 its unconstrained allocation net (exact fit)
+//! DIR/seed-S/                per seed: the training's outputs (bundle,
+//!                            controller_checkpoint/ with actor, critic,
+//!                            every Adam state and the statistics,
+//!                            learning_curve.csv/png, validation.csv)
+//! DIR/seed-S/seed.toml       that seed's result (written last)
+//! DIR/entry.toml             the entry's record (written last of all)
+//! ```
+//!
+//! Training an entry is idempotent: a seed whose `seed.toml` exists is not
+//! trained again, and an entry whose `entry.toml` matches the airframe file
+//! and the settings is returned as it is, so an interrupted build resumes
+//! where it stopped. An entry none of whose seeds reached the goal is
+//! recorded as `discarded` (the paper drops airframes that learn in no
+//! seed), not left out.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use wrenchpilot::policy::sha256_file;
+
+use crate::env::RewardKind;
+use crate::plant::Fidelity;
+use crate::train::alloc::{LinearFit, TrainAllocOptions, train_allocation};
+use crate::train::ppo::{CurvePoint, ExportIterate, TrainOptions, setup, train, write_outputs};
+
+/// Version of `entry.toml` and `seed.toml`.
+pub const ENTRY_FORMAT_VERSION: u32 = 1;
+/// The entry's record file.
+pub const ENTRY_FILE: &str = "entry.toml";
+/// A seed's record file.
+pub const SEED_FILE: &str = "seed.toml";
+
+/// How entries are trained (the same for every entry of a library).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EntrySettings {
+    /// Seeds, each a run from scratch.
+    pub seeds: Vec<u64>,
+    /// Interactions at most per run.
+    pub max_steps: u64,
+    /// The goal: deterministic success (0–1) a run stops at.
+    pub target_success: f64,
+    /// Environments.
+    pub n_envs: usize,
+    /// Labelled wrenches for the allocation net.
+    pub alloc_samples: usize,
+}
+
+impl EntrySettings {
+    /// The library's settings: 3 seeds, 95 % deterministic success within
+    /// 20 M interactions, 256 environments.
+    pub fn library() -> Self {
+        EntrySettings {
+            seeds: vec![0, 1, 2],
+            max_steps: 20_000_000,
+            target_success: 0.95,
+            n_envs: 256,
+            alloc_samples: 20_000,
+        }
+    }
+}
+
+/// One seed's result.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SeedRecord {
+    /// Format version.
+    pub format_version: u32,
+    /// The seed.
+    pub seed: u64,
+    /// Interactions at which the goal was first met (`None`: not met).
+    pub interactions_to_goal: Option<u64>,
+    /// Interactions used in all.
+    pub interactions: u64,
+    /// Why the run stopped.
+    pub stopped: String,
+    /// Wall time, s.
+    pub wall_s: f64,
+    /// The best deterministic success measured during the run (`None`:
+    /// never measured; it is flown once the stochastic success is half the
+    /// goal).
+    pub best_det_success: Option<f64>,
+}
+
+/// The entry's record.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EntryRecord {
+    /// Format version.
+    pub format_version: u32,
+    /// Airframe name.
+    pub airframe: String,
+    /// SHA-256 of `airframe.toml`.
+    pub airframe_sha256: String,
+    /// `learned` (some seed met the goal) or `discarded`.
+    pub status: String,
+    /// How it was trained.
+    pub settings: EntrySettings,
+    /// Per seed, in the order of `settings.seeds`.
+    pub seeds: Vec<SeedRecord>,
+    /// Largest error of the allocation net against the expert, fraction of
+    /// the thrust range.
+    pub allocation_max_error: f64,
+    /// What made it: program and version.
+    pub provenance: String,
+}
+
+impl EntryRecord {
+    /// Whether some seed met the goal.
+    pub fn learned(&self) -> bool {
+        self.status == "learned"
+    }
+
+    /// The median interactions to the goal over the seeds (a seed that did
+    /// not meet it counts as infinitely many); `None` when most did not.
+    pub fn median_interactions(&self) -> Option<u64> {
+        let mut v: Vec<u64> = self
+            .seeds
+            .iter()
+            .map(|s| s.interactions_to_goal.unwrap_or(u64::MAX))
+            .collect();
+        v.sort_unstable();
+        v.get(v.len() / 2).copied().filter(|&n| n != u64::MAX)
+    }
+}
+
+/// Why an entry could not be trained.
+#[derive(Debug, thiserror::Error)]
+pub enum EntryError {
+    /// Files.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file or directory.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// A record that does not parse.
+    #[error("{path}: {message}")]
+    Record {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// The allocation net.
+    #[error("allocation net: {0}")]
+    Allocation(#[from] crate::train::alloc::PipelineError),
+    /// PPO.
+    #[error(transparent)]
+    Train(#[from] crate::train::ppo::TrainError),
+    /// The settings.
+    #[error("entry settings: {0}")]
+    Settings(String),
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> EntryError + '_ {
+    move |source| EntryError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+fn read_record<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, EntryError> {
+    let text = wrenchpilot::files::read_bounded_string(path, wrenchpilot::files::TEXT_FILE_LIMIT)
+        .map_err(io(path))?;
+    toml::from_str(&text).map_err(|e| EntryError::Record {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })
+}
+
+/// Writes `value` to `path` through a temporary file renamed over it: a
+/// record exists whole or not at all.
+fn write_record<T: Serialize>(path: &Path, value: &T) -> Result<(), EntryError> {
+    let text = toml::to_string(value).map_err(|e| EntryError::Record {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    let tmp = path.with_extension("toml.tmp");
+    std::fs::write(&tmp, text).map_err(io(&tmp))?;
+    std::fs::rename(&tmp, path).map_err(io(path))
+}
+
+/// What an entry's training reports while it runs.
+pub enum EntryProgress<'a> {
+    /// A seed was already done.
+    SeedDone(&'a SeedRecord),
+    /// A training iteration of a seed.
+    Iteration(u64, &'a CurvePoint),
+}
+
+/// Trains (or finishes, or returns) the entry of `airframe` in `dir`.
+pub fn train_entry(
+    airframe: &Path,
+    dir: &Path,
+    settings: &EntrySettings,
+    mut progress: impl FnMut(EntryProgress),
+) -> Result<EntryRecord, EntryError> {
+    if settings.seeds.is_empty() {
+        return Err(EntryError::Settings("no seeds".into()));
+    }
+    if !(settings.target_success > 0.0 && settings.target_success <= 1.0) {
+        return Err(EntryError::Settings(format!(
+            "target_success {} is outside (0, 1]",
+            settings.target_success
+        )));
+    }
+    std::fs::create_dir_all(dir).map_err(io(dir))?;
+    let af_path = dir.join("airframe.toml");
+    let source_sha = sha256_file(airframe).map_err(|e| EntryError::Record {
+        path: airframe.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    match sha256_file(&af_path).ok().filter(|_| af_path.is_file()) {
+        Some(sha) if sha == source_sha => {}
+        Some(_) => {
+            return Err(EntryError::Settings(format!(
+                "{} holds another airframe than {}: use a new directory",
+                dir.display(),
+                airframe.display()
+            )));
+        }
+        None => {
+            std::fs::copy(airframe, &af_path).map_err(io(&af_path))?;
+        }
+    }
+    let entry_path = dir.join(ENTRY_FILE);
+    if entry_path.is_file() {
+        let old: EntryRecord = read_record(&entry_path)?;
+        if old.airframe_sha256 == source_sha && &old.settings == settings {
+            return Ok(old);
+        }
+    }
+    let af = wrenchpilot::Airframe::load(&af_path).map_err(|e| EntryError::Record {
+        path: af_path.clone(),
+        message: e.to_string(),
+    })?;
+
+    // The unconstrained allocation net, fitted exactly (least squares).
+    let alloc_dir = dir.join("alloc");
+    let mut alloc = TrainAllocOptions::defaults(af_path.clone(), false, alloc_dir.clone());
+    alloc.samples = settings.alloc_samples;
+    alloc.eval_samples = settings.alloc_samples.min(10_000);
+    alloc.linear_fit = LinearFit::LeastSquares;
+    let alloc_out = train_allocation(&alloc, |_| {}, |_| {})?;
+
+    let mut seeds = Vec::with_capacity(settings.seeds.len());
+    for &seed in &settings.seeds {
+        let seed_dir = dir.join(format!("seed-{seed}"));
+        let seed_path = seed_dir.join(SEED_FILE);
+        if seed_path.is_file() {
+            let done: SeedRecord = read_record(&seed_path)?;
+            progress(EntryProgress::SeedDone(&done));
+            seeds.push(done);
+            continue;
+        }
+        let mut opts = TrainOptions::new(af_path.clone(), seed_dir.clone());
+        opts.alloc_dir = Some(alloc_dir.clone());
+        opts.fidelity = Fidelity::Low;
+        opts.reward = RewardKind::PositionOnly;
+        opts.seed = seed;
+        opts.max_steps = settings.max_steps;
+        opts.target_success = Some(settings.target_success);
+        opts.n_envs = settings.n_envs;
+        // The checkpoint a jump-start loads is the learner as it stopped
+        // (at the goal), with its Adam state.
+        opts.export = ExportIterate::Last;
+        let mut s = setup(&opts)?;
+        let mut best: Option<f64> = None;
+        let outcome = train(&mut s, &opts, |p| {
+            if p.det_success.is_finite() {
+                best = Some(best.map_or(p.det_success, |b| b.max(p.det_success)));
+            }
+            progress(EntryProgress::Iteration(seed, p))
+        })?;
+        write_outputs(&mut s, &opts, &outcome)?;
+        let record = SeedRecord {
+            format_version: ENTRY_FORMAT_VERSION,
+            seed,
+            interactions_to_goal: outcome.reached.as_ref().map(|p| p.env_steps),
+            interactions: outcome.env_steps,
+            stopped: outcome.stopped.to_string(),
+            wall_s: outcome.wall_s,
+            best_det_success: best,
+        };
+        write_record(&seed_path, &record)?;
+        seeds.push(record);
+    }
+    let learned = seeds.iter().any(|s| s.interactions_to_goal.is_some());
+    let record = EntryRecord {
+        format_version: ENTRY_FORMAT_VERSION,
+        airframe: af.name.clone(),
+        airframe_sha256: source_sha,
+        status: if learned { "learned" } else { "discarded" }.into(),
+        settings: settings.clone(),
+        seeds,
+        allocation_max_error: alloc_out.accuracy.max_abs,
+        provenance: format!("wrenchpilot-sitl {}", env!("CARGO_PKG_VERSION")),
+    };
+    write_record(&entry_path, &record)?;
+    Ok(record)
+}
