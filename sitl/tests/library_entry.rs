@@ -67,3 +67,62 @@ fn an_entry_is_trained_recorded_and_resumed_without_retraining() {
     assert!(e.to_string().contains("another airframe"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_small_library_builds_and_a_second_run_trains_nothing() {
+    use wrenchpilot_sitl::library::{BuildSettings, LIBRARY_FILE, SamplingConfig, build_library};
+    let dir = std::env::temp_dir().join(format!("wp-library-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let config = SamplingConfig::load(&root().join("params/sampling.toml"), &root()).unwrap();
+    let settings = BuildSettings {
+        families: vec!["quad".into(), "hex".into()],
+        count: 1,
+        neighbours: 1,
+        sampling_seed: 1,
+        entry: EntrySettings {
+            seeds: vec![0],
+            max_steps: 20_000,
+            target_success: 0.95,
+            n_envs: 16,
+            alloc_samples: 2_000,
+        },
+    };
+    let mut started = Vec::new();
+    let index = build_library(&config, &settings, &dir, |p| {
+        if let wrenchpilot_sitl::library::BuildProgress::Entry(_, _, name) = p {
+            started.push(name.to_string());
+        }
+    })
+    .unwrap();
+    let names: Vec<&str> = index.entries.iter().map(|e| e.name.as_str()).collect();
+    assert_eq!(
+        names,
+        [
+            "quad_s1_000",
+            "quad_s1_000_n0",
+            "hex_s1_000",
+            "hex_s1_000_n0"
+        ]
+    );
+    assert_eq!(started.len(), 4);
+    assert!(index.entries.iter().all(|e| e.status == "discarded"));
+    assert_eq!(index.entries[2].rotors, 6);
+    assert_eq!(index.entries[1].neighbour, Some(0));
+    let on_disk: wrenchpilot_sitl::library::LibraryIndex =
+        toml::from_str(&std::fs::read_to_string(dir.join(LIBRARY_FILE)).unwrap()).unwrap();
+    assert_eq!(on_disk, index);
+    let stamp = std::fs::metadata(dir.join("entries/hex_s1_000/entry.toml"))
+        .unwrap()
+        .modified()
+        .unwrap();
+    let again = build_library(&config, &settings, &dir, |_| {}).unwrap();
+    assert_eq!(again, index);
+    assert_eq!(
+        std::fs::metadata(dir.join("entries/hex_s1_000/entry.toml"))
+            .unwrap()
+            .modified()
+            .unwrap(),
+        stamp
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -8,7 +8,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 use wrenchpilot::Airframe;
 use wrenchpilot::allocation::Flyability;
 use wrenchpilot_sitl::library::{
-    EntryProgress, EntrySettings, Sampler, SamplingConfig, airframe_toml, train_entry,
+    BuildProgress, BuildSettings, EntryProgress, EntrySettings, Sampler, SamplingConfig,
+    airframe_toml, build_library, train_entry,
 };
 
 #[derive(clap::Subcommand, Debug)]
@@ -25,6 +26,34 @@ pub enum LibraryCommand {
     /// entry.toml (interactions to the goal per seed, learned or
     /// discarded). Idempotent: finished seeds and entries are kept.
     TrainEntry(TrainEntryArgs),
+    /// Build (or resume) a library: sample COUNT base airframes with
+    /// NEIGHBOURS neighbours per family and train each as an entry;
+    /// writes DIR/library.toml (the index), DIR/airframes/, DIR/entries/.
+    Build(BuildArgs),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct BuildArgs {
+    /// Sampling settings.
+    #[arg(long, default_value = "params/sampling.toml")]
+    sampling: PathBuf,
+    /// Families, comma-separated.
+    #[arg(long, default_value = "quad,hex")]
+    families: String,
+    /// Base airframes per family.
+    #[arg(long, value_parser = wrenchpilot::arg_range::size(1, 100_000))]
+    count: usize,
+    /// Close neighbours per base airframe.
+    #[arg(long, default_value_t = 3, value_parser = wrenchpilot::arg_range::size(0, 1000))]
+    neighbours: usize,
+    /// Sampling seed.
+    #[arg(long, default_value_t = 1)]
+    sampling_seed: u64,
+    #[command(flatten)]
+    training: EntryArgs,
+    /// Library directory.
+    #[arg(long)]
+    out: PathBuf,
 }
 
 #[derive(clap::Args, Debug)]
@@ -35,18 +64,37 @@ pub struct TrainEntryArgs {
     /// Entry directory.
     #[arg(long)]
     out: PathBuf,
-    /// Seeds 0..N.
+    #[command(flatten)]
+    training: EntryArgs,
+}
+
+/// How each entry is trained (`train-entry` and `build`).
+#[derive(clap::Args, Debug)]
+pub struct EntryArgs {
+    /// Training seeds per entry (0..N).
     #[arg(long, default_value_t = 3, value_parser = wrenchpilot::arg_range::size(1, 100))]
     seeds: usize,
-    /// Interactions at most per seed.
+    /// Interactions at most per training run.
     #[arg(long, default_value_t = 20_000_000, value_parser = wrenchpilot::arg_range::count(1_000, 10_000_000_000))]
     max_steps: u64,
-    /// The goal: deterministic success a seed stops at.
+    /// The goal: deterministic success a run stops at.
     #[arg(long, default_value_t = 0.95, value_parser = wrenchpilot::arg_range::real(0.01, 1.0))]
     target_success: f64,
     /// Environments.
     #[arg(long, default_value_t = 256, value_parser = wrenchpilot::arg_range::size(1, 4096))]
     n_envs: usize,
+}
+
+impl EntryArgs {
+    fn settings(&self) -> EntrySettings {
+        EntrySettings {
+            seeds: (0..self.seeds as u64).collect(),
+            max_steps: self.max_steps,
+            target_success: self.target_success,
+            n_envs: self.n_envs,
+            ..EntrySettings::library()
+        }
+    }
 }
 
 #[derive(clap::Args, Debug)]
@@ -75,6 +123,7 @@ pub fn library_cmd(cmd: &LibraryCommand, repo: &Path) -> Result<()> {
     match cmd {
         LibraryCommand::Sample(args) => sample_cmd(args, repo),
         LibraryCommand::TrainEntry(args) => train_entry_cmd(args),
+        LibraryCommand::Build(args) => build_cmd(args, repo),
     }
 }
 
@@ -176,14 +225,8 @@ fn sample_cmd(args: &SampleArgs, repo: &Path) -> Result<()> {
 }
 
 fn train_entry_cmd(args: &TrainEntryArgs) -> Result<()> {
-    let settings = EntrySettings {
-        seeds: (0..args.seeds as u64).collect(),
-        max_steps: args.max_steps,
-        target_success: args.target_success,
-        n_envs: args.n_envs,
-        ..EntrySettings::library()
-    };
-    let bar = ProgressBar::new(args.max_steps);
+    let settings = args.training.settings();
+    let bar = ProgressBar::new(args.training.max_steps);
     bar.set_style(
         ProgressStyle::with_template(
             "{elapsed_precise} [{bar:30}] {human_pos}/{human_len} interactions {msg}",
@@ -225,6 +268,56 @@ fn train_entry_cmd(args: &TrainEntryArgs) -> Result<()> {
             Some(n) => format!("median {n} interactions to the goal"),
             None => "most seeds did not meet the goal".into(),
         }
+    );
+    Ok(())
+}
+
+fn build_cmd(args: &BuildArgs, repo: &Path) -> Result<()> {
+    let config = SamplingConfig::load(&args.sampling, repo)?;
+    let settings = BuildSettings {
+        families: args
+            .families
+            .split(',')
+            .map(|f| f.trim().to_string())
+            .collect(),
+        count: args.count,
+        neighbours: args.neighbours,
+        sampling_seed: args.sampling_seed,
+        entry: args.training.settings(),
+    };
+    let bar = ProgressBar::new(0);
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} entries {msg}")
+            .expect("template"),
+    );
+    let index = build_library(&config, &settings, &args.out, |p| match p {
+        BuildProgress::Entry(k, total, name) => {
+            bar.set_length(total as u64);
+            bar.set_position(k as u64);
+            bar.set_message(name.to_string());
+        }
+        BuildProgress::Training(EntryProgress::Iteration(seed, p)) => {
+            bar.set_message(format!(
+                "seed {seed}: {} interactions, deterministic success {:.0}%",
+                p.env_steps,
+                100.0 * p.det_success
+            ));
+        }
+        BuildProgress::Training(EntryProgress::SeedDone(_)) => {}
+    })?;
+    bar.finish_and_clear();
+    let learned = index
+        .entries
+        .iter()
+        .filter(|e| e.status == "learned")
+        .count();
+    wrenchpilot::outln!(
+        "{} entries ({learned} learned, {} discarded) in {}",
+        index.entries.len(),
+        index.entries.len() - learned,
+        args.out
+            .join(wrenchpilot_sitl::library::LIBRARY_FILE)
+            .display()
     );
     Ok(())
 }
