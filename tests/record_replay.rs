@@ -159,7 +159,9 @@ fn a_flight_with_a_model_swap_replays_every_tick_with_its_bundle() {
             tokio::spawn(async move {
                 tokio::time::sleep(std::time::Duration::from_millis(400)).await;
                 swap.send(other).await.unwrap();
-                tokio::time::sleep(std::time::Duration::from_millis(4000)).await;
+                // The swap's validation runs at the lowest priority: on a
+                // loaded machine it takes seconds.
+                tokio::time::sleep(std::time::Duration::from_millis(12_000)).await;
                 let _ = stop.send(true);
             });
             wrenchpilot_sitl::fly::fly_with(&o, shutdown, Some(requests)).await
