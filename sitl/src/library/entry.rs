@@ -56,13 +56,14 @@ pub struct EntrySettings {
 
 impl EntrySettings {
     /// The library's settings: 3 seeds, 95 % deterministic success within
-    /// 20 M interactions, 256 environments.
+    /// 20 M interactions, 1024 environments (the training benchmark's: with
+    /// 256, quad_x seed 0 took 18.4 M interactions to 95 %, with 1024 5.4 M).
     pub fn library() -> Self {
         EntrySettings {
             seeds: vec![0, 1, 2],
             max_steps: 20_000_000,
             target_success: 0.95,
-            n_envs: 256,
+            n_envs: 1024,
             alloc_samples: 20_000,
         }
     }

@@ -81,7 +81,7 @@ pub struct EntryArgs {
     #[arg(long, default_value_t = 0.95, value_parser = wrenchpilot::arg_range::real(0.01, 1.0))]
     target_success: f64,
     /// Environments.
-    #[arg(long, default_value_t = 256, value_parser = wrenchpilot::arg_range::size(1, 4096))]
+    #[arg(long, default_value_t = 1024, value_parser = wrenchpilot::arg_range::size(1, 4096))]
     n_envs: usize,
 }
 
