@@ -27,7 +27,7 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 use wrenchpilot::Airframe;
-use wrenchpilot::airframe::{AirframeParams, RotorOptions, RotorParams, SpinParam};
+use wrenchpilot::airframe::{AirframeParams, RotorParams, SpinParam};
 use wrenchpilot::allocation::{AllocationProblem, Allocator, Flyability, QpExpert};
 use wrenchpilot::wrench::Wrench;
 
@@ -336,7 +336,9 @@ impl Sampler {
             mass: self.nominal_params.mass,
             // The point-mass model: the sampled arms decide the inertia.
             inertia: None,
-            rotor_defaults: resolved_defaults(&self.nominal_params.rotor_defaults),
+            // The nominal's defaults; its per-rotor overrides are not carried:
+            // samples share one rotor type.
+            rotor_defaults: self.nominal_params.rotor_defaults.clone(),
             rotor: rotors,
         }
     }
@@ -503,12 +505,6 @@ fn rotor(position: Vector3<f64>, axis: Vector3<f64>, spin: SpinParam) -> RotorPa
         time_constant: None,
         rotor_mass: None,
     }
-}
-
-/// The nominal's defaults as the sample's (the nominal's per-rotor
-/// overrides are not carried: samples share one rotor type).
-fn resolved_defaults(d: &RotorOptions) -> RotorOptions {
-    d.clone()
 }
 
 /// Uniform on the spherical cap of half-angle `half` around unit `center`.
