@@ -298,6 +298,11 @@ pub async fn fly_with(
         // flight: allow a busy machine 200 ms (a stopped stream still
         // trips it).
         config.stale_periods = config.stale_periods.max(LOCKSTEP_STALE_S * config.rate_hz);
+        // For the same reason a tick is late only past the same 200 ms,
+        // unless a deadline was set explicitly (the deadline test sets one).
+        if config.deadline_us.is_none() {
+            config.deadline_us = Some(LOCKSTEP_STALE_S * 1e6);
+        }
     }
 
     // The record file first: an unwritable path fails before the flight.
