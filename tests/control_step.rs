@@ -264,3 +264,51 @@ fn a_far_set_point_is_seen_at_the_trained_distance_in_its_direction() {
             .all(|x| x.is_finite() && x.abs() <= 35.0)
     );
 }
+
+#[test]
+fn a_heading_error_beyond_the_trained_one_is_seen_at_its_edge() {
+    use wrenchpilot::daemon::MAX_OBSERVED_HEADING_ERROR;
+    let mut step = step_for("quad_x");
+    let s = at(Vector3::zeros());
+    let edge = MAX_OBSERVED_HEADING_ERROR;
+    let seen = |step: &mut ControlStep, yaw: f64| {
+        step.step(
+            &s,
+            &Reference::hold(Vector3::zeros()).with_yaw(yaw),
+            Duration::ZERO,
+        )
+        .unwrap()
+        .observation
+    };
+    let (plus, minus) = (seen(&mut step, edge), seen(&mut step, -edge));
+    assert_ne!(plus, minus);
+    for deg in [61.0, 90.0, 179.0, 181.0, 300.0] {
+        let yaw = f64::to_radians(deg);
+        let want = if yaw.sin() > 0.0 { plus } else { minus };
+        assert_eq!(seen(&mut step, yaw), want, "{deg}°");
+    }
+    // Within the trained range the error is shown as it is.
+    assert_ne!(seen(&mut step, 0.9 * edge), plus);
+}
+
+#[test]
+fn a_tick_with_the_feed_forward_allocates_nothing() {
+    let mut step = step_for("quad_x");
+    step.set_feedforward(true);
+    assert!(step.feedforward().has_map());
+    let refs: Vec<Reference> = (0..200)
+        .map(|k| {
+            let mut r = Reference::hold(Vector3::new(0.2, -0.1, 0.3));
+            r.acceleration = Vector3::new(0.02 * k as f64 - 2.0, 1.0 - 0.01 * k as f64, 0.1);
+            r
+        })
+        .collect();
+    let s = at(Vector3::new(0.1, 0.0, 0.2));
+    step.step(&s, &refs[0], Duration::ZERO).unwrap();
+    let start = allocations();
+    for r in &refs {
+        std::hint::black_box(step.step(&s, r, Duration::ZERO).unwrap());
+    }
+    let n = allocations() - start;
+    assert_eq!(n, 0, "{n} allocations in 200 ticks");
+}

@@ -6,7 +6,7 @@
 
 use std::path::{Path, PathBuf};
 
-use nalgebra::{SVector, Vector3, Vector6};
+use nalgebra::{SVector, Vector2, Vector3, Vector6};
 use wrenchpilot::Airframe;
 use wrenchpilot::airframe::GRAVITY;
 use wrenchpilot::daemon::ControlStep;
@@ -24,13 +24,21 @@ const KPX: f64 = 3.0;
 const KPY: f64 = 5.0;
 const KTHETA: f64 = 400.0;
 const KOMEGA: f64 = 40.0;
+/// Forward error into collective, 1/s²: the law asks `m·C·e_x` more
+/// thrust when the vehicle is `e_x` ahead of its set-point (the kind of
+/// cross-coupling trained nets have).
+const C_FZ_X: f64 = 2.0;
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
 /// The law as a body wrench, linear in the observation: W o + b.
-fn law(af: &Airframe, fz_bias: f64) -> (Vec<SVector<f64, OBSERVATION_WIDTH>>, Vector6<f64>) {
+fn law(
+    af: &Airframe,
+    fz_bias: f64,
+    coupling: f64,
+) -> (Vec<SVector<f64, OBSERVATION_WIDTH>>, Vector6<f64>) {
     let j = af.inertia;
     let jyy = (j * Vector3::y()).dot(&Vector3::y());
     let jxx = (j * Vector3::x()).dot(&Vector3::x());
@@ -41,6 +49,7 @@ fn law(af: &Airframe, fz_bias: f64) -> (Vec<SVector<f64, OBSERVATION_WIDTH>>, Ve
     // Height: Fz = m (g − k_z e_z − d_z v_z).
     w[Axis::Fz.index()][2] = -af.mass * KZ;
     w[Axis::Fz.index()][5] = -af.mass * DZ;
+    w[Axis::Fz.index()][0] = af.mass * coupling;
     b[Axis::Fz.index()] = af.mass * GRAVITY + fz_bias;
     // Pitch (tilt about +y pushes towards +x; r31 = −sin θ):
     // τ_y = −J k_θ (sin θ + k_px e_x / g) − J k_ω ω_y.
@@ -55,7 +64,7 @@ fn law(af: &Airframe, fz_bias: f64) -> (Vec<SVector<f64, OBSERVATION_WIDTH>>, Ve
     (w, b)
 }
 
-fn synthetic_bundle(dir: &Path, af: &Airframe, fz_bias: f64) {
+fn synthetic_bundle(dir: &Path, af: &Airframe, fz_bias: f64, coupling: f64) {
     std::fs::create_dir_all(dir).unwrap();
     let src = root().join("models/quad_x");
     for f in ["bundle.toml", "allocation.toml", "allocation.onnx"] {
@@ -63,7 +72,7 @@ fn synthetic_bundle(dir: &Path, af: &Airframe, fz_bias: f64) {
     }
     let mut meta = BundleMeta::load(&dir.join(BUNDLE_FILE)).unwrap();
     let bx = meta.wrench_box.clone();
-    let (rows, b) = law(af, fz_bias);
+    let (rows, b) = law(af, fz_bias, coupling);
     // The box command is affine in the wrench, so in the observation too.
     let to_c = |wv: Vector6<f64>| bx.to_command(&Wrench(wv));
     let c0 = to_c(b);
@@ -96,7 +105,7 @@ fn synthetic_bundle(dir: &Path, af: &Airframe, fz_bias: f64) {
 fn identified_gains_and_lags_match_the_known_law() {
     let af = Airframe::load(&root().join("params/airframes/quad_x.toml")).unwrap();
     let dir = std::env::temp_dir().join(format!("wp-ff-{}", std::process::id()));
-    synthetic_bundle(&dir, &af, 0.0);
+    synthetic_bundle(&dir, &af, 0.0, 0.0);
     let step = ControlStep::new(&af, Bundle::load(&dir, &af).unwrap()).unwrap();
     let k = step.position_gain();
     // f32 weights and the quasi-static tan ≈ sin of a 1° tilt: 0.5 %.
@@ -116,6 +125,64 @@ fn identified_gains_and_lags_match_the_known_law() {
         );
     }
     assert!((lead.z - tau).abs() < 1e-12);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// The law's quasi-static answer to a forward error `e` (level error
+/// otherwise 0, at rest): the pitch at which its torque vanishes,
+/// `sin θ = −k_px e / g`, and the acceleration the thrust
+/// `m (g + C e)` gives there (forward, up), m/s².
+fn law_answer(e: f64) -> (f64, f64) {
+    let s = -KPX * e / GRAVITY;
+    let f = GRAVITY + C_FZ_X * e;
+    (f * s, f * (1.0 - s * s).sqrt() - GRAVITY)
+}
+
+#[test]
+fn quasi_static_map_matches_the_known_law_and_inverts_it() {
+    // A law whose collective rises with the forward error: the map must
+    // give its analytic quasi-static answer, the vertical cancel must be
+    // a_z / k_z, and the feed-forward's error for an acceleration must be
+    // the one whose answer is that acceleration.
+    let af = Airframe::load(&root().join("params/airframes/quad_x.toml")).unwrap();
+    let dir = std::env::temp_dir().join(format!("wp-ffmap-{}", std::process::id()));
+    synthetic_bundle(&dir, &af, 0.0, C_FZ_X);
+    let step = ControlStep::new(&af, Bundle::load(&dir, &af).unwrap()).unwrap();
+    let ff = step.feedforward();
+    assert!(ff.has_map());
+    assert!(ff.heading_offset().abs() < 1e-9, "{}", ff.heading_offset());
+    // Grid nodes (0.1 m apart) and points between them; bilinear
+    // interpolation of a smooth answer: 2 mm/s² between nodes.
+    for e in [-0.8, -0.45, -0.2, -0.05, 0.0, 0.1, 0.33, 0.7] {
+        let (_, az) = law_answer(e);
+        let got = ff.vertical_cancel(Vector2::new(e, 0.0)).unwrap();
+        assert!(
+            (got * KZ - az).abs() < 5e-3,
+            "e {e}: cancel {got} m, want a_z/k_z = {}",
+            az / KZ
+        );
+    }
+    for ax in [-2.0, -1.0, -0.3, 0.4, 1.5, 2.0] {
+        let e = ff.error_for(&Vector3::new(ax, 0.0, 0.0));
+        let (got, _) = law_answer(e.x);
+        assert!(
+            (got - ax).abs() < 5e-3 && e.y.abs() < 1e-6 && e.z.abs() < 1e-12,
+            "a_x {ax}: error {e:?} gives a_x {got}"
+        );
+    }
+    // A law that asks too much at rest (5 % of the weight, plus the
+    // coupling): with nothing to feed forward and no horizontal error the
+    // feed-forward moves nothing (it works on differences from the answer
+    // at no error; it is not an integral action).
+    let biased = dir.join("biased");
+    synthetic_bundle(&biased, &af, 0.05 * af.mass * GRAVITY, C_FZ_X);
+    let step_b = ControlStep::new(&af, Bundle::load(&biased, &af).unwrap()).unwrap();
+    let fb = step_b.feedforward();
+    assert!(fb.error_for(&Vector3::zeros()).norm() < 1e-9);
+    assert!(fb.vertical_cancel(Vector2::zeros()).unwrap().abs() < 1e-9);
+    // Outside the map (2 m), per axis.
+    let e = ff.error_for(&Vector3::new(2.0 * KPX * 1.5, 0.0, 0.0));
+    assert!((e.x + 3.0).abs() < 1e-2, "{e:?}");
     std::fs::remove_dir_all(&dir).ok();
 }
 
@@ -152,7 +219,7 @@ fn integral_action_removes_a_known_offset() {
     let af = Airframe::load(&root().join("params/airframes/quad_x.toml")).unwrap();
     let dir = std::env::temp_dir().join(format!("wp-integral-{}", std::process::id()));
     let bias = 0.05 * af.mass * GRAVITY;
-    synthetic_bundle(&dir, &af, bias);
+    synthetic_bundle(&dir, &af, bias, 0.0);
     let expected = bias / (af.mass * KZ);
     let step = ControlStep::new(&af, Bundle::load(&dir, &af).unwrap()).unwrap();
     let off = settle(step, &af, 20.0);

@@ -402,7 +402,8 @@ fn a_corrupted_bundle_is_refused_and_a_good_one_swapped_in_mid_flight() {
     let errors = wrenchpilot_sitl::fly::tracking_errors(&f.ticks, &f.truth);
     assert!(
         errors.iter().all(|(_, e)| *e < 0.15),
-        "left the hover during the swap"
+        "left the hover during the swap: largest error {:.3} m",
+        errors.iter().map(|(_, e)| *e).fold(0.0, f64::max)
     );
     std::fs::remove_dir_all(&tmp).ok();
 }

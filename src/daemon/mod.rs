@@ -3,6 +3,7 @@
 
 mod config;
 mod envelope;
+mod feedforward;
 mod guard;
 mod mcap_lengths;
 mod probe_flight;
@@ -15,6 +16,7 @@ mod validate;
 
 pub use config::{ConfigError, DaemonConfig, Engage};
 pub use envelope::{Breach, Envelope};
+pub use feedforward::{FeedForward, MAP_HALF_WIDTH_M};
 pub use guard::{BOUND_TOLERANCE, FallbackReason, Guard, GuardCounts, GuardDecision};
 pub use mcap_lengths::first_bad_record;
 pub use probe_flight::{
@@ -36,7 +38,8 @@ pub use run::{
 };
 pub use step::{
     ControlStep, IntegralAction, MAX_INTEGRAL_DT_S, MAX_MOTORS, MAX_OBSERVED_ERROR_M,
-    MAX_OBSERVED_RATE, MAX_OBSERVED_SPEED, MotorCommand, StepBuildError, StepFault,
+    MAX_OBSERVED_HEADING_ERROR, MAX_OBSERVED_RATE, MAX_OBSERVED_SPEED, MotorCommand,
+    StepBuildError, StepFault,
 };
 pub use validate::{
     BundleCheck, MAX_OVER_BOUND, PROBE_STATES, PROBE_WRENCHES, ValidationError, validate_bundle,

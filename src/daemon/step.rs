@@ -20,15 +20,9 @@ use crate::link::VehicleEstimate;
 use crate::policy::{Bundle, NetAllocator, OBSERVATION_WIDTH, ObservationFrame, OnnxNet, heading};
 use crate::wrench::Wrench;
 
+use super::feedforward::FeedForward;
 use super::guard::{Guard, GuardCounts, GuardDecision};
 use super::reference::Reference;
-
-/// Position offset used to identify the policy's gain, m.
-pub const IDENTIFY_STEP_M: f64 = 0.05;
-/// Largest tilt searched when identifying the horizontal gain, rad.
-const MAX_IDENTIFY_TILT: f64 = 0.6;
-/// Gains below this (1/s²) count as not identified.
-const MIN_POSITION_GAIN: f64 = 0.1;
 
 /// Longest interval between two states over which the integral action
 /// integrates, s (a gap in the stream is not integrated across).
@@ -127,12 +121,9 @@ pub enum StepBuildError {
 
 /// A bundle ready to fly: both nets, the box, and the guard.
 pub struct ControlStep {
-    /// The policy's identified position gain per world axis, 1/s² (infinite
-    /// where it could not be identified: no feed-forward there).
-    position_gain: Vector3<f64>,
-    /// How far ahead the fed-forward acceleration is taken, per world axis,
-    /// s (horizontal: the policy's tilt lag; vertical: the motor lag).
-    lead: Vector3<f64>,
+    /// The policy's quasi-static answer to a position error, identified
+    /// at start-up.
+    ff: FeedForward,
     feedforward: bool,
     integral: IntegralAction,
     /// The integral action's reference offset, m, world ENU.
@@ -169,8 +160,7 @@ impl ControlStep {
         }
         let problem = AllocationProblem::from_airframe(airframe);
         let mut step = ControlStep {
-            position_gain: Vector3::repeat(f64::INFINITY),
-            lead: Vector3::zeros(),
+            ff: FeedForward::none(),
             feedforward: false,
             integral: IntegralAction::OFF,
             integral_offset: Vector3::zeros(),
@@ -188,24 +178,17 @@ impl ControlStep {
             guard_bound: bundle.meta.guard_residual_bound,
             guard_before: GuardCounts::default(),
         };
-        step.position_gain = step.identify_position_gain(airframe.mass);
         let tau = airframe.rotors.iter().map(|r| r.time_constant).sum::<f64>() / n as f64;
-        let lag = step.identify_tilt_lag(&airframe.inertia, tau);
-        step.lead = Vector3::new(
-            if lag[0].is_finite() { lag[0] } else { tau },
-            if lag[1].is_finite() { lag[1] } else { tau },
+        let ff = FeedForward::identify(
+            &mut |pe, q, w| step.policy_wrench(pe, q, w),
+            airframe.mass,
+            &airframe.inertia,
             tau,
         );
+        step.ff = ff;
         Ok(step)
     }
 
-    /// −∂a/∂p_e of the policy at hover, heading east (so per world axis,
-    /// and per heading-frame axis: forward, left, up), 1/s², by central
-    /// differences of ±[`IDENTIFY_STEP_M`]. Vertically the commanded force
-    /// is read directly (level, at rest). Horizontally a multirotor
-    /// accelerates by tilting, so the quasi-static answer is found instead:
-    /// the tilt towards the axis at which the commanded torque about the
-    /// tilt axis vanishes (bisection), read as `a = g tan θ`.
     /// The wrench the controller asks for at position error `pe`, attitude
     /// `q` and body rates `w`, at rest (identification only).
     fn policy_wrench(
@@ -222,92 +205,14 @@ impl ControlStep {
         wrench.is_finite().then_some(wrench)
     }
 
-    fn identify_position_gain(&mut self, mass: f64) -> Vector3<f64> {
-        use nalgebra::UnitQuaternion;
-        let mut wrench_at =
-            |pe: Vector3<f64>, q: UnitQuaternion<f64>| self.policy_wrench(pe, q, Vector3::zeros());
-        let g = crate::airframe::GRAVITY;
-        let mut accel = |k: usize, pe: f64| -> Option<f64> {
-            let e = Vector3::ith(k, pe);
-            if k == 2 {
-                return Some(wrench_at(e, UnitQuaternion::identity())?.force().z / mass - g);
-            }
-            // Tilting by θ about u = e_z × e_k points the thrust towards +e_k.
-            let u = Vector3::z().cross(&Vector3::ith(k, 1.0));
-            let mut torque = |theta: f64| -> Option<f64> {
-                let q = UnitQuaternion::from_scaled_axis(u * theta);
-                Some(wrench_at(e, q)?.torque().dot(&u))
-            };
-            let (mut lo, mut hi) = (-MAX_IDENTIFY_TILT, MAX_IDENTIFY_TILT);
-            let (mut f_lo, f_hi) = (torque(lo)?, torque(hi)?);
-            if f_lo.signum() == f_hi.signum() {
-                return None;
-            }
-            for _ in 0..50 {
-                let mid = 0.5 * (lo + hi);
-                let f = torque(mid)?;
-                if f.signum() == f_lo.signum() {
-                    lo = mid;
-                    f_lo = f;
-                } else {
-                    hi = mid;
-                }
-            }
-            Some(g * (0.5 * (lo + hi)).tan())
-        };
-        let mut gain = Vector3::repeat(f64::INFINITY);
-        for k in 0..3 {
-            if let (Some(plus), Some(minus)) =
-                (accel(k, IDENTIFY_STEP_M), accel(k, -IDENTIFY_STEP_M))
-            {
-                let gk = -(plus - minus) / (2.0 * IDENTIFY_STEP_M);
-                if gk.is_finite() && gk > MIN_POSITION_GAIN {
-                    gain[k] = gk;
-                }
-            }
-        }
-        gain
-    }
-
-    /// The lag from a commanded acceleration to the tilt that delivers it,
-    /// per horizontal world axis (x, y), s: the policy's attitude loop
-    /// `θ̈ = −k_θ θ − k_ω θ̇` (gains from the controller net by central
-    /// differences at hover, over the inertia about the tilt axis) lags a
-    /// slowly moving tilt command by `k_ω / k_θ`; the motors add their
-    /// time constant.
-    fn identify_tilt_lag(&mut self, inertia: &nalgebra::Matrix3<f64>, motor_tau: f64) -> [f64; 2] {
-        use nalgebra::UnitQuaternion;
-        let z = Vector3::zeros();
-        let mut torque = |q: UnitQuaternion<f64>, w: Vector3<f64>, u: &Vector3<f64>| {
-            Some(self.policy_wrench(z, q, w)?.torque().dot(u))
-        };
-        let h = 0.02;
-        let mut lag = [f64::NAN; 2];
-        for k in 0..2 {
-            let u = Vector3::z().cross(&Vector3::ith(k, 1.0));
-            let j = (inertia * u).dot(&u);
-            let tilt = |t: f64| UnitQuaternion::from_scaled_axis(u * t);
-            let kt = match (torque(tilt(h), z, &u), torque(tilt(-h), z, &u)) {
-                (Some(a), Some(b)) => -(a - b) / (2.0 * h) / j,
-                _ => continue,
-            };
-            let kw = match (
-                torque(UnitQuaternion::identity(), u * h, &u),
-                torque(UnitQuaternion::identity(), -u * h, &u),
-            ) {
-                (Some(a), Some(b)) => -(a - b) / (2.0 * h) / j,
-                _ => continue,
-            };
-            if kt > 0.0 && kw > 0.0 {
-                lag[k] = kw / kt + motor_tau;
-            }
-        }
-        lag
-    }
-
     /// The policy's identified position gain per world axis (x, y, z), 1/s².
     pub fn position_gain(&self) -> Vector3<f64> {
-        self.position_gain
+        self.ff.gain()
+    }
+
+    /// The identified feed-forward (gains, lead, quasi-static map).
+    pub fn feedforward(&self) -> &FeedForward {
+        &self.ff
     }
 
     /// How far ahead (s, per world axis) a trajectory's acceleration should
@@ -316,37 +221,54 @@ impl ControlStep {
     ///
     /// [`Trajectory::at_with_lead`]: super::Trajectory::at_with_lead
     pub fn feedforward_lead(&self) -> Vector3<f64> {
-        self.lead
+        self.ff.lead()
     }
 
     /// Turns the acceleration feed-forward on or off (off by default). On,
-    /// the position the observation is taken against is moved ahead by
-    /// `a_ref / k_p` per axis: for a policy that acts like a PD law
-    /// `a = −k_p e_p − k_d e_v`, that is the reference for which the
-    /// commanded acceleration equals `a_ref` on the trajectory.
+    /// the position the observation is taken against is moved so that on
+    /// the trajectory the net's quasi-static answer is `a_ref`, in every
+    /// axis ([`FeedForward::error_for`]; for a PD law
+    /// `a = −k_p e_p − k_d e_v` that is a shift of `a_ref / k_p`).
     pub fn set_feedforward(&mut self, on: bool) {
         self.feedforward = on;
     }
 
-    /// `a_ref / k_p` per axis of the frame the gains were identified in:
-    /// world axes for a `world` observation, the vehicle's heading frame for
-    /// a `heading` one (its gains were identified heading east, where the
-    /// two agree). World ENU, m.
+    /// The target shift for `acceleration`, found in the frame the net was
+    /// identified in: world axes for a `world` observation, the vehicle's
+    /// heading frame for a `heading` one (identified heading east, where
+    /// the two agree). World ENU, m.
     fn feedforward_shift(
         &self,
         state: &VehicleEstimate,
         acceleration: &Vector3<f64>,
     ) -> Vector3<f64> {
         match self.frame {
-            ObservationFrame::World => acceleration.component_div(&self.position_gain),
+            ObservationFrame::World => -self.ff.error_for(acceleration),
             ObservationFrame::Heading => {
                 let turn = nalgebra::Rotation3::from_axis_angle(
                     &Vector3::z_axis(),
                     heading(&state.attitude),
                 );
-                turn * (turn.inverse() * acceleration).component_div(&self.position_gain)
+                turn * -self.ff.error_for(&(turn.inverse() * acceleration))
             }
         }
+    }
+
+    /// The height shift that cancels what the horizontal error the net is
+    /// about to see does to its collective (quasi-static, from the map),
+    /// m; 0 where the map does not reach.
+    fn vertical_decoupling(&self, state: &VehicleEstimate, target: &Vector3<f64>) -> f64 {
+        let e = state.position - target;
+        let e = match self.frame {
+            ObservationFrame::World => e,
+            ObservationFrame::Heading => {
+                nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), -heading(&state.attitude))
+                    * e
+            }
+        };
+        // Shown `c` more height error (target lower by c), the net asks
+        // `a_z` less.
+        -self.ff.vertical_cancel(e.xy()).unwrap_or(0.0)
     }
 
     /// Sets the integral action ([`IntegralAction::OFF`] by default) and
@@ -451,6 +373,7 @@ impl ControlStep {
         let mut target = reference.position + self.integral_offset;
         if self.feedforward {
             target += self.feedforward_shift(state, &reference.acceleration);
+            target.z += self.vertical_decoupling(state, &target);
         }
         // What the net sees stays within what it was trained on: a far
         // set-point is seen MAX_OBSERVED_ERROR_M away in its direction, and
@@ -463,7 +386,11 @@ impl ControlStep {
         // cannot hold.
         let rates = clip_norm(state.body_rates, MAX_OBSERVED_RATE);
         let yaw_ref = if self.failed.is_empty() {
-            reference.yaw
+            // A heading error beyond the training's is shown at its edge
+            // (the net then turns at the rate it learned for it).
+            let psi = heading(&state.attitude);
+            let e = wrap_angle(reference.yaw - psi);
+            psi + e.clamp(-MAX_OBSERVED_HEADING_ERROR, MAX_OBSERVED_HEADING_ERROR)
         } else {
             crate::policy::heading(&state.attitude)
         };
@@ -520,10 +447,19 @@ impl ControlStep {
 /// Largest position error the controller is shown, m: the training's
 /// initial states reach √3·2 ≈ 3.46 m.
 pub const MAX_OBSERVED_ERROR_M: f64 = 3.5;
+/// Largest heading error the controller is shown, rad (the training's
+/// initial heading errors reach ±60°).
+pub const MAX_OBSERVED_HEADING_ERROR: f64 = std::f64::consts::FRAC_PI_3;
 /// Largest speed the controller is shown, m/s (the training's crash bound).
 pub const MAX_OBSERVED_SPEED: f64 = 15.0;
 /// Largest body rate the controller is shown, rad/s (the crash bound).
 pub const MAX_OBSERVED_RATE: f64 = 35.0;
+
+/// `a` wrapped to [−π, π), rad.
+fn wrap_angle(a: f64) -> f64 {
+    use std::f64::consts::{PI, TAU};
+    (a + PI).rem_euclid(TAU) - PI
+}
 
 /// `v` scaled down to norm `max` if longer (the norm taken without
 /// overflow, so a 1e300 m error keeps its direction).
