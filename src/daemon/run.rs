@@ -56,9 +56,9 @@ use tracing::{info, warn};
 
 use crate::link::{
     ATTITUDE_QUATERNION_ID, ESC_STATUS_ID, Encoder, LINK_HEARTBEAT_PERIOD, LOCAL_POSITION_NED_ID,
-    LinkAddress, LinkSender, LockedVehicle, MAX_FRAME_LEN, ODOMETRY_ID, Peer, Px4Mode, Signing,
-    SigningKey, StateRefusal, UnsignedPolicy, VehicleEstimate, VehicleLock, VehicleStatus,
-    actuator_setpoint, arm, onboard_heartbeat, open, set_message_interval, set_mode, status_text,
+    LinkAddress, LinkSender, LockedVehicle, ODOMETRY_ID, Peer, Px4Mode, Signing, SigningKey,
+    StateRefusal, UnsignedPolicy, VehicleEstimate, VehicleLock, VehicleStatus, actuator_setpoint,
+    arm, onboard_heartbeat, open, set_message_interval, set_mode, status_text,
 };
 
 use super::config::{DaemonConfig, Engage};
@@ -394,19 +394,17 @@ pub struct SwapCounts {
 
 struct Outbox {
     tx: LinkSender,
-    encoder: Arc<Mutex<Encoder>>,
+    /// Held from encoding to sending: frames leave in the order of their
+    /// sequence numbers and signing timestamps (a receiver drops a signed
+    /// frame older than the last one of its stream as a replay).
+    encoder: Arc<tokio::sync::Mutex<Encoder>>,
 }
 
 impl Outbox {
     async fn send(&self, peer: Peer, message: &MavMessage) -> io::Result<()> {
-        let mut buf = [0u8; MAX_FRAME_LEN];
-        let n = {
-            let mut e = self.encoder.lock().unwrap_or_else(|p| p.into_inner());
-            let bytes = e.encode(message);
-            buf[..bytes.len()].copy_from_slice(bytes);
-            bytes.len()
-        };
-        self.tx.send(peer, &buf[..n]).await
+        let mut e = self.encoder.lock().await;
+        let bytes = e.encode(message);
+        self.tx.send(peer, bytes).await
     }
 }
 
@@ -436,6 +434,8 @@ pub async fn run(
     info!(
         position_gain = ?step.position_gain().as_slice(),
         lead_s = ?step.feedforward_lead().as_slice(),
+        heading_offset_deg = step.feedforward().heading_offset().to_degrees(),
+        quasi_static_map = step.feedforward().has_map(),
         feedforward = config.feedforward,
         "control step ready"
     );
@@ -468,7 +468,7 @@ pub async fn run(
     let receiver = tokio::spawn(receive_task(rx, lock, events_tx, counters.clone()));
     let outbox = Arc::new(Outbox {
         tx,
-        encoder: Arc::new(Mutex::new(match signing {
+        encoder: Arc::new(tokio::sync::Mutex::new(match signing {
             Some(s) => Encoder::signed(config.system_id, config.component_id, s),
             None => Encoder::new(config.system_id, config.component_id),
         })),
