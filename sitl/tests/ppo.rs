@@ -125,7 +125,12 @@ fn resume_equals_uninterrupted_training_bit_for_bit() {
 #[test]
 fn init_from_a_checkpoint_of_another_shape_is_a_clear_error() {
     let opts = options(16, "shape");
-    let s = ppo::setup(&opts).unwrap();
+    let mut s = ppo::setup(&opts).unwrap();
+    // A few iterations, so that the Adam moments, log σ and the statistics
+    // are the run's own, not a fresh learner's.
+    for _ in 0..3 {
+        s.ppo.iterate().unwrap();
+    }
     let dir = opts.out.join("checkpoint");
     checkpoint::save(&dir, &s.ppo.learner, None, &toml::Table::new()).unwrap();
     let mut other = opts.clone();
@@ -141,8 +146,25 @@ fn init_from_a_checkpoint_of_another_shape_is_a_clear_error() {
     let mut same = opts.clone();
     same.init_from = Some(dir.clone());
     let t = ppo::setup(&same).unwrap();
-    assert_eq!(t.ppo.learner.actor.params(), s.ppo.learner.actor.params());
-    assert_eq!(t.ppo.learner.iteration, 0);
+    let (got, had) = (&t.ppo.learner, &s.ppo.learner);
+    let fresh = ppo::Learner::new(opts.ppo.clone(), opts.seed, opts.n_envs);
+    assert_eq!(got.actor.params(), had.actor.params());
+    assert_eq!(got.critic.params(), had.critic.params());
+    assert_eq!(got.log_std, had.log_std);
+    assert_eq!(got.adam_actor.m(), had.adam_actor.m());
+    assert_eq!(got.adam_actor.v(), had.adam_actor.v());
+    assert_eq!(got.adam_critic.m(), had.adam_critic.m());
+    assert_eq!(got.adam_critic.v(), had.adam_critic.v());
+    assert_eq!(got.adam_log_std.m(), had.adam_log_std.m());
+    assert_eq!(got.obs_stats, had.obs_stats);
+    // …and those are not what a fresh learner has (the check can fail).
+    assert_ne!(got.critic.params(), fresh.critic.params());
+    assert_ne!(got.adam_critic.v(), fresh.adam_critic.v());
+    assert_ne!(got.log_std, fresh.log_std);
+    assert_ne!(got.obs_stats, fresh.obs_stats);
+    // Counters and curve start fresh.
+    assert_eq!((got.iteration, got.env_steps), (0, 0));
+    assert!(got.curve.is_empty());
     // A checkpoint of the other observation frame is refused, naming both.
     let mut prov = toml::Table::new();
     prov.insert("observation".into(), "world".into());

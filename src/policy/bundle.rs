@@ -61,8 +61,31 @@ pub struct ControllerTraining {
     pub exported_iteration: Option<u64>,
     /// Checkpoint the run was initialized from, if any.
     pub init_from: Option<String>,
+    /// How that checkpoint was picked from a policy library (`train
+    /// --library`), if it was.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub selection: Option<LibrarySelection>,
     /// Program that made it.
     pub created_by: String,
+}
+
+/// A jump-start's choice from a policy library (paper Algorithm 1).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LibrarySelection {
+    /// The library directory.
+    pub library: String,
+    /// The measure (`r`, `wd` or `c`).
+    pub measure: String,
+    /// The entry chosen.
+    pub entry: String,
+    /// Its score.
+    pub score: f64,
+    /// Environment interactions spent scoring the library; counted in
+    /// `env_steps` and where the learning curve starts.
+    pub interactions: u64,
+    /// Wall time of scoring, s.
+    pub wall_s: f64,
 }
 
 /// `bundle.toml`.

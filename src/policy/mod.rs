@@ -20,6 +20,7 @@ mod onnx_net;
 
 pub use bundle::{
     BUNDLE_FILE, BUNDLE_FORMAT_VERSION, Bundle, BundleMeta, CONTROLLER_FILE, ControllerTraining,
+    LibrarySelection,
 };
 pub use observation::{
     CONTROLLER_INPUT, CONTROLLER_OUTPUT, HEADING_OBSERVATION_LAYOUT, OBSERVATION_LAYOUT,

@@ -199,6 +199,44 @@ pub enum EntryProgress<'a> {
     Iteration(u64, &'a CurvePoint),
 }
 
+/// The allocation net every library airframe gets: the unconstrained one,
+/// fitted exactly (least squares) on `samples` labelled wrenches, in `dir`.
+pub(super) fn fit_allocation(
+    airframe: &Path,
+    dir: &Path,
+    samples: usize,
+) -> Result<crate::train::alloc::TrainAllocOutcome, crate::train::alloc::PipelineError> {
+    let mut alloc = TrainAllocOptions::defaults(airframe.to_path_buf(), false, dir.to_path_buf());
+    alloc.samples = samples;
+    alloc.eval_samples = samples.min(10_000);
+    alloc.linear_fit = LinearFit::LeastSquares;
+    train_allocation(&alloc, |_| {}, |_| {})
+}
+
+/// How every library run trains (entries, and the runs that measure a
+/// jump-start against them): low fidelity, the position-only reward, to
+/// the goal or the budget of `settings`, through the allocation net in
+/// `alloc_dir`, exporting the learner as it stopped (the checkpoint a
+/// jump-start loads, with its Adam state).
+pub(super) fn run_options(
+    airframe: &Path,
+    out: PathBuf,
+    alloc_dir: &Path,
+    seed: u64,
+    settings: &EntrySettings,
+) -> TrainOptions {
+    let mut opts = TrainOptions::new(airframe.to_path_buf(), out);
+    opts.alloc_dir = Some(alloc_dir.to_path_buf());
+    opts.fidelity = Fidelity::Low;
+    opts.reward = RewardKind::PositionOnly;
+    opts.seed = seed;
+    opts.max_steps = settings.max_steps;
+    opts.target_success = Some(settings.target_success);
+    opts.n_envs = settings.n_envs;
+    opts.export = ExportIterate::Last;
+    opts
+}
+
 /// Trains (or finishes, or returns) the entry of `airframe` in `dir`.
 pub fn train_entry(
     airframe: &Path,
@@ -246,13 +284,8 @@ pub fn train_entry(
         message: e.to_string(),
     })?;
 
-    // The unconstrained allocation net, fitted exactly (least squares).
     let alloc_dir = dir.join("alloc");
-    let mut alloc = TrainAllocOptions::defaults(af_path.clone(), false, alloc_dir.clone());
-    alloc.samples = settings.alloc_samples;
-    alloc.eval_samples = settings.alloc_samples.min(10_000);
-    alloc.linear_fit = LinearFit::LeastSquares;
-    let alloc_out = train_allocation(&alloc, |_| {}, |_| {})?;
+    let alloc_out = fit_allocation(&af_path, &alloc_dir, settings.alloc_samples)?;
 
     let mut seeds = Vec::with_capacity(settings.seeds.len());
     for &seed in &settings.seeds {
@@ -264,17 +297,7 @@ pub fn train_entry(
             seeds.push(done);
             continue;
         }
-        let mut opts = TrainOptions::new(af_path.clone(), seed_dir.clone());
-        opts.alloc_dir = Some(alloc_dir.clone());
-        opts.fidelity = Fidelity::Low;
-        opts.reward = RewardKind::PositionOnly;
-        opts.seed = seed;
-        opts.max_steps = settings.max_steps;
-        opts.target_success = Some(settings.target_success);
-        opts.n_envs = settings.n_envs;
-        // The checkpoint a jump-start loads is the learner as it stopped
-        // (at the goal), with its Adam state.
-        opts.export = ExportIterate::Last;
+        let opts = run_options(&af_path, seed_dir.clone(), &alloc_dir, seed, settings);
         let mut s = setup(&opts)?;
         let mut best: Option<f64> = None;
         let outcome = train(&mut s, &opts, |p| {

@@ -1,11 +1,16 @@
 //! The policy library (paper §III-C, §IV-A, Algorithm 1): sampled
 //! airframes, trained once each, from which a new airframe's training is
-//! initialized. So far: the airframe sampler, one entry's training, and
-//! building a library of them.
+//! initialized. So far: the airframe sampler, one entry's training,
+//! building a library of them, the three similarity measures, the
+//! selection by one of them, and the savings experiment (Fig. 7).
 
 mod build;
 mod entry;
+mod reward_measure;
 mod sampling;
+mod savings;
+mod select;
+mod similarity;
 
 pub use build::{
     BuildError, BuildProgress, BuildSettings, IndexRow, LIBRARY_FILE, LIBRARY_FORMAT_VERSION,
@@ -15,7 +20,19 @@ pub use entry::{
     ENTRY_FILE, ENTRY_FORMAT_VERSION, EntryError, EntryProgress, EntryRecord, EntrySettings,
     SEED_FILE, SeedRecord, train_entry,
 };
+pub use reward_measure::{
+    M_R_ENVS, M_R_SEED, M_R_STEPS, RewardMeasure, RewardMeasureSettings, m_r,
+};
 pub use sampling::{
     FamilyConfig, Sample, SampleSet, Sampler, SamplingConfig, SamplingError, airframe_toml,
     in_ball, on_cap,
+};
+pub use savings::{
+    SavingsError, SavingsProgress, SavingsRow, SavingsRun, SavingsSettings, Variant, plot_savings,
+    savings, summarize, write_savings,
+};
+pub use select::{Measure, Ranked, SelectError, Selection, entry_checkpoint, select, select_among};
+pub use similarity::{
+    SimilarityError, WD_SAMPLES, acceleration_map, admissible_accelerations, augmented_parameters,
+    m_c, m_wd, optimal_assignment, rotor_rotation, wasserstein,
 };

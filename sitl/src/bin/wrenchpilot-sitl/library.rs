@@ -30,6 +30,68 @@ pub enum LibraryCommand {
     /// NEIGHBOURS neighbours per family and train each as an entry;
     /// writes DIR/library.toml (the index), DIR/airframes/, DIR/entries/.
     Build(BuildArgs),
+    /// Rank a library's learned entries for a new airframe by a similarity
+    /// measure (paper §III-C): r (the entry's policy flown on the new
+    /// airframe through its own allocation net: mean return, higher is
+    /// better), wd (Wasserstein distance of the admissible acceleration
+    /// sets) or c (distance of the parameter vectors, same rotor count);
+    /// prints the ranking and what scoring cost (interactions, wall time).
+    Select(SelectArgs),
+    /// The paper's Fig. 7 experiment: train each held-out airframe from
+    /// scratch and jump-started four ways (full: best m_r over the library;
+    /// sparse: over base airframes only; cross: over the other rotor count;
+    /// random: a random learned entry), once per seed, to the same goal;
+    /// writes runs.csv and savings.csv (median and quartiles of the
+    /// interactions saved, scoring counted against them) to --out.
+    Savings(SavingsArgs),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct SavingsArgs {
+    /// Library directory.
+    #[arg(long, default_value = "models/library")]
+    library: PathBuf,
+    /// Held-out airframe files, comma-separated.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "params/airframes/quad_random.toml,params/airframes/hex_random.toml"
+    )]
+    airframes: Vec<PathBuf>,
+    /// Variants, comma-separated.
+    #[arg(
+        long,
+        value_enum,
+        value_delimiter = ',',
+        default_value = "full,sparse,cross,random"
+    )]
+    variants: Vec<wrenchpilot_sitl::library::Variant>,
+    #[command(flatten)]
+    training: EntryArgs,
+    /// Output directory (each airframe's allocation net under it, the CSVs
+    /// and savings.png in it).
+    #[arg(long, default_value = "results/library")]
+    out: PathBuf,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct SelectArgs {
+    /// Library directory (from `library build`).
+    #[arg(long)]
+    library: PathBuf,
+    /// The new airframe.
+    #[arg(long)]
+    airframe: PathBuf,
+    /// Its allocation nets' directory (default: models/NAME); m_r flies
+    /// through the unconstrained one.
+    #[arg(long)]
+    alloc: Option<PathBuf>,
+    /// The measure.
+    #[arg(long, value_enum, default_value = "r")]
+    measure: wrenchpilot_sitl::library::Measure,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(clap::Args, Debug)]
@@ -124,7 +186,123 @@ pub fn library_cmd(cmd: &LibraryCommand, repo: &Path) -> Result<()> {
         LibraryCommand::Sample(args) => sample_cmd(args, repo),
         LibraryCommand::TrainEntry(args) => train_entry_cmd(args),
         LibraryCommand::Build(args) => build_cmd(args, repo),
+        LibraryCommand::Select(args) => select_cmd(args, repo),
+        LibraryCommand::Savings(args) => savings_cmd(args),
     }
+}
+
+fn savings_cmd(args: &SavingsArgs) -> Result<()> {
+    use wrenchpilot_sitl::library::{
+        SavingsProgress, SavingsSettings, plot_savings, savings, summarize, write_savings,
+    };
+    let settings = SavingsSettings {
+        airframes: args.airframes.clone(),
+        variants: args.variants.clone(),
+        training: args.training.settings(),
+    };
+    let total =
+        settings.airframes.len() * settings.training.seeds.len() * (1 + settings.variants.len());
+    let bar = ProgressBar::new(total as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} runs {msg}")
+            .expect("template"),
+    );
+    let runs = savings(&args.library, &settings, &args.out, |p| match p {
+        SavingsProgress::Run(k, _, name, variant, seed) => {
+            bar.set_position(k as u64);
+            bar.set_message(format!("{name} {variant} seed {seed}"));
+        }
+        SavingsProgress::Done(r) => bar.println(format!(
+            "{} {} seed {}: {} interactions to the goal{}",
+            r.airframe,
+            r.variant,
+            r.seed,
+            r.interactions_to_goal
+                .map_or("not reached".into(), |n| n.to_string()),
+            if r.entry.is_empty() {
+                String::new()
+            } else {
+                format!(" (from {}, scoring {})", r.entry, r.scoring_interactions)
+            }
+        )),
+    })?;
+    bar.finish_and_clear();
+    let rows = summarize(&runs, settings.training.max_steps);
+    let mut written = write_savings(&args.out, &runs, &rows)
+        .with_context(|| format!("writing to {}", args.out.display()))?;
+    let png = args.out.join("savings.png");
+    plot_savings(&png, &runs)?;
+    written.push(png);
+    println!("rotors variant  saved median (p25–p75) over runs");
+    for r in &rows {
+        println!(
+            "{:>6} {:<8} {:>5.1} % ({:.1}–{:.1} %) over {}",
+            r.rotors,
+            r.variant,
+            100.0 * r.savings_median,
+            100.0 * r.savings_p25,
+            100.0 * r.savings_p75,
+            r.runs
+        );
+    }
+    for f in written {
+        println!("wrote {}", f.display());
+    }
+    Ok(())
+}
+
+fn select_cmd(args: &SelectArgs, repo: &Path) -> Result<()> {
+    let airframe = Airframe::load(&args.airframe)?;
+    let alloc = args
+        .alloc
+        .clone()
+        .unwrap_or_else(|| repo.join("models").join(&airframe.name));
+    let spinner = ProgressBar::new_spinner();
+    spinner.set_message(format!(
+        "scoring {} by m_{}",
+        args.library.display(),
+        args.measure.name()
+    ));
+    spinner.enable_steady_tick(std::time::Duration::from_millis(200));
+    let selection =
+        wrenchpilot_sitl::library::select(&args.library, &airframe, &alloc, args.measure)
+            .with_context(|| format!("selecting for {}", args.airframe.display()))?;
+    spinner.finish_and_clear();
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&selection)?);
+        return Ok(());
+    }
+    let mut out = String::new();
+    writeln!(
+        out,
+        "m_{} for {} ({}; {}): {} interactions, {:.2} s",
+        selection.measure,
+        airframe.name,
+        args.library.display(),
+        if args.measure.higher_is_better() {
+            "higher is more similar"
+        } else {
+            "lower is more similar"
+        },
+        selection.interactions,
+        selection.wall_s
+    )?;
+    for (k, r) in selection.ranking.iter().enumerate() {
+        writeln!(
+            out,
+            "{:>3}. {:<24} {} rotors  {:>12.4}  seed {}",
+            k + 1,
+            r.entry,
+            r.rotors,
+            r.score,
+            r.seed
+        )?;
+    }
+    for (name, why) in &selection.skipped {
+        writeln!(out, "     {name}: skipped, {why}")?;
+    }
+    print!("{out}");
+    Ok(())
 }
 
 fn sample_cmd(args: &SampleArgs, repo: &Path) -> Result<()> {

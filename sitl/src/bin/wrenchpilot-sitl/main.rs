@@ -225,6 +225,12 @@ struct TrainArgs {
     /// Resume a checkpoint directory exactly.
     #[arg(long)]
     resume: Option<PathBuf>,
+    /// Jump-start from a policy library (`library build`): initialize from
+    /// the entry whose policy earns the highest return on this airframe
+    /// (m_r, flown through its allocation net); the interactions that
+    /// costs are counted in the run's.
+    #[arg(long)]
+    library: Option<PathBuf>,
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Stop after this many environment interactions.
@@ -718,6 +724,7 @@ fn train_controller(args: &TrainArgs) -> Result<()> {
     }
     opts.init_from = args.init_from.clone();
     opts.resume = args.resume.clone();
+    opts.library = args.library.clone();
     opts.seed = args.seed;
     opts.max_steps = args.max_steps;
     opts.target_reward = args.target_reward;
@@ -735,6 +742,15 @@ fn train_controller(args: &TrainArgs) -> Result<()> {
         opts.ppo.epochs = e;
     }
     let mut setup = ppo::setup(&opts)?;
+    if let Some(sel) = &setup.selection {
+        wrenchpilot::outln!(
+            "jump-start from {} (m_r {:.1}; scoring the library took {} interactions, {:.1} s)",
+            sel.entry,
+            sel.score,
+            sel.interactions,
+            sel.wall_s
+        );
+    }
     let bar = ProgressBar::new(opts.max_steps);
     bar.set_style(
         ProgressStyle::with_template(

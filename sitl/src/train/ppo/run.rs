@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use wrenchpilot::Airframe;
-use wrenchpilot::policy::{AllocationKind, NetAllocator, ObservationFrame};
+use wrenchpilot::policy::{AllocationKind, LibrarySelection, NetAllocator, ObservationFrame};
 
 use super::checkpoint::{self, CheckpointError};
 use super::deterministic::{DETERMINISTIC_EVERY, PolicyEvaluator};
@@ -41,6 +41,11 @@ pub struct TrainOptions {
     pub init_from: Option<PathBuf>,
     /// Resume this checkpoint directory exactly (counters, curve, envs).
     pub resume: Option<PathBuf>,
+    /// Jump-start from this policy library (Algorithm 1): the entry whose
+    /// policy earns the highest return on this airframe (`m_r`) is the
+    /// `init_from`; the interactions spent scoring count as the run's
+    /// first (its curve starts there, `max_steps` includes them).
+    pub library: Option<PathBuf>,
     /// Seed.
     pub seed: u64,
     /// Stop after this many environment interactions.
@@ -182,6 +187,7 @@ impl TrainOptions {
             reward_file: None,
             randomization: None,
             init_from: None,
+            library: None,
             resume: None,
             seed: 0,
             max_steps: 20_000_000,
@@ -234,6 +240,11 @@ pub struct Setup {
     pub ppo: Ppo,
     /// Flies the learner's mean action (deterministic measure, validation).
     pub evaluator: PolicyEvaluator,
+    /// The checkpoint the learner was initialized from (`--init-from`, or
+    /// the library's choice).
+    pub init_from: Option<PathBuf>,
+    /// The library's choice, with what it cost.
+    pub selection: Option<LibrarySelection>,
 }
 
 /// Loads everything `opts` names and builds the trainer.
@@ -276,7 +287,38 @@ pub fn setup(opts: &TrainOptions) -> Result<Setup, TrainError> {
     env_cfg.observation = opts.observation;
     env_cfg.init = crate::env::InitDistribution::for_frame(opts.observation);
     let mut env = VecEnv::new(&airframe, frozen, env_cfg)?;
-    for dir in [&opts.resume, &opts.init_from].into_iter().flatten() {
+    let mut init_from = opts.init_from.clone();
+    let selection = match &opts.library {
+        None => None,
+        Some(_) if opts.init_from.is_some() || opts.resume.is_some() => {
+            return Err(TrainError::Step {
+                step: "settings",
+                message: "--library picks the checkpoint itself: not with --init-from or --resume"
+                    .into(),
+            });
+        }
+        Some(library) => {
+            let sel = step(
+                "library selection",
+                crate::library::select(library, &airframe, &alloc_dir, crate::library::Measure::R),
+            )?;
+            let top = &sel.ranking[0];
+            tracing::info!(
+                entry = %top.entry, score = top.score, interactions = sel.interactions,
+                wall_s = sel.wall_s, "jump-start: the library entry with the highest m_r"
+            );
+            init_from = Some(top.checkpoint.clone());
+            Some(LibrarySelection {
+                library: library.display().to_string(),
+                measure: sel.measure.into(),
+                entry: top.entry.clone(),
+                score: top.score,
+                interactions: sel.interactions,
+                wall_s: sel.wall_s,
+            })
+        }
+    };
+    for dir in [&opts.resume, &init_from].into_iter().flatten() {
         check_observation(dir, opts.observation)?;
     }
     let learner = if let Some(dir) = &opts.resume {
@@ -290,14 +332,14 @@ pub fn setup(opts: &TrainOptions) -> Result<Setup, TrainError> {
         })?;
         env.restore(&snap)?;
         learner
-    } else if let Some(dir) = &opts.init_from {
+    } else if let Some(dir) = &init_from {
         let (mut learner, _) = checkpoint::load(dir, &opts.ppo)?;
         // Algorithm 1: weights, optimizer moments and statistics carry
         // over; the run's own counters, curve and seed start fresh.
         learner.config = opts.ppo.clone();
         learner.seed = opts.seed;
         learner.iteration = 0;
-        learner.env_steps = 0;
+        learner.env_steps = selection.as_ref().map_or(0, |s| s.interactions);
         learner.curve.clear();
         learner.disc_return = vec![0.0; opts.n_envs];
         learner
@@ -311,6 +353,8 @@ pub fn setup(opts: &TrainOptions) -> Result<Setup, TrainError> {
         alloc_kind,
         ppo,
         evaluator,
+        init_from,
+        selection,
     })
 }
 
@@ -753,7 +797,8 @@ pub fn write_outputs(
             wall_s: outcome.wall_s,
             success_rate: exported_point.map_or(f64::NAN, |p| p.success_rate),
             exported_iteration: exported_point.map(|p| p.iteration),
-            init_from: opts.init_from.as_ref().map(|p| p.display().to_string()),
+            init_from: setup.init_from.as_ref().map(|p| p.display().to_string()),
+            selection: setup.selection.clone(),
             created_by: concat!("wrenchpilot-sitl ", env!("CARGO_PKG_VERSION")).into(),
         },
     };

@@ -1,0 +1,392 @@
+//! The similarity measures (issue #13 §3) on cases with known answers, and
+//! the selection from a small hand-made library.
+
+use std::path::{Path, PathBuf};
+
+use nalgebra::Vector3;
+use wrenchpilot::Airframe;
+use wrenchpilot::policy::{AllocationKind, NetAllocator};
+use wrenchpilot_sitl::env::{FrozenAllocation, RewardKind, RewardTable};
+use wrenchpilot_sitl::library::{
+    Measure, RewardMeasureSettings, acceleration_map, admissible_accelerations,
+    augmented_parameters, m_c, m_r, m_wd, rotor_rotation, select,
+};
+use wrenchpilot_sitl::train::ppo::{PpoConfig, checkpoint};
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn airframe(name: &str) -> Airframe {
+    Airframe::load(&root().join(format!("params/airframes/{name}.toml"))).unwrap()
+}
+
+#[test]
+fn rotor_rotations_take_body_z_onto_the_axis() {
+    for axis in [
+        Vector3::z(),
+        -Vector3::z(),
+        Vector3::new(0.3, -0.2, 0.93).normalize(),
+        Vector3::x(),
+    ] {
+        let r = rotor_rotation(&axis);
+        assert!((r * Vector3::z() - axis).norm() < 1e-12, "{axis:?}");
+        assert!((r.transpose() * r - nalgebra::Matrix3::identity()).norm() < 1e-12);
+        assert!((r.determinant() - 1.0).abs() < 1e-12);
+    }
+}
+
+#[test]
+fn m_c_is_zero_for_the_same_airframe_and_the_shift_for_a_moved_rotor() {
+    let a = airframe("quad_x");
+    assert_eq!(m_c(&a, &a).unwrap(), 0.0);
+    assert_eq!(augmented_parameters(&a).len(), 4 * 9 + 9);
+    let mut b = a.clone();
+    let d = Vector3::new(0.01, -0.02, 0.005);
+    b.rotors[2].position += d;
+    assert!((m_c(&a, &b).unwrap() - d.norm()).abs() < 1e-12);
+    // A known inertia change: ΔJ_xx alone.
+    let mut c = a.clone();
+    c.inertia[(0, 0)] += 1e-3;
+    assert!((m_c(&a, &c).unwrap() - 1e-3).abs() < 1e-12);
+    // Rotor counts differ: refused, naming both.
+    let err = m_c(&a, &airframe("hex_x")).unwrap_err().to_string();
+    assert!(err.contains("quad_x") && err.contains("hex_x"), "{err}");
+}
+
+#[test]
+fn admissible_samples_are_uniform_in_the_set() {
+    // Where there are as many rotors as the set has dimensions (quad_x: 4
+    // and rank 4; hex_random: 6 and rank 6) the set is a parallelotope and
+    // its thrusts are unique: uniform in the set means uniform thrusts in
+    // their box. So each thrust, recovered by the pseudo-inverse
+    // independently of the sampler's QP, must lie within its bounds and be
+    // uniform between them (quartile fractions within 0.06 of 1/4 at 1000
+    // samples: about 4 standard deviations).
+    for name in ["quad_x", "hex_random"] {
+        let af = airframe(name);
+        let a = acceleration_map(&af);
+        let n = 1000;
+        let samples = admissible_accelerations(&af, n, 5).unwrap();
+        assert_eq!(samples.len(), n);
+        let pinv = a.clone().pseudo_inverse(1e-12).unwrap();
+        let mut quartiles = vec![[0usize; 4]; af.rotor_count()];
+        for s in &samples {
+            let p = nalgebra::DVector::from_column_slice(s.as_slice());
+            let u = &pinv * &p;
+            assert!(
+                (&a * &u - &p).norm() < 1e-9 * p.norm().max(1.0),
+                "{name}: off the set's span"
+            );
+            for (i, r) in af.rotors.iter().enumerate() {
+                let f = (u[i] - r.thrust_min) / r.thrust_range();
+                // The sampler accepts a residual of 1e-7 of the set's size.
+                assert!((-1e-5..=1.0 + 1e-5).contains(&f), "{name} rotor {i}: {f}");
+                quartiles[i][((f * 4.0) as usize).min(3)] += 1;
+            }
+        }
+        for (i, q) in quartiles.iter().enumerate() {
+            for &c in q {
+                let frac = c as f64 / n as f64;
+                assert!(
+                    (frac - 0.25).abs() < 0.06,
+                    "{name} rotor {i}: quartiles {q:?}"
+                );
+            }
+        }
+    }
+    // hex_x is planar: six rotors, a rank-4 set, so the thrusts are not
+    // unique and their images would crowd its middle. Samples must stay in
+    // the set's extent and reach out to it along every axis it spans.
+    let af = airframe("hex_x");
+    let a = acceleration_map(&af);
+    let samples = admissible_accelerations(&af, 1000, 5).unwrap();
+    for k in 0..6 {
+        let (mut lo, mut hi) = (0.0, 0.0);
+        for (i, r) in af.rotors.iter().enumerate() {
+            let c = a[(k, i)];
+            lo += (c * r.thrust_min).min(c * r.thrust_max);
+            hi += (c * r.thrust_min).max(c * r.thrust_max);
+        }
+        let (smin, smax) = samples
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), s| {
+                (l.min(s[k]), h.max(s[k]))
+            });
+        let span = hi - lo;
+        if span < 1e-9 {
+            assert!(smin.abs() < 1e-9 && smax.abs() < 1e-9, "hex_x axis {k}");
+            continue;
+        }
+        assert!(
+            smin >= lo - 1e-9 * span && smax <= hi + 1e-9 * span,
+            "hex_x axis {k}"
+        );
+        assert!(
+            (smax - smin) > 0.6 * span,
+            "hex_x axis {k}: {} of {span}",
+            smax - smin
+        );
+    }
+}
+
+#[test]
+fn m_wd_is_zero_for_the_same_airframe_and_grows_with_the_difference() {
+    let a = airframe("quad_x");
+    assert_eq!(m_wd(&a, &a, 1).unwrap(), 0.0);
+    let heavier = |f: f64| {
+        let mut b = a.clone();
+        b.mass *= f;
+        b
+    };
+    let near = m_wd(&a, &heavier(1.1), 1).unwrap();
+    let far = m_wd(&a, &heavier(1.6), 1).unwrap();
+    assert!(0.0 < near && near < far, "{near} {far}");
+    // Another rotor count is fine for m_wd (the sets live in one space).
+    assert!(m_wd(&a, &airframe("hex_x"), 1).unwrap() > near);
+}
+
+fn learner(bundle: &str) -> wrenchpilot_sitl::train::ppo::Learner {
+    let dir = root()
+        .join("models")
+        .join(bundle)
+        .join("controller_checkpoint");
+    checkpoint::load(&dir, &PpoConfig::default()).unwrap().0
+}
+
+#[test]
+fn m_r_ranks_the_airframes_own_policy_above_another_airframes() {
+    let quad = airframe("quad_x");
+    let net = NetAllocator::load(
+        &root().join("models/quad_x"),
+        AllocationKind::Unconstrained,
+        &quad,
+    )
+    .unwrap();
+    let alloc = FrozenAllocation::from_onnx(net.net()).unwrap();
+    let reward = RewardTable::shipped()
+        .unwrap()
+        .get(RewardKind::PositionOnly)
+        .clone();
+    let settings = RewardMeasureSettings {
+        n_envs: 64,
+        ..RewardMeasureSettings::default()
+    };
+    let own = m_r(
+        &learner("quad_x"),
+        &quad,
+        alloc.clone(),
+        reward.clone(),
+        &settings,
+    )
+    .unwrap();
+    let other = m_r(&learner("hex_x"), &quad, alloc, reward, &settings).unwrap();
+    println!("m_r on quad_x: its own policy {own:?}, hex_x's {other:?}");
+    // One episode of 500 steps per environment, a crash ends it early.
+    for m in [&own, &other] {
+        assert!(m.interactions <= 64 * 500);
+        assert_eq!(m.interactions == 64 * 500, m.crashes == 0, "{m:?}");
+    }
+    assert!(own.mean_return > other.mean_return, "{own:?} vs {other:?}");
+}
+
+/// A library made by hand from the shipped checkpoints: `own` (quad_x),
+/// `hex` (hex_x) and `dropped` (no seed reached the goal).
+fn hand_made_library(dir: &Path) {
+    use wrenchpilot_sitl::library::{
+        BuildSettings, ENTRY_FILE, ENTRY_FORMAT_VERSION, EntryRecord, EntrySettings, IndexRow,
+        LIBRARY_FILE, LIBRARY_FORMAT_VERSION, LibraryIndex, SeedRecord,
+    };
+    let _ = std::fs::remove_dir_all(dir);
+    let settings = EntrySettings::library();
+    let mut rows = Vec::new();
+    for (name, frame, bundle, learned) in [
+        ("own", "quad_x", "quad_x", true),
+        ("hex", "hex_x", "hex_x", true),
+        ("dropped", "quad_x", "quad_x", false),
+    ] {
+        let e = dir.join("entries").join(name);
+        let ck = e.join("seed-0/controller_checkpoint");
+        std::fs::create_dir_all(&ck).unwrap();
+        std::fs::copy(
+            root().join(format!("params/airframes/{frame}.toml")),
+            e.join("airframe.toml"),
+        )
+        .unwrap();
+        let src = root()
+            .join("models")
+            .join(bundle)
+            .join("controller_checkpoint");
+        for f in std::fs::read_dir(&src).unwrap() {
+            let f = f.unwrap();
+            std::fs::copy(f.path(), ck.join(f.file_name())).unwrap();
+        }
+        let record = EntryRecord {
+            format_version: ENTRY_FORMAT_VERSION,
+            airframe: frame.into(),
+            airframe_sha256: String::new(),
+            status: if learned { "learned" } else { "discarded" }.into(),
+            settings: settings.clone(),
+            seeds: vec![SeedRecord {
+                format_version: ENTRY_FORMAT_VERSION,
+                seed: 0,
+                interactions_to_goal: learned.then_some(1_000_000),
+                interactions: 1_000_000,
+                stopped: "target".into(),
+                wall_s: 1.0,
+                best_det_success: Some(0.96),
+            }],
+            allocation_max_error: 0.0,
+            provenance: "test".into(),
+        };
+        std::fs::write(e.join(ENTRY_FILE), toml::to_string(&record).unwrap()).unwrap();
+        rows.push(IndexRow {
+            name: name.into(),
+            family: frame.into(),
+            rotors: airframe(frame).rotor_count(),
+            base: rows.len(),
+            neighbour: None,
+            status: record.status.clone(),
+            median_interactions: record.median_interactions(),
+        });
+    }
+    let index = LibraryIndex {
+        format_version: LIBRARY_FORMAT_VERSION,
+        settings: BuildSettings {
+            families: vec!["quad".into(), "hex".into()],
+            count: 1,
+            neighbours: 0,
+            sampling_seed: 1,
+            entry: settings,
+        },
+        entries: rows,
+        rejected: Default::default(),
+    };
+    std::fs::write(dir.join(LIBRARY_FILE), toml::to_string(&index).unwrap()).unwrap();
+}
+
+#[test]
+fn select_ranks_a_hand_made_library_by_each_measure() {
+    let dir = std::env::temp_dir().join(format!("wp-select-{}", std::process::id()));
+    hand_made_library(&dir);
+    let quad = airframe("quad_x");
+    let alloc = root().join("models/quad_x");
+    for measure in [Measure::R, Measure::Wd, Measure::C] {
+        let s = select(&dir, &quad, &alloc, measure).unwrap();
+        let names: Vec<&str> = s.ranking.iter().map(|r| r.entry.as_str()).collect();
+        assert_eq!(names[0], "own", "{measure:?}: {names:?}");
+        assert!(s.skipped.iter().any(|(n, _)| n == "dropped"), "{measure:?}");
+        assert!(
+            s.ranking[0]
+                .checkpoint
+                .ends_with("seed-0/controller_checkpoint")
+        );
+        match measure {
+            Measure::R => {
+                assert_eq!(names, ["own", "hex"]);
+                assert!(s.interactions > 0);
+            }
+            Measure::Wd => {
+                assert_eq!(s.ranking[0].score, 0.0);
+                assert_eq!(s.interactions, 0);
+            }
+            Measure::C => {
+                // hex_x has six rotors: not comparable by m_c.
+                assert_eq!(names, ["own"]);
+                assert!(
+                    s.skipped
+                        .iter()
+                        .any(|(n, why)| n == "hex" && why.contains("rotor"))
+                );
+            }
+        }
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_library_jump_start_initializes_from_the_best_entry_and_counts_its_cost() {
+    use wrenchpilot_sitl::train::ppo::{self, TrainOptions};
+    let dir = std::env::temp_dir().join(format!("wp-jump-{}", std::process::id()));
+    hand_made_library(&dir);
+    let mut opts = TrainOptions::new(root().join("params/airframes/quad_x.toml"), dir.join("run"));
+    opts.n_envs = 16;
+    opts.reward = RewardKind::PositionOnly;
+    opts.library = Some(dir.clone());
+    let s = ppo::setup(&opts).unwrap();
+    let sel = s.selection.clone().expect("a selection");
+    assert_eq!(sel.entry, "own");
+    assert_eq!(sel.measure, "r");
+    assert!(sel.interactions > 0);
+    // The learner is the entry's, and the run's interactions start at what
+    // the selection cost.
+    let own = learner("quad_x");
+    assert_eq!(s.ppo.learner.actor.params(), own.actor.params());
+    assert_eq!(s.ppo.learner.adam_critic.v(), own.adam_critic.v());
+    assert_eq!(s.ppo.learner.env_steps, sel.interactions);
+    assert!(
+        s.init_from
+            .as_ref()
+            .unwrap()
+            .ends_with("entries/own/seed-0/controller_checkpoint")
+    );
+    // With --init-from as well it is refused.
+    let mut both = opts.clone();
+    both.init_from = Some(dir.join("entries/hex/seed-0/controller_checkpoint"));
+    let err = ppo::setup(&both).err().expect("refused").to_string();
+    assert!(err.contains("--library"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn the_savings_experiment_runs_end_to_end_on_a_tiny_budget() {
+    use wrenchpilot_sitl::library::{
+        EntrySettings, SavingsSettings, Variant, savings, summarize, write_savings,
+    };
+    let dir = std::env::temp_dir().join(format!("wp-savings-{}", std::process::id()));
+    hand_made_library(&dir);
+    let settings = SavingsSettings {
+        airframes: vec![root().join("params/airframes/quad_x.toml")],
+        variants: vec![Variant::Full, Variant::Cross, Variant::Random],
+        training: EntrySettings {
+            seeds: vec![0],
+            max_steps: 20_000,
+            target_success: 0.95,
+            n_envs: 16,
+            alloc_samples: 2_000,
+        },
+    };
+    let out = dir.join("out");
+    let runs = savings(&dir, &settings, &out, |_| {}).unwrap();
+    let kinds: Vec<(&str, &str)> = runs.iter().map(|r| (r.variant, r.entry.as_str())).collect();
+    // m_r over the whole library picks quad_x's own policy; over the other
+    // rotor count the hex; the random pick is one of the learned entries.
+    assert_eq!(kinds[0], ("scratch", ""));
+    assert_eq!(kinds[1], ("full", "own"));
+    assert_eq!(kinds[2], ("cross", "hex"));
+    assert!(["own", "hex"].contains(&kinds[3].1), "{kinds:?}");
+    // Scoring is counted: a jump-started run starts at its cost (here more
+    // than the 20 k budget: it ends where it starts, without the goal).
+    assert!(runs[1].scoring_interactions > 20_000, "{:?}", runs[1]);
+    assert_eq!(runs[1].interactions, runs[1].scoring_interactions);
+    assert!(runs[1].interactions_to_goal.is_none());
+    // Scratch uses its budget; the random pick uses its budget or reaches
+    // the goal (hex_x's policy flies quad_x well enough to meet it).
+    let spent = |r: &wrenchpilot_sitl::library::SavingsRun| {
+        r.interactions >= 20_000 || r.interactions_to_goal == Some(r.interactions)
+    };
+    assert!(
+        runs[0].interactions >= 20_000 && spent(&runs[3]),
+        "{runs:?}"
+    );
+    assert_eq!(runs[3].scoring_interactions, 0);
+    let rows = summarize(&runs, settings.training.max_steps);
+    let written = write_savings(&out, &runs, &rows).unwrap();
+    let csv = std::fs::read_to_string(&written[1]).unwrap();
+    assert!(
+        csv.starts_with("rotors,variant,savings_median,savings_p25,savings_p75\n"),
+        "{csv}"
+    );
+    assert_eq!(csv.lines().count(), 1 + rows.len());
+    std::fs::remove_dir_all(&dir).ok();
+}
