@@ -2,9 +2,11 @@
 //! airframes, trained once each, from which a new airframe's training is
 //! initialized. So far: the airframe sampler, one entry's training,
 //! building a library of them, the three similarity measures, the
-//! selection by one of them, and the savings experiment (Fig. 7).
+//! selection by one of them, the savings experiment (Fig. 7) and the
+//! measures' correlation with the savings (Table I).
 
 mod build;
+mod correlate;
 mod entry;
 mod reward_measure;
 mod sampling;
@@ -15,6 +17,10 @@ mod similarity;
 pub use build::{
     BuildError, BuildProgress, BuildSettings, IndexRow, LIBRARY_FILE, LIBRARY_FORMAT_VERSION,
     LibraryIndex, build_library,
+};
+pub use correlate::{
+    CorrelationRow, GOALS, PERMUTATIONS, PairRun, correlate_runs, correlation_rows, ranks,
+    spearman, spearman_test, write_correlation,
 };
 pub use entry::{
     ENTRY_FILE, ENTRY_FORMAT_VERSION, EntryError, EntryProgress, EntryRecord, EntrySettings,

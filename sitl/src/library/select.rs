@@ -101,7 +101,7 @@ pub enum SelectError {
     Empty(PathBuf),
 }
 
-fn read_toml<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, SelectError> {
+pub(super) fn read_toml<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, SelectError> {
     let file = |message: String| SelectError::File {
         path: path.to_path_buf(),
         message,

@@ -44,6 +44,28 @@ pub enum LibraryCommand {
     /// writes runs.csv and savings.csv (median and quartiles of the
     /// interactions saved, scoring counted against them) to --out.
     Savings(SavingsArgs),
+    /// The paper's Table I: retrain library entries, each from --pairs
+    /// other entries of its rotor count (drawn with --seed), and report the
+    /// Spearman |ρ| of m_c, m_wd and m_r with the interactions saved at
+    /// several goal levels, with permutation p-values; writes pairs.csv and
+    /// correlation.csv to --out.
+    Correlate(CorrelateArgs),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct CorrelateArgs {
+    /// Library directory.
+    #[arg(long, default_value = "models/library")]
+    library: PathBuf,
+    /// Source entries per retrained entry.
+    #[arg(long, default_value_t = 3, value_parser = wrenchpilot::arg_range::size(1, 1000))]
+    pairs: usize,
+    /// Seed of the pairing and the retraining seeds.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Output directory.
+    #[arg(long, default_value = "results/library")]
+    out: PathBuf,
 }
 
 #[derive(clap::Args, Debug)]
@@ -188,7 +210,43 @@ pub fn library_cmd(cmd: &LibraryCommand, repo: &Path) -> Result<()> {
         LibraryCommand::Build(args) => build_cmd(args, repo),
         LibraryCommand::Select(args) => select_cmd(args, repo),
         LibraryCommand::Savings(args) => savings_cmd(args),
+        LibraryCommand::Correlate(args) => correlate_cmd(args),
     }
+}
+
+fn correlate_cmd(args: &CorrelateArgs) -> Result<()> {
+    use wrenchpilot_sitl::library::{correlate_runs, correlation_rows, write_correlation};
+    let bar = ProgressBar::new(0);
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} pairs {msg}")
+            .expect("template"),
+    );
+    let runs = correlate_runs(
+        &args.library,
+        args.pairs,
+        args.seed,
+        &args.out.join("pairs"),
+        |k, n, target, source| {
+            bar.set_length(n as u64);
+            bar.set_position(k as u64);
+            bar.set_message(format!("{target} from {source}"));
+        },
+    )?;
+    bar.finish_and_clear();
+    let rows = correlation_rows(&runs);
+    let written = write_correlation(&args.out, &runs, &rows)
+        .with_context(|| format!("writing to {}", args.out.display()))?;
+    println!("measure rotors goal  |rho|  p      pairs");
+    for r in &rows {
+        println!(
+            "{:<7} {:>6} {:>4.2} {:>6.3} {:>6.4} {}",
+            r.measure, r.rotors, r.goal, r.abs_rho, r.p_value, r.pairs
+        );
+    }
+    for f in written {
+        println!("wrote {}", f.display());
+    }
+    Ok(())
 }
 
 fn savings_cmd(args: &SavingsArgs) -> Result<()> {

@@ -1,0 +1,377 @@
+//! The paper's Table I: does a similarity measure predict how much a
+//! jump-start saves? Entries of the library are retrained, each from other
+//! entries of its rotor count, and the interactions each needs to reach a
+//! goal are compared with its own from-scratch training (its entry's
+//! learning curve); the Spearman correlation of each measure with the
+//! interactions saved, and its p-value, are reported per rotor count and
+//! goal level.
+
+use std::path::{Path, PathBuf};
+
+use rand::rngs::StdRng;
+use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
+use wrenchpilot::Airframe;
+use wrenchpilot::policy::{AllocationKind, NetAllocator};
+
+use super::build::{IndexRow, LIBRARY_FILE, LibraryIndex};
+use super::entry::{ENTRY_FILE, EntryRecord, EntrySettings, run_options};
+use super::reward_measure::{RewardMeasureSettings, m_r};
+use super::select::{SelectError, entry_checkpoint, read_toml};
+use super::similarity::{m_c, m_wd};
+use crate::env::{FrozenAllocation, RewardKind, RewardTable};
+use crate::train::ppo::{PpoConfig, checkpoint, setup, train};
+
+/// Goal levels of the deterministic success at which savings are read.
+pub const GOALS: [f64; 4] = [0.5, 0.7, 0.9, 0.95];
+
+/// Shuffles of the permutation test behind each p-value.
+pub const PERMUTATIONS: usize = 10_000;
+
+/// One retraining: `target` initialized from `source`.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct PairRun {
+    /// The entry retrained.
+    pub target: String,
+    /// The entry it started from.
+    pub source: String,
+    /// Rotor count.
+    pub rotors: usize,
+    /// `m_c`, `m_wd`, `m_r` of the pair.
+    pub m_c: f64,
+    /// See above.
+    pub m_wd: f64,
+    /// See above.
+    pub m_r: f64,
+    /// Interactions saved against the target's scratch run, per goal of
+    /// [`GOALS`] (NaN where either did not reach it).
+    pub saved: Vec<f64>,
+}
+
+/// One row of `correlation.csv`.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct CorrelationRow {
+    /// `c`, `wd` or `r`.
+    pub measure: &'static str,
+    /// Rotor count.
+    pub rotors: usize,
+    /// Goal level (deterministic success).
+    pub goal: f64,
+    /// |Spearman ρ| of the measure and the interactions saved.
+    pub abs_rho: f64,
+    /// Two-sided permutation p-value.
+    pub p_value: f64,
+    /// Pairs it is over.
+    pub pairs: usize,
+}
+
+/// Average ranks (1-based) of `x`, ties sharing their mean rank.
+pub fn ranks(x: &[f64]) -> Vec<f64> {
+    let mut idx: Vec<usize> = (0..x.len()).collect();
+    idx.sort_by(|&a, &b| x[a].total_cmp(&x[b]));
+    let mut r = vec![0.0; x.len()];
+    let mut i = 0;
+    while i < idx.len() {
+        let mut j = i;
+        while j + 1 < idx.len() && x[idx[j + 1]] == x[idx[i]] {
+            j += 1;
+        }
+        let mean = (i + j) as f64 / 2.0 + 1.0;
+        for &k in &idx[i..=j] {
+            r[k] = mean;
+        }
+        i = j + 1;
+    }
+    r
+}
+
+fn pearson(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len() as f64;
+    let (ma, mb) = (a.iter().sum::<f64>() / n, b.iter().sum::<f64>() / n);
+    let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
+    for (x, y) in a.iter().zip(b) {
+        sab += (x - ma) * (y - mb);
+        saa += (x - ma) * (x - ma);
+        sbb += (y - mb) * (y - mb);
+    }
+    sab / (saa * sbb).sqrt()
+}
+
+/// Spearman's ρ of `a` and `b`.
+pub fn spearman(a: &[f64], b: &[f64]) -> f64 {
+    pearson(&ranks(a), &ranks(b))
+}
+
+/// ρ and its two-sided permutation p-value: the fraction of `shuffles`
+/// seeded reorderings of `b` whose |ρ| is at least the observed one (with
+/// the observed counted once, so it is never 0).
+pub fn spearman_test(a: &[f64], b: &[f64], shuffles: usize, seed: u64) -> (f64, f64) {
+    let rho = spearman(a, b);
+    let (ra, mut rb) = (ranks(a), ranks(b));
+    let mut rng = StdRng::seed_from_u64(seed);
+    let mut at_least = 1usize;
+    for _ in 0..shuffles {
+        rb.shuffle(&mut rng);
+        if pearson(&ra, &rb).abs() >= rho.abs() - 1e-12 {
+            at_least += 1;
+        }
+    }
+    (rho, at_least as f64 / (shuffles + 1) as f64)
+}
+
+/// Interactions at which a learning curve (`learning_curve.csv`) first
+/// shows a deterministic success of at least `goal`.
+fn first_reached(curve: &[(f64, f64)], goal: f64) -> f64 {
+    curve
+        .iter()
+        .find(|(_, s)| *s >= goal)
+        .map_or(f64::NAN, |(n, _)| *n)
+}
+
+fn read_curve(path: &Path) -> Result<Vec<(f64, f64)>, SelectError> {
+    let text = wrenchpilot::files::read_bounded_string(path, wrenchpilot::files::TEXT_FILE_LIMIT)
+        .map_err(|e| SelectError::File {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name);
+    let (Some(n), Some(d)) = (col("env_steps"), col("det_success")) else {
+        return Err(SelectError::File {
+            path: path.to_path_buf(),
+            message: "no env_steps and det_success columns".into(),
+        });
+    };
+    Ok(lines
+        .filter_map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            Some((f.get(n)?.parse().ok()?, f.get(d)?.parse().ok()?))
+        })
+        .filter(|(_, s): &(f64, f64)| s.is_finite())
+        .collect())
+}
+
+/// Retrains up to `pairs_per_target` (target, source) pairs per learned
+/// entry of the library (sources drawn at random among the other learned
+/// entries of its rotor count, `seed`), each with the library's training
+/// settings from the source's checkpoint; returns every pair with its
+/// three measures and interactions saved.
+pub fn correlate_runs(
+    library: &Path,
+    pairs_per_target: usize,
+    seed: u64,
+    out: &Path,
+    mut progress: impl FnMut(usize, usize, &str, &str),
+) -> Result<Vec<PairRun>, SelectError> {
+    let index: LibraryIndex = read_toml(&library.join(LIBRARY_FILE))?;
+    let settings: EntrySettings = index.settings.entry.clone();
+    let learned: Vec<&IndexRow> = index
+        .entries
+        .iter()
+        .filter(|r| r.status == "learned")
+        .collect();
+    let mut rng = StdRng::seed_from_u64(seed);
+    let mut plan = Vec::new();
+    for t in &learned {
+        let mut others: Vec<&IndexRow> = learned
+            .iter()
+            .copied()
+            .filter(|s| s.rotors == t.rotors && s.name != t.name)
+            .collect();
+        others.shuffle(&mut rng);
+        for s in others.into_iter().take(pairs_per_target) {
+            plan.push((*t, s));
+        }
+    }
+    let reward = RewardTable::shipped()
+        .map_err(|message| SelectError::File {
+            path: "params/reward.toml".into(),
+            message,
+        })?
+        .get(RewardKind::PositionOnly)
+        .clone();
+    let mut runs = Vec::new();
+    for (k, (t, s)) in plan.iter().enumerate() {
+        progress(k, plan.len(), &t.name, &s.name);
+        let err = |message: String| SelectError::Entry {
+            entry: t.name.clone(),
+            message,
+        };
+        let tdir = library.join("entries").join(&t.name);
+        let t_af_path = tdir.join("airframe.toml");
+        let t_af = Airframe::load(&t_af_path).map_err(|e| err(e.to_string()))?;
+        let s_af = Airframe::load(&library.join("entries").join(&s.name).join("airframe.toml"))
+            .map_err(|e| err(e.to_string()))?;
+        // Scratch: the target's own entry training (its best seed).
+        let record: EntryRecord = read_toml(&tdir.join(ENTRY_FILE))?;
+        let t_seed = record
+            .seeds
+            .iter()
+            .filter_map(|r| Some((r.interactions_to_goal?, r.seed)))
+            .min()
+            .map(|(_, s)| s)
+            .ok_or_else(|| err("no seed reached the goal".into()))?;
+        let scratch = read_curve(&tdir.join(format!("seed-{t_seed}/learning_curve.csv")))?;
+        // The measures.
+        let source_ck = entry_checkpoint(library, &s.name)?;
+        let alloc_dir = tdir.join("alloc");
+        let net = NetAllocator::load(&alloc_dir, AllocationKind::Unconstrained, &t_af)
+            .map_err(|e| err(e.to_string()))?;
+        let alloc = FrozenAllocation::from_onnx(net.net()).map_err(|e| err(e.to_string()))?;
+        let (learner, _) =
+            checkpoint::load(&source_ck, &PpoConfig::default()).map_err(|e| err(e.to_string()))?;
+        let r = m_r(
+            &learner,
+            &t_af,
+            alloc,
+            reward.clone(),
+            &RewardMeasureSettings::default(),
+        )
+        .map_err(|e| err(e.to_string()))?;
+        let c = m_c(&t_af, &s_af).map_err(|e| err(e.to_string()))?;
+        let wd = m_wd(&t_af, &s_af, 1).map_err(|e| err(e.to_string()))?;
+        // The retraining, seeded per pair.
+        let run_seed: u64 = rng.random();
+        let mut opts = run_options(
+            &t_af_path,
+            out.join(format!("{}-from-{}", t.name, s.name)),
+            &alloc_dir,
+            run_seed,
+            &settings,
+        );
+        opts.init_from = Some(source_ck);
+        let mut st = setup(&opts).map_err(|e| err(e.to_string()))?;
+        train(&mut st, &opts, |_| {}).map_err(|e| err(e.to_string()))?;
+        let curve: Vec<(f64, f64)> = st
+            .ppo
+            .learner
+            .curve
+            .iter()
+            .filter(|p| p.det_success.is_finite())
+            .map(|p| (p.env_steps as f64, p.det_success))
+            .collect();
+        let saved = GOALS
+            .iter()
+            .map(|&g| first_reached(&scratch, g) - first_reached(&curve, g))
+            .collect();
+        runs.push(PairRun {
+            target: t.name.clone(),
+            source: s.name.clone(),
+            rotors: t.rotors,
+            m_c: c,
+            m_wd: wd,
+            m_r: r.mean_return,
+            saved,
+        });
+    }
+    Ok(runs)
+}
+
+/// The rows of `correlation.csv`: per measure, rotor count and goal, |ρ|
+/// of the measure against the interactions saved over the pairs where
+/// both runs reached the goal.
+pub fn correlation_rows(runs: &[PairRun]) -> Vec<CorrelationRow> {
+    let mut rows = Vec::new();
+    let mut rotor_counts: Vec<usize> = runs.iter().map(|r| r.rotors).collect();
+    rotor_counts.sort_unstable();
+    rotor_counts.dedup();
+    for (measure, get) in [
+        ("c", (|r: &PairRun| r.m_c) as fn(&PairRun) -> f64),
+        ("wd", |r: &PairRun| r.m_wd),
+        ("r", |r: &PairRun| r.m_r),
+    ] {
+        for &rotors in &rotor_counts {
+            for (g, &goal) in GOALS.iter().enumerate() {
+                let (xs, ys): (Vec<f64>, Vec<f64>) = runs
+                    .iter()
+                    .filter(|r| r.rotors == rotors && r.saved[g].is_finite())
+                    .map(|r| (get(r), r.saved[g]))
+                    .unzip();
+                if xs.len() < 3 {
+                    continue;
+                }
+                let (rho, p) = spearman_test(&xs, &ys, PERMUTATIONS, 0x007A_B1E1);
+                rows.push(CorrelationRow {
+                    measure,
+                    rotors,
+                    goal,
+                    abs_rho: rho.abs(),
+                    p_value: p,
+                    pairs: xs.len(),
+                });
+            }
+        }
+    }
+    rows
+}
+
+/// Writes `pairs.csv` and `correlation.csv` to `out`.
+pub fn write_correlation(
+    out: &Path,
+    runs: &[PairRun],
+    rows: &[CorrelationRow],
+) -> std::io::Result<Vec<PathBuf>> {
+    std::fs::create_dir_all(out)?;
+    let mut text = String::from("target,source,rotors,m_c,m_wd,m_r");
+    for g in GOALS {
+        text.push_str(&format!(",saved_at_{g}"));
+    }
+    text.push('\n');
+    for r in runs {
+        text.push_str(&format!(
+            "{},{},{},{},{},{}",
+            r.target, r.source, r.rotors, r.m_c, r.m_wd, r.m_r
+        ));
+        for s in &r.saved {
+            text.push_str(&format!(",{s}"));
+        }
+        text.push('\n');
+    }
+    let pairs = out.join("pairs.csv");
+    std::fs::write(&pairs, text)?;
+    let mut text = String::from("measure,rotors,goal,abs_rho,p_value\n");
+    for r in rows {
+        text.push_str(&format!(
+            "{},{},{},{:.4},{:.4}\n",
+            r.measure, r.rotors, r.goal, r.abs_rho, r.p_value
+        ));
+    }
+    let corr = out.join("correlation.csv");
+    std::fs::write(&corr, text)?;
+    Ok(vec![pairs, corr])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ranks_share_ties_and_spearman_matches_known_values() {
+        assert_eq!(ranks(&[10.0, 30.0, 20.0, 20.0]), vec![1.0, 4.0, 2.5, 2.5]);
+        // A monotone relation is ±1 whatever its shape.
+        let a = [1.0, 2.0, 3.0, 4.0, 5.0];
+        let b = [1.0, 8.0, 27.0, 64.0, 125.0];
+        assert!((spearman(&a, &b) - 1.0).abs() < 1e-12);
+        let rev: Vec<f64> = b.iter().rev().copied().collect();
+        assert!((spearman(&a, &rev) + 1.0).abs() < 1e-12);
+        // Without ties ρ = 1 − 6 Σd² / (n (n² − 1)): d = (1, −1, 0, 0, 0)
+        // gives 1 − 12/120 = 0.9.
+        let c = [2.0, 1.0, 3.0, 4.0, 5.0];
+        assert!((spearman(&a, &c) - 0.9).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_permutation_p_value_is_small_for_a_strong_relation_and_not_for_noise() {
+        let a: Vec<f64> = (0..20).map(|i| i as f64).collect();
+        let strong: Vec<f64> = a.iter().map(|x| x * x).collect();
+        let (rho, p) = spearman_test(&a, &strong, 2000, 1);
+        assert!((rho - 1.0).abs() < 1e-12);
+        // Only the identity order (and none of 2000 shuffles) reaches 1.
+        assert!(p < 0.002, "{p}");
+        let mut rng = StdRng::seed_from_u64(9);
+        let noise: Vec<f64> = (0..20).map(|_| rng.random::<f64>()).collect();
+        let (_, p) = spearman_test(&a, &noise, 2000, 1);
+        assert!(p > 0.01, "{p}");
+    }
+}
