@@ -17,9 +17,9 @@ use wrenchpilot::policy::{AllocationKind, NetAllocator};
 use super::build::{IndexRow, LIBRARY_FILE, LibraryIndex};
 use super::entry::{ENTRY_FILE, EntryRecord, EntrySettings, run_options};
 use super::reward_measure::{RewardMeasureSettings, m_r};
-use super::select::{SelectError, entry_checkpoint, read_toml};
+use super::select::{SelectError, entry_checkpoint, library_reward, read_toml};
 use super::similarity::{m_c, m_wd};
-use crate::env::{FrozenAllocation, RewardKind, RewardTable};
+use crate::env::FrozenAllocation;
 use crate::train::ppo::{PpoConfig, checkpoint, setup, train};
 
 /// Goal levels of the deterministic success at which savings are read.
@@ -184,13 +184,7 @@ pub fn correlate_runs(
             plan.push((*t, s));
         }
     }
-    let reward = RewardTable::shipped()
-        .map_err(|message| SelectError::File {
-            path: "params/reward.toml".into(),
-            message,
-        })?
-        .get(RewardKind::PositionOnly)
-        .clone();
+    let reward = library_reward()?;
     let mut runs = Vec::new();
     for (k, (t, s)) in plan.iter().enumerate() {
         progress(k, plan.len(), &t.name, &s.name);

@@ -12,7 +12,7 @@ use super::build::{IndexRow, LIBRARY_FILE, LibraryIndex};
 use super::entry::{ENTRY_FILE, EntryRecord};
 use super::reward_measure::{RewardMeasureSettings, m_r};
 use super::similarity::{m_c, m_wd};
-use crate::env::{FrozenAllocation, RewardKind, RewardTable};
+use crate::env::{FrozenAllocation, RewardKind, RewardTable, RewardWeights};
 use crate::train::ppo::{CONTROLLER_CHECKPOINT, PpoConfig, checkpoint};
 
 /// A similarity measure (paper §III-C).
@@ -111,6 +111,18 @@ pub(super) fn read_toml<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T
     toml::from_str(&text).map_err(|e| file(e.to_string()))
 }
 
+/// The reward every library run is trained and scored with (the shipped
+/// table's position-only weights).
+pub(super) fn library_reward() -> Result<RewardWeights, SelectError> {
+    Ok(RewardTable::shipped()
+        .map_err(|message| SelectError::File {
+            path: "params/reward.toml".into(),
+            message,
+        })?
+        .get(RewardKind::PositionOnly)
+        .clone())
+}
+
 /// Scores every learned entry of the library in `library` against
 /// `airframe` by `measure`; `m_r` flies the entries' policies through the
 /// new airframe's unconstrained allocation net in `alloc_dir`.
@@ -157,13 +169,7 @@ pub fn select_among(
     let start = Instant::now();
     let index: LibraryIndex = read_toml(&library.join(LIBRARY_FILE))?;
     let mut allocation = None;
-    let reward = RewardTable::shipped()
-        .map_err(|message| SelectError::File {
-            path: "params/reward.toml".into(),
-            message,
-        })?
-        .get(RewardKind::PositionOnly)
-        .clone();
+    let reward = library_reward()?;
     let mut ranking = Vec::new();
     let mut skipped = Vec::new();
     let mut interactions = 0u64;
