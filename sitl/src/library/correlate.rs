@@ -15,9 +15,9 @@ use wrenchpilot::Airframe;
 use wrenchpilot::policy::{AllocationKind, NetAllocator};
 
 use super::build::{IndexRow, LIBRARY_FILE, LibraryIndex};
-use super::entry::{ENTRY_FILE, EntryRecord, EntrySettings, run_options};
+use super::entry::{ENTRY_FILE, EntryRecord, EntrySettings, det_success_curve, run_options};
 use super::reward_measure::{RewardMeasureSettings, m_r};
-use super::select::{SelectError, entry_checkpoint, library_reward, read_toml};
+use super::select::{SelectError, best_seed, entry_checkpoint, library_reward, read_toml};
 use super::similarity::{m_c, m_wd};
 use crate::env::FrozenAllocation;
 use crate::train::ppo::{PpoConfig, checkpoint, setup, train};
@@ -199,13 +199,7 @@ pub fn correlate_runs(
             .map_err(|e| err(e.to_string()))?;
         // Scratch: the target's own entry training (its best seed).
         let record: EntryRecord = read_toml(&tdir.join(ENTRY_FILE))?;
-        let t_seed = record
-            .seeds
-            .iter()
-            .filter_map(|r| Some((r.interactions_to_goal?, r.seed)))
-            .min()
-            .map(|(_, s)| s)
-            .ok_or_else(|| err("no seed reached the goal".into()))?;
+        let t_seed = best_seed(&record).ok_or_else(|| err("no seed reached the goal".into()))?;
         let scratch = read_curve(&tdir.join(format!("seed-{t_seed}/learning_curve.csv")))?;
         // The measures.
         let source_ck = entry_checkpoint(library, &s.name)?;
@@ -237,14 +231,7 @@ pub fn correlate_runs(
         opts.init_from = Some(source_ck);
         let mut st = setup(&opts).map_err(|e| err(e.to_string()))?;
         train(&mut st, &opts, |_| {}).map_err(|e| err(e.to_string()))?;
-        let curve: Vec<(f64, f64)> = st
-            .ppo
-            .learner
-            .curve
-            .iter()
-            .filter(|p| p.det_success.is_finite())
-            .map(|p| (p.env_steps as f64, p.det_success))
-            .collect();
+        let curve = det_success_curve(&st.ppo.learner.curve);
         let saved = GOALS
             .iter()
             .map(|&g| first_reached(&scratch, g) - first_reached(&curve, g))

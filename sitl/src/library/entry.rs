@@ -237,6 +237,16 @@ pub(super) fn run_options(
     opts
 }
 
+/// The deterministic success (0–1) of a run's learning curve at each point
+/// it was flown, against interactions.
+pub(super) fn det_success_curve(curve: &[CurvePoint]) -> Vec<(f64, f64)> {
+    curve
+        .iter()
+        .filter(|p| p.det_success.is_finite())
+        .map(|p| (p.env_steps as f64, p.det_success))
+        .collect()
+}
+
 /// Trains (or finishes, or returns) the entry of `airframe` in `dir`.
 pub fn train_entry(
     airframe: &Path,

@@ -21,7 +21,7 @@ use rand::{Rng, SeedableRng};
 use wrenchpilot::policy::LibrarySelection;
 
 use super::build::{IndexRow, LIBRARY_FILE, LibraryIndex};
-use super::entry::{EntrySettings, fit_allocation, run_options};
+use super::entry::{EntrySettings, det_success_curve, fit_allocation, run_options};
 use super::select::{Measure, select_among};
 use crate::train::ppo::{setup, train};
 
@@ -303,14 +303,7 @@ pub fn savings(
                     interactions_to_goal: outcome.reached.as_ref().map(|p| p.env_steps),
                     interactions: outcome.env_steps,
                     wall_s: outcome.wall_s,
-                    curve: s
-                        .ppo
-                        .learner
-                        .curve
-                        .iter()
-                        .filter(|p| p.det_success.is_finite())
-                        .map(|p| (p.env_steps as f64, p.det_success))
-                        .collect(),
+                    curve: det_success_curve(&s.ppo.learner.curve),
                 };
                 progress(SavingsProgress::Done(&run));
                 runs.push(run);

@@ -148,7 +148,8 @@ pub fn entry_checkpoint(library: &Path, name: &str) -> Result<PathBuf, SelectErr
         })
 }
 
-fn best_seed(record: &EntryRecord) -> Option<u64> {
+/// The seed of an entry that reached the goal in the fewest interactions.
+pub(super) fn best_seed(record: &EntryRecord) -> Option<u64> {
     record
         .seeds
         .iter()
