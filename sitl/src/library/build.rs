@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use super::entry::{EntryError, EntryProgress, EntrySettings, train_entry};
+use super::entry::{EntryError, EntryProgress, EntryRecord, EntrySettings, train_entry};
 use super::sampling::{Sampler, SamplingConfig, SamplingError, airframe_toml};
 
 /// Version of `library.toml`.
@@ -87,6 +87,9 @@ pub enum BuildError {
         /// Why.
         source: Box<EntryError>,
     },
+    /// Submitting to Slurm or gathering its results.
+    #[error("slurm: {0}")]
+    Slurm(String),
     /// Files.
     #[error("{path}: {message}")]
     Io {
@@ -105,21 +108,67 @@ pub enum BuildProgress<'a> {
     Training(EntryProgress<'a>),
 }
 
-/// Builds (or resumes) the library in `dir`.
-pub fn build_library(
+/// One airframe of a library's plan: sampled and written, to be trained.
+#[derive(Clone, Debug)]
+pub struct PlannedEntry {
+    /// Family name.
+    pub family: String,
+    /// Rotor count.
+    pub rotors: usize,
+    /// Airframe (and entry directory) name.
+    pub name: String,
+    /// Base index in the family.
+    pub base: usize,
+    /// Neighbour index of its base, if it is a neighbour.
+    pub neighbour: Option<usize>,
+    /// Its airframe file under `DIR/airframes/`.
+    pub airframe: PathBuf,
+    /// Its entry directory, `DIR/entries/NAME`.
+    pub dir: PathBuf,
+}
+
+impl PlannedEntry {
+    /// Its row of the index, once trained.
+    pub fn row(&self, record: &EntryRecord) -> IndexRow {
+        IndexRow {
+            name: self.name.clone(),
+            family: self.family.clone(),
+            rotors: self.rotors,
+            base: self.base,
+            neighbour: self.neighbour,
+            status: record.status.clone(),
+            median_interactions: record.median_interactions(),
+        }
+    }
+}
+
+/// A library's plan: every sampled airframe (written to `DIR/airframes/`,
+/// reproducibly), in build order, and the rejected draws by reason.
+pub struct LibraryPlan {
+    /// The entries to train.
+    pub entries: Vec<PlannedEntry>,
+    /// Rejected sampling draws by reason, over the families.
+    pub rejected: std::collections::BTreeMap<String, u64>,
+}
+
+pub(super) fn io_error(path: &Path, e: &dyn std::fmt::Display) -> BuildError {
+    BuildError::Io {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    }
+}
+
+/// Samples every family of `settings` and writes the airframes into
+/// `dir/airframes/` (fast and reproducible: a resumed build gets the same
+/// files).
+pub fn plan_library(
     config: &SamplingConfig,
     settings: &BuildSettings,
     dir: &Path,
-    mut progress: impl FnMut(BuildProgress),
-) -> Result<LibraryIndex, BuildError> {
-    let io = |path: &Path, e: &dyn std::fmt::Display| BuildError::Io {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    };
+) -> Result<LibraryPlan, BuildError> {
     let airframes = dir.join("airframes");
-    std::fs::create_dir_all(&airframes).map_err(|e| io(&airframes, &e))?;
-    // Every sample first (fast, reproducible), then the training.
-    let mut todo = Vec::new();
+    std::fs::create_dir_all(&airframes).map_err(|e| io_error(&airframes, &e))?;
+    let mut entries = Vec::new();
     let mut rejected = std::collections::BTreeMap::new();
     for family in &settings.families {
         let sampler = Sampler::new(config, family)?;
@@ -128,7 +177,8 @@ pub fn build_library(
             *rejected.entry(r).or_default() += n;
         }
         for s in set.samples {
-            let path = airframes.join(format!("{}.toml", s.params.name));
+            let name = s.params.name.clone();
+            let path = airframes.join(format!("{name}.toml"));
             let header = format!(
                 "# Sampled for the policy library (family {family}, base {}{}, seed {}).\n",
                 s.base,
@@ -136,44 +186,55 @@ pub fn build_library(
                     .map_or(String::new(), |j| format!(", neighbour {j}")),
                 settings.sampling_seed
             );
-            std::fs::write(&path, airframe_toml(&s.params, &header)).map_err(|e| io(&path, &e))?;
-            todo.push((family.clone(), sampler.nominal().rotor_count(), s, path));
+            std::fs::write(&path, airframe_toml(&s.params, &header))
+                .map_err(|e| io_error(&path, &e))?;
+            entries.push(PlannedEntry {
+                family: family.clone(),
+                rotors: sampler.nominal().rotor_count(),
+                dir: dir.join("entries").join(&name),
+                name,
+                base: s.base,
+                neighbour: s.neighbour,
+                airframe: path,
+            });
         }
     }
+    Ok(LibraryPlan { entries, rejected })
+}
+
+/// Builds (or resumes) the library in `dir`, training the entries one
+/// after the other on this machine.
+pub fn build_library(
+    config: &SamplingConfig,
+    settings: &BuildSettings,
+    dir: &Path,
+    mut progress: impl FnMut(BuildProgress),
+) -> Result<LibraryIndex, BuildError> {
+    let plan = plan_library(config, settings, dir)?;
     let mut index = LibraryIndex {
         format_version: LIBRARY_FORMAT_VERSION,
         settings: settings.clone(),
         entries: Vec::new(),
-        rejected,
+        rejected: plan.rejected,
     };
-    let total = todo.len();
-    for (k, (family, rotors, sample, path)) in todo.into_iter().enumerate() {
-        let name = sample.params.name.clone();
-        progress(BuildProgress::Entry(k, total, &name));
-        let entry_dir = dir.join("entries").join(&name);
-        let record = train_entry(&path, &entry_dir, &settings.entry, |p| {
+    let total = plan.entries.len();
+    for (k, planned) in plan.entries.iter().enumerate() {
+        progress(BuildProgress::Entry(k, total, &planned.name));
+        let record = train_entry(&planned.airframe, &planned.dir, &settings.entry, |p| {
             progress(BuildProgress::Training(p))
         })
         .map_err(|source| BuildError::Entry {
-            name: name.clone(),
+            name: planned.name.clone(),
             source: Box::new(source),
         })?;
-        index.entries.push(IndexRow {
-            name,
-            family,
-            rotors,
-            base: sample.base,
-            neighbour: sample.neighbour,
-            status: record.status.clone(),
-            median_interactions: record.median_interactions(),
-        });
+        index.entries.push(planned.row(&record));
         write_index(dir, &index)?;
     }
     write_index(dir, &index)?;
     Ok(index)
 }
 
-fn write_index(dir: &Path, index: &LibraryIndex) -> Result<(), BuildError> {
+pub(super) fn write_index(dir: &Path, index: &LibraryIndex) -> Result<(), BuildError> {
     let path = dir.join(LIBRARY_FILE);
     let text = toml::to_string(index).map_err(|e| BuildError::Io {
         path: path.clone(),

@@ -152,20 +152,43 @@ fn read_curve(path: &Path) -> Result<Vec<(f64, f64)>, SelectError> {
         .collect())
 }
 
+/// Interactions saved at `goal`: the scratch run's interactions to it less
+/// the jump-started run's. A jump-started run that never reached it is
+/// counted at its whole budget `max_steps` (censored: it saved at most
+/// that), so the pairs that transfer worst stay in the ranking instead of
+/// dropping out of it; NaN only where the scratch run never reached it.
+fn saved_at(scratch: &[(f64, f64)], run: &[(f64, f64)], goal: f64, max_steps: f64) -> f64 {
+    let reached = first_reached(run, goal);
+    first_reached(scratch, goal) - if reached.is_nan() { max_steps } else { reached }
+}
+
+/// What [`correlate_runs`] reports while it works.
+pub enum CorrelateProgress<'a> {
+    /// Pair `k` of `total` (target, source) is about to be retrained.
+    Run(usize, usize, &'a str, &'a str),
+    /// A pair finished.
+    Done(&'a PairRun),
+}
+
 /// Retrains up to `pairs_per_target` (target, source) pairs per learned
 /// entry of the library (sources drawn at random among the other learned
 /// entries of its rotor count, `seed`), each with the library's training
-/// settings from the source's checkpoint; returns every pair with its
-/// three measures and interactions saved.
+/// settings (its interaction budget replaced by `max_steps` when given)
+/// from the source's checkpoint; returns every pair with its three
+/// measures and interactions saved.
 pub fn correlate_runs(
     library: &Path,
     pairs_per_target: usize,
     seed: u64,
+    max_steps: Option<u64>,
     out: &Path,
-    mut progress: impl FnMut(usize, usize, &str, &str),
+    mut progress: impl FnMut(CorrelateProgress),
 ) -> Result<Vec<PairRun>, SelectError> {
     let index: LibraryIndex = read_toml(&library.join(LIBRARY_FILE))?;
-    let settings: EntrySettings = index.settings.entry.clone();
+    let mut settings: EntrySettings = index.settings.entry.clone();
+    if let Some(m) = max_steps {
+        settings.max_steps = m;
+    }
     let learned: Vec<&IndexRow> = index
         .entries
         .iter()
@@ -187,7 +210,7 @@ pub fn correlate_runs(
     let reward = library_reward()?;
     let mut runs = Vec::new();
     for (k, (t, s)) in plan.iter().enumerate() {
-        progress(k, plan.len(), &t.name, &s.name);
+        progress(CorrelateProgress::Run(k, plan.len(), &t.name, &s.name));
         let err = |message: String| SelectError::Entry {
             entry: t.name.clone(),
             message,
@@ -232,11 +255,12 @@ pub fn correlate_runs(
         let mut st = setup(&opts).map_err(|e| err(e.to_string()))?;
         train(&mut st, &opts, |_| {}).map_err(|e| err(e.to_string()))?;
         let curve = det_success_curve(&st.ppo.learner.curve);
+        let budget = settings.max_steps as f64;
         let saved = GOALS
             .iter()
-            .map(|&g| first_reached(&scratch, g) - first_reached(&curve, g))
+            .map(|&g| saved_at(&scratch, &curve, g, budget))
             .collect();
-        runs.push(PairRun {
+        let run = PairRun {
             target: t.name.clone(),
             source: s.name.clone(),
             rotors: t.rotors,
@@ -244,7 +268,9 @@ pub fn correlate_runs(
             m_wd: wd,
             m_r: r.mean_return,
             saved,
-        });
+        };
+        progress(CorrelateProgress::Done(&run));
+        runs.push(run);
     }
     Ok(runs)
 }
@@ -326,6 +352,19 @@ pub fn write_correlation(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_run_that_never_reaches_the_goal_is_counted_at_its_budget() {
+        let scratch = [(1e6, 0.2), (2e6, 0.6), (3e6, 0.96)];
+        let fast = [(0.5e6, 0.7), (1e6, 0.97)];
+        let never = [(1e6, 0.3), (4e6, 0.5)];
+        assert_eq!(saved_at(&scratch, &fast, 0.95, 5e6), 2e6);
+        assert_eq!(saved_at(&scratch, &fast, 0.5, 5e6), 2e6 - 0.5e6);
+        // Censored at the 5 M budget: saved −2 M, not dropped.
+        assert_eq!(saved_at(&scratch, &never, 0.95, 5e6), 3e6 - 5e6);
+        // A scratch run that never got there says nothing.
+        assert!(saved_at(&never, &fast, 0.95, 5e6).is_nan());
+    }
 
     #[test]
     fn ranks_share_ties_and_spearman_matches_known_values() {

@@ -247,6 +247,33 @@ pub(super) fn det_success_curve(curve: &[CurvePoint]) -> Vec<(f64, f64)> {
         .collect()
 }
 
+fn finished(
+    entry_path: &Path,
+    airframe_sha: &str,
+    settings: &EntrySettings,
+) -> Result<Option<EntryRecord>, EntryError> {
+    if !entry_path.is_file() {
+        return Ok(None);
+    }
+    let old: EntryRecord = read_record(entry_path)?;
+    Ok((old.airframe_sha256 == airframe_sha && &old.settings == settings).then_some(old))
+}
+
+/// The record of the entry in `dir` if it is finished for `airframe` with
+/// `settings` (what [`train_entry`] would return without training), else
+/// `None`; an unreadable record is an error.
+pub fn finished_entry(
+    airframe: &Path,
+    dir: &Path,
+    settings: &EntrySettings,
+) -> Result<Option<EntryRecord>, EntryError> {
+    let sha = sha256_file(airframe).map_err(|e| EntryError::Record {
+        path: airframe.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    finished(&dir.join(ENTRY_FILE), &sha, settings)
+}
+
 /// Trains (or finishes, or returns) the entry of `airframe` in `dir`.
 pub fn train_entry(
     airframe: &Path,
@@ -283,11 +310,8 @@ pub fn train_entry(
         }
     }
     let entry_path = dir.join(ENTRY_FILE);
-    if entry_path.is_file() {
-        let old: EntryRecord = read_record(&entry_path)?;
-        if old.airframe_sha256 == source_sha && &old.settings == settings {
-            return Ok(old);
-        }
+    if let Some(done) = finished(&entry_path, &source_sha, settings)? {
+        return Ok(done);
     }
     let af = wrenchpilot::Airframe::load(&af_path).map_err(|e| EntryError::Record {
         path: af_path.clone(),

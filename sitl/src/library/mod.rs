@@ -13,18 +13,19 @@ mod sampling;
 mod savings;
 mod select;
 mod similarity;
+mod slurm;
 
 pub use build::{
     BuildError, BuildProgress, BuildSettings, IndexRow, LIBRARY_FILE, LIBRARY_FORMAT_VERSION,
-    LibraryIndex, build_library,
+    LibraryIndex, LibraryPlan, PlannedEntry, build_library, plan_library,
 };
 pub use correlate::{
-    CorrelationRow, GOALS, PERMUTATIONS, PairRun, correlate_runs, correlation_rows, ranks,
-    spearman, spearman_test, write_correlation,
+    CorrelateProgress, CorrelationRow, GOALS, PERMUTATIONS, PairRun, correlate_runs,
+    correlation_rows, ranks, spearman, spearman_test, write_correlation,
 };
 pub use entry::{
     ENTRY_FILE, ENTRY_FORMAT_VERSION, EntryError, EntryProgress, EntryRecord, EntrySettings,
-    SEED_FILE, SeedRecord, train_entry,
+    SEED_FILE, SeedRecord, finished_entry, train_entry,
 };
 pub use reward_measure::{
     M_R_ENVS, M_R_SEED, M_R_STEPS, RewardMeasure, RewardMeasureSettings, m_r,
@@ -42,3 +43,4 @@ pub use similarity::{
     SimilarityError, WD_SAMPLES, acceleration_map, admissible_accelerations, augmented_parameters,
     m_c, m_wd, optimal_assignment, rotor_rotation, wasserstein,
 };
+pub use slurm::{JOBS_FILE, SlurmOptions, SlurmProgress, build_library_slurm};

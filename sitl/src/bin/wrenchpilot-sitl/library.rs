@@ -9,7 +9,7 @@ use wrenchpilot::Airframe;
 use wrenchpilot::allocation::Flyability;
 use wrenchpilot_sitl::library::{
     BuildProgress, BuildSettings, EntryProgress, EntrySettings, Sampler, SamplingConfig,
-    airframe_toml, build_library, train_entry,
+    SlurmOptions, SlurmProgress, airframe_toml, build_library, build_library_slurm, train_entry,
 };
 
 #[derive(clap::Subcommand, Debug)]
@@ -63,6 +63,11 @@ pub struct CorrelateArgs {
     /// Seed of the pairing and the retraining seeds.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Interactions at most per retraining (default: the library's own
+    /// budget); a retraining that does not reach a goal within it is
+    /// counted as having spent all of it.
+    #[arg(long, value_parser = wrenchpilot::arg_range::count(1_000, 10_000_000_000))]
+    max_steps: Option<u64>,
     /// Output directory.
     #[arg(long, default_value = "results/library")]
     out: PathBuf,
@@ -138,6 +143,21 @@ pub struct BuildArgs {
     /// Library directory.
     #[arg(long)]
     out: PathBuf,
+    /// Train the entries as one Slurm job array (sbatch --wait) instead of
+    /// here, one after the other; --out must be on a file system every
+    /// node sees.
+    #[arg(long)]
+    slurm: bool,
+    /// The job-array script (with --slurm).
+    #[arg(long, default_value = "scripts/slurm/library-entry.sbatch")]
+    slurm_script: PathBuf,
+    /// The sbatch program (with --slurm).
+    #[arg(long, default_value = "sbatch")]
+    sbatch: PathBuf,
+    /// More sbatch arguments, space-separated (with --slurm), e.g.
+    /// "--partition=gpu --time=04:00:00 --cpus-per-task=8".
+    #[arg(long, default_value = "", allow_hyphen_values = true)]
+    sbatch_args: String,
 }
 
 #[derive(clap::Args, Debug)]
@@ -167,6 +187,9 @@ pub struct EntryArgs {
     /// Environments.
     #[arg(long, default_value_t = 1024, value_parser = wrenchpilot::arg_range::size(1, 4096))]
     n_envs: usize,
+    /// Labelled wrenches the allocation net is fitted on.
+    #[arg(long, default_value_t = EntrySettings::library().alloc_samples, value_parser = wrenchpilot::arg_range::size(100, 10_000_000))]
+    alloc_samples: usize,
 }
 
 impl EntryArgs {
@@ -176,7 +199,7 @@ impl EntryArgs {
             max_steps: self.max_steps,
             target_success: self.target_success,
             n_envs: self.n_envs,
-            ..EntrySettings::library()
+            alloc_samples: self.alloc_samples,
         }
     }
 }
@@ -215,7 +238,9 @@ pub fn library_cmd(cmd: &LibraryCommand, repo: &Path) -> Result<()> {
 }
 
 fn correlate_cmd(args: &CorrelateArgs) -> Result<()> {
-    use wrenchpilot_sitl::library::{correlate_runs, correlation_rows, write_correlation};
+    use wrenchpilot_sitl::library::{
+        CorrelateProgress, GOALS, correlate_runs, correlation_rows, write_correlation,
+    };
     let bar = ProgressBar::new(0);
     bar.set_style(
         ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} pairs {msg}")
@@ -225,11 +250,28 @@ fn correlate_cmd(args: &CorrelateArgs) -> Result<()> {
         &args.library,
         args.pairs,
         args.seed,
+        args.max_steps,
         &args.out.join("pairs"),
-        |k, n, target, source| {
-            bar.set_length(n as u64);
-            bar.set_position(k as u64);
-            bar.set_message(format!("{target} from {source}"));
+        |p| match p {
+            CorrelateProgress::Run(k, n, target, source) => {
+                bar.set_length(n as u64);
+                bar.set_position(k as u64);
+                bar.set_message(format!("{target} from {source}"));
+            }
+            CorrelateProgress::Done(r) => bar.println(format!(
+                "{} from {}: m_c {:.3}, m_wd {:.3}, m_r {:.1}; saved {}",
+                r.target,
+                r.source,
+                r.m_c,
+                r.m_wd,
+                r.m_r,
+                GOALS
+                    .iter()
+                    .zip(&r.saved)
+                    .map(|(g, s)| format!("{:.2} M at {g}", s / 1e6))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )),
         },
     )?;
     bar.finish_and_clear();
@@ -526,21 +568,51 @@ fn build_cmd(args: &BuildArgs, repo: &Path) -> Result<()> {
         ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} entries {msg}")
             .expect("template"),
     );
-    let index = build_library(&config, &settings, &args.out, |p| match p {
-        BuildProgress::Entry(k, total, name) => {
-            bar.set_length(total as u64);
-            bar.set_position(k as u64);
-            bar.set_message(name.to_string());
-        }
-        BuildProgress::Training(EntryProgress::Iteration(seed, p)) => {
-            bar.set_message(format!(
-                "seed {seed}: {} interactions, deterministic success {:.0}%",
-                p.env_steps,
-                100.0 * p.det_success
-            ));
-        }
-        BuildProgress::Training(EntryProgress::SeedDone(_)) => {}
-    })?;
+    let index = if args.slurm {
+        let options = SlurmOptions {
+            sbatch: args.sbatch.clone(),
+            // A relative script path that is not under the working directory
+            // is the repository's.
+            script: if args.slurm_script.is_relative() && !args.slurm_script.exists() {
+                repo.join(&args.slurm_script)
+            } else {
+                args.slurm_script.clone()
+            },
+            binary: std::env::current_exe().context("finding this program's binary")?,
+            sbatch_args: args
+                .sbatch_args
+                .split_whitespace()
+                .map(String::from)
+                .collect(),
+            poll: std::time::Duration::from_secs(5),
+        };
+        build_library_slurm(&config, &settings, &args.out, &options, |p| match p {
+            SlurmProgress::Submitted(job, tasks) => {
+                bar.println(format!("submitted job array {job} ({tasks} tasks)"));
+            }
+            SlurmProgress::Finished(done, total) => {
+                bar.set_length(total as u64);
+                bar.set_position(done as u64);
+                bar.set_message("on slurm");
+            }
+        })?
+    } else {
+        build_library(&config, &settings, &args.out, |p| match p {
+            BuildProgress::Entry(k, total, name) => {
+                bar.set_length(total as u64);
+                bar.set_position(k as u64);
+                bar.set_message(name.to_string());
+            }
+            BuildProgress::Training(EntryProgress::Iteration(seed, p)) => {
+                bar.set_message(format!(
+                    "seed {seed}: {} interactions, deterministic success {:.0}%",
+                    p.env_steps,
+                    100.0 * p.det_success
+                ));
+            }
+            BuildProgress::Training(EntryProgress::SeedDone(_)) => {}
+        })?
+    };
     bar.finish_and_clear();
     let learned = index
         .entries
