@@ -108,13 +108,13 @@ fn box_contains_every_corner_image_and_round_trips() {
                 );
             }
         }
-        // The box's axes are orthonormal (on scaled wrenches).
-        let r = b.rotation();
+        // The frame map is invertible and its inverse is what maps back.
+        let a = b.frame();
         assert!(
-            (r * r.transpose() - nalgebra::Matrix6::identity())
+            (b.frame_inverse() * a - nalgebra::Matrix6::identity())
                 .abs()
                 .max()
-                < 1e-12
+                < 1e-9
         );
     }
 }
@@ -206,10 +206,11 @@ fn canonical_box_axes_are_the_body_axes_of_symmetric_airframes() {
         assert_eq!(b.half_width[1], 0.0, "{name}: Fy carries no command");
         for k in 2..6 {
             assert!(b.is_active(k), "{name}: axis {k}");
-            for j in 0..6 {
-                let expect = if j == k { 1.0 } else { 0.0 };
+            // Along body axis k alone (scaled by the whitening).
+            assert!(b.axes[k][k] > 0.0, "{name}: axis {k} = {:?}", b.axes[k]);
+            for j in (0..6).filter(|&j| j != k) {
                 assert!(
-                    (b.axes[k][j] - expect).abs() < 1e-9,
+                    b.axes[k][j].abs() < 1e-9 * b.axes[k][k],
                     "{name}: axis {k} = {:?}",
                     b.axes[k]
                 );
@@ -329,9 +330,10 @@ fn canonical_axes_of_a_covariance_with_a_rotated_degenerate_eigenspace() {
             assert!((r[(k, j)] - expect).abs() < 1e-12, "{r}");
         }
     }
-    // A proper rotation of that covariance by 30° in the (τx, τy) plane
-    // with distinct variances: the principal axes are the rotated ones, and
-    // they are matched to the nearer body axis.
+    // A rotation of that covariance by 30° in the (τx, τy) plane with
+    // distinct variances: the principal axes turn with it, the box frame
+    // does not (it is the body-aligned basis of the same span), so a
+    // command means the same torque whichever way the variances lie.
     let (s, c) = (30f64.to_radians().sin(), 30f64.to_radians().cos());
     let mut rot = nalgebra::Matrix6::identity();
     rot[(3, 3)] = c;
@@ -341,13 +343,67 @@ fn canonical_axes_of_a_covariance_with_a_rotated_degenerate_eigenspace() {
     cov[(4, 4)] = 0.5;
     let cov2 = rot * cov * rot.transpose();
     let r = wrenchpilot::allocation::canonical_axes(&cov2);
-    let expect_x = [0.0, 0.0, 0.0, c, s, 0.0];
-    let expect_y = [0.0, 0.0, 0.0, -s, c, 0.0];
+    for k in 0..6 {
+        for j in 0..6 {
+            let expect = if j == k { 1.0 } else { 0.0 };
+            assert!((r[(k, j)] - expect).abs() < 1e-12, "{r}");
+        }
+    }
+    // A span tilted out of the body axes (a 4-D span mixing Fx into Fz):
+    // the span takes τx, τy, τz, Fz (the chart order), and Fz's axis is
+    // its projection, normalized, positive along Fz.
+    let t = 20f64.to_radians();
+    let mut tilt = nalgebra::Matrix6::identity();
+    tilt[(0, 0)] = t.cos();
+    tilt[(0, 2)] = -t.sin();
+    tilt[(2, 0)] = t.sin();
+    tilt[(2, 2)] = t.cos();
+    let cov3 = tilt * cov * tilt.transpose();
+    let r = wrenchpilot::allocation::canonical_axes(&cov3);
+    let fz = [-t.sin(), 0.0, t.cos(), 0.0, 0.0, 0.0];
     for j in 0..6 {
-        assert!((r[(3, j)] - expect_x[j]).abs() < 1e-12, "{r}");
+        assert!((r[(2, j)] - fz[j]).abs() < 1e-12, "{r}");
         assert!(
-            (r[(4, j)] - expect_y[j] * expect_y[4].signum()).abs() < 1e-12,
+            (r[(3, j)] - if j == 3 { 1.0 } else { 0.0 }).abs() < 1e-12,
             "{r}"
         );
+    }
+}
+
+#[test]
+fn the_symmetric_airframes_keep_the_box_their_shipped_nets_were_trained_in() {
+    // Version 3 of the box differs from version 2 only where the principal
+    // axes are not body axes: on quad_x and hex_x it is the same box, so
+    // their shipped nets (box_version 2) mean what a net trained today
+    // would.
+    use wrenchpilot::policy::{AllocationKind, AllocationMeta};
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    for (model, airframe, kind) in [
+        ("quad_x", "quad_x", AllocationKind::Unconstrained),
+        ("quad_x_constrained", "quad_x", AllocationKind::Constrained),
+        ("hex_x", "hex_x", AllocationKind::Unconstrained),
+    ] {
+        let meta = AllocationMeta::load(&AllocationMeta::path(
+            &root.join("models").join(model),
+            kind,
+        ))
+        .unwrap();
+        let af = common::shipped(airframe);
+        let b = WrenchBox::of(&AllocationProblem::from_airframe(&af)).unwrap();
+        let s = &meta.wrench_box;
+        // The same command → wrench map (version 3 stores the axes scaled
+        // by the whitening, so the numbers differ, not the map).
+        let mut rng = StdRng::seed_from_u64(5);
+        for _ in 0..200 {
+            let c: [f64; 6] = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
+            let (w, w2) = (b.to_wrench(&c), s.to_wrench(&c));
+            assert!((w.0 - w2.0).abs().max() < 1e-9, "{model}: {w:?} vs {w2:?}");
+            let back = s.to_command(&w);
+            let mine = b.to_command(&w);
+            for k in 0..6 {
+                assert!((back[k] - mine[k]).abs() < 1e-9, "{model}: command {k}");
+            }
+        }
+        assert_eq!(b.dimension(), s.dimension(), "{model}");
     }
 }

@@ -172,3 +172,47 @@ fn cap_and_ball_draws_are_uniform() {
     let mean_r = (0..n).map(|_| in_ball(r, &mut rng).norm()).sum::<f64>() / n as f64;
     assert!((mean_r / r - 0.75).abs() < 0.01, "{}", mean_r / r);
 }
+
+/// The linear part of a box's command → wrench map, `S R_PSᵀ diag(h)`.
+fn command_map(b: &wrenchpilot::allocation::WrenchBox) -> nalgebra::Matrix6<f64> {
+    let s = nalgebra::Matrix6::from_diagonal(&nalgebra::Vector6::from(b.scale));
+    let h = nalgebra::Matrix6::from_diagonal(&nalgebra::Vector6::from(b.half_width));
+    s * b.frame_inverse() * h
+}
+
+#[test]
+fn sampled_neighbours_read_each_command_as_nearly_the_same_wrench() {
+    // A neighbour (axes within 5°, positions within 5 cm) must give box
+    // coordinate k nearly the wrench its base gives it, or a policy cannot
+    // carry over between them (the library's premise). Measured here as
+    // ‖A₁ − A₂‖ / ‖A₁‖ (Frobenius) of the two command → wrench maps. The
+    // version-2 box (principal axes matched to body axes) gave 0.22–1.31
+    // on these 12 quadrotor pairs and 0.12–1.34 on the 12 hexarotor pairs
+    // (as if the commands were unrelated); version 3 gives 0.06–0.14 and
+    // 0.08–0.26.
+    use wrenchpilot::allocation::{AllocationProblem, WrenchBox};
+    let c = config();
+    let mut worst: f64 = 0.0;
+    for family in ["quad", "hex"] {
+        let s = Sampler::new(&c, family).unwrap();
+        let set = s.sample(6, 2, 1).unwrap();
+        let mut base_map = None;
+        for sample in &set.samples {
+            let af =
+                Airframe::from_toml_str(&airframe_toml(&sample.params, ""), Path::new("s.toml"))
+                    .unwrap();
+            let b = WrenchBox::of(&AllocationProblem::from_airframe(&af)).unwrap();
+            let a = command_map(&b);
+            match sample.neighbour {
+                None => base_map = Some(a),
+                Some(_) => {
+                    let a0 = base_map.expect("a base before its neighbours");
+                    let d = (a - a0).norm() / a0.norm();
+                    eprintln!("{family} {}: {d:.3}", af.name);
+                    worst = worst.max(d);
+                }
+            }
+        }
+    }
+    assert!(worst < 0.3, "worst relative difference {worst:.3}");
+}

@@ -213,6 +213,16 @@ fn hand_made_library(dir: &Path) {
             e.join("airframe.toml"),
         )
         .unwrap();
+        // The entry's allocation net (only its metadata is read: the box
+        // version the policy commands in).
+        std::fs::create_dir_all(e.join("alloc")).unwrap();
+        for f in ["allocation.toml", "allocation.onnx"] {
+            std::fs::copy(
+                root().join("models").join(bundle).join(f),
+                e.join("alloc").join(f),
+            )
+            .unwrap();
+        }
         let src = root()
             .join("models")
             .join(bundle)
@@ -304,6 +314,42 @@ fn select_ranks_a_hand_made_library_by_each_measure() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// Marks entry `name`'s allocation net as built with box version `v`.
+fn mark_box_version(dir: &Path, name: &str, v: u32) {
+    let meta = dir.join("entries").join(name).join("alloc/allocation.toml");
+    let text = std::fs::read_to_string(&meta).unwrap();
+    let text = text.replacen("rotors = ", &format!("box_version = {v}\nrotors = "), 1);
+    std::fs::write(&meta, text).unwrap();
+}
+
+#[test]
+fn m_r_skips_an_entry_whose_policy_commands_in_another_box_version() {
+    let dir = std::env::temp_dir().join(format!("wp-select-box-{}", std::process::id()));
+    hand_made_library(&dir);
+    // The hex entry's net says it was built with box version 3; the new
+    // airframe's net (models/quad_x, written before the field) is version 2.
+    mark_box_version(&dir, "hex", 3);
+    let s = select(
+        &dir,
+        &airframe("quad_x"),
+        &root().join("models/quad_x"),
+        Measure::R,
+    )
+    .unwrap();
+    let names: Vec<&str> = s.ranking.iter().map(|r| r.entry.as_str()).collect();
+    assert_eq!(names, ["own"]);
+    let (_, why) = s
+        .skipped
+        .iter()
+        .find(|(n, _)| n == "hex")
+        .expect("hex skipped");
+    assert!(
+        why.contains("box version 3") && why.contains("version 2"),
+        "{why}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
 #[test]
 fn a_library_jump_start_initializes_from_the_best_entry_and_counts_its_cost() {
     use wrenchpilot_sitl::train::ppo::{self, TrainOptions};
@@ -345,6 +391,13 @@ fn the_savings_experiment_runs_end_to_end_on_a_tiny_budget() {
     };
     let dir = std::env::temp_dir().join(format!("wp-savings-{}", std::process::id()));
     hand_made_library(&dir);
+    // The experiment fits the held-out airframe's net today (box version
+    // 3); the entries' shipped nets predate the field (version 2) but on
+    // quad_x and hex_x both versions are the same command → wrench map
+    // (tests/wrench_box.rs), so they are marked as version 3.
+    for name in ["own", "hex", "dropped"] {
+        mark_box_version(&dir, name, 3);
+    }
     let settings = SavingsSettings {
         airframes: vec![root().join("params/airframes/quad_x.toml")],
         variants: vec![Variant::Full, Variant::Cross, Variant::Random],

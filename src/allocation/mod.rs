@@ -23,8 +23,8 @@ pub use error::AllocationError;
 pub use flyability::{Flyability, HOVER_MARGIN, HOVER_RESIDUAL_TOLERANCE};
 pub use labeler::{LABEL_CHUNK, LabelKind, LabelReport, Labeler};
 pub use pca_box::{
-    ASSIGNMENT_TIE_TOLERANCE, BOX_VERSION, DEGENERATE_AXIS_TOLERANCE, EIGEN_CLUSTER_TOLERANCE,
-    WrenchBox, canonical_axes,
+    BOX_VERSION, CHART_PREFERENCE, CHART_TOLERANCE, DEGENERATE_AXIS_TOLERANCE,
+    NULL_VARIANCE_TOLERANCE, WrenchBox, canonical_axes,
 };
 pub use pinv::{MinNormAllocator, PinvAllocator};
 pub use problem::{AllocationProblem, EXACT_TOLERANCE, RANK_TOLERANCE, rank};

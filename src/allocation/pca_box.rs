@@ -1,32 +1,46 @@
-//! The PCA box of the admissible set (paper §III-B-1, DESIGN.md §5): the
-//! axis-aligned bounding box of the hull vertices in a frame P of their
-//! principal components, made canonical so that box coordinate `k` means the
-//! same wrench direction on every airframe.
+//! The box of the admissible set (paper §III-B-1, DESIGN.md §5): the
+//! axis-aligned bounding box of the hull vertices in a frame P made
+//! canonical so that box coordinate `k` means the same wrench direction on
+//! every airframe, and nearly the same on nearby airframes.
 //!
 //! A normalized command `c ∈ [−1, 1]⁶` maps to
-//! `w = mean + S R_PSᵀ (center + half_width ⊙ c)`, with `S = diag(scale)`
-//! the half-range of the set along each body axis (N or N·m): the principal
-//! components are those of the vertices in these scaled (dimensionless)
-//! units, so forces and torques are compared by their share of the
-//! authority, not by the choice of metre and newton.
+//! `w = mean + S A⁻¹ (center + half_width ⊙ c)`, with `S = diag(scale)`
+//! the half-range of the set along each body axis (N or N·m): the frame is
+//! built in these scaled (dimensionless) units, so forces and torques are
+//! compared by their share of the authority, not by the choice of metre
+//! and newton.
 //!
 //! The canonical frame ([`canonical_axes`]):
-//! 1. the covariance's eigenvalues are grouped into eigenspaces (equal
-//!    variances within [`EIGEN_CLUSTER_TOLERANCE`] of the largest: the
-//!    symmetric airframes' roll and pitch, the quadrotor's two empty
-//!    horizontal-force axes);
-//! 2. the body wrench axes (Fx, Fy, Fz, τx, τy, τz) are assigned one to one
-//!    to the eigenspaces' dimensions by the assignment that maximizes the
-//!    summed length of each body axis' projection onto its eigenspace (for
-//!    a one-dimensional eigenspace, |cos| to the principal axis); the
-//!    search is exhaustive over the 720 assignments, and a later one wins
-//!    only by more than [`ASSIGNMENT_TIE_TOLERANCE`], so ties go to the
-//!    first in lexicographic order;
-//! 3. inside each eigenspace, the axes are the orthonormal basis closest to
-//!    the projections of its assigned body axes (the polar factor: Löwdin's
+//! 1. the scaled covariance of the vertices splits the wrench space into
+//!    the set's span U (eigenvalues above [`NULL_VARIANCE_TOLERANCE`] of the
+//!    largest: four dimensions for a planar or a four-rotor airframe, six
+//!    for a tilted hexarotor) and its null space;
+//! 2. U takes as many body axes as it has dimensions, in the order of
+//!    [`CHART_PREFERENCE`] (τx, τy, τz, Fz, Fx, Fy), each only if its
+//!    projection onto U is independent of the projections already taken
+//!    (smallest singular value above [`CHART_TOLERANCE`]); the null space
+//!    takes the others. A fixed order, not a best fit: in scaled units a
+//!    tilted quadrotor's lateral force spans as much as its collective, and
+//!    a best-fit choice flips between near neighbours;
+//! 3. inside each space, the axes are the orthonormal basis closest to the
+//!    projections of its assigned body axes (the polar factor: Löwdin's
 //!    symmetric orthogonalization, independent of order);
 //! 4. row `k` of R_PS is the axis assigned to body axis `k`, oriented so
-//!    that its component along that body axis is positive.
+//!    that its component along that body axis is positive;
+//! 5. the frame map is `A = R_PS` with its rows in U whitened symmetrically
+//!    (`C_U^(−1/2)`, see [`WrenchBox::from_vertices`]), so the box is tight
+//!    where the set is thin; the box is the bounding box of the vertices in
+//!    A's coordinates.
+//!
+//! Version 2 of this construction (see [`BOX_VERSION`]) took the principal
+//! axes themselves inside U (each eigenvalue its own space): canonical for
+//! one airframe, but on a tilted airframe the principal axes mix body axes
+//! and turn abruptly when two variances cross, so two sampled neighbours
+//! (axes 5° apart) could read action `k` as nearly orthogonal wrenches,
+//! which defeats transferring a policy between them. The frame of step 3
+//! is a continuous function of the geometry (while the assignment holds),
+//! and on the symmetric airframes, whose principal axes are body axes, it
+//! is the same frame as version 2's.
 
 use nalgebra::{DMatrix, Matrix6, Vector6};
 use serde::{Deserialize, Serialize};
@@ -39,19 +53,30 @@ use crate::wrench::Wrench;
 /// no command (a quadrotor's set is 4-dimensional).
 pub const DEGENERATE_AXIS_TOLERANCE: f64 = 1e-9;
 
-/// Eigenvalues of the scaled covariance within this fraction of the largest
-/// are one eigenspace (their eigenvectors are then not unique).
-pub const EIGEN_CLUSTER_TOLERANCE: f64 = 1e-8;
+/// Eigenvalues of the scaled covariance below this fraction of the largest
+/// are the null space of the set (a four-rotor set spans four dimensions).
+pub const NULL_VARIANCE_TOLERANCE: f64 = 1e-12;
 
-/// An assignment of body axes replaces the best so far only if its score
-/// (a sum of projection lengths, at most 6) is higher by more than this.
-pub const ASSIGNMENT_TIE_TOLERANCE: f64 = 1e-9;
+/// The body axes in the order the set's span takes them (module docs, step
+/// 2): the three torques, the collective, then the lateral forces, so that a
+/// four-rotor airframe, tilted or not, commands what a quadrotor commands.
+pub const CHART_PREFERENCE: [usize; 6] = [3, 4, 5, 2, 0, 1];
 
-/// Version of the box's construction, recorded in bundles and allocation
-/// metadata: 1 ordered the principal axes by variance with the largest
-/// component positive (not canonical); 2 is the canonical frame in scaled
-/// units described in this module.
-pub const BOX_VERSION: u32 = 2;
+/// A body axis joins the span's axes only if, with those already chosen,
+/// its projection onto the span keeps the smallest singular value of the
+/// projections above this (1 for orthogonal unit projections); below it
+/// the chart would be ill-conditioned and the next axis is tried.
+pub const CHART_TOLERANCE: f64 = 0.3;
+
+/// Version of the box's construction, recorded in allocation metadata
+/// (`box_version`): 1 ordered the principal axes by variance with the
+/// largest component positive (not canonical, refused); 2 matched each
+/// principal axis to a body axis (canonical, but not continuous across
+/// airframes); 3 is the body-aligned frame of the set's span described in
+/// this module. A file of version 2 or 3 holds its own box and flies as it
+/// was trained; only policies meant to transfer between airframes (the
+/// policy library) need the same version on both.
+pub const BOX_VERSION: u32 = 3;
 
 /// The PCA box. Serialised as-is into model bundles.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -62,9 +87,11 @@ pub struct WrenchBox {
     /// τx τy τz; 1 where the set has no extent): the unit of the scaled
     /// wrench space in which the axes are orthonormal.
     pub scale: [f64; 6],
-    /// Principal axes as rows (R_PS: scaled wrench frame S → PCA frame P);
-    /// row `k` is the axis matched to body axis `k` (Fx, Fy, Fz, τx, τy,
-    /// τz), positive along it.
+    /// The frame map A as rows (scaled wrench frame S → box frame P): row
+    /// `k` belongs to body axis `k` (Fx, Fy, Fz, τx, τy, τz) and is
+    /// positive along it. Orthonormal in box version 2; in version 3 the
+    /// rows in the set's span are whitened (module docs), so `A⁻¹`, not
+    /// `Aᵀ`, maps back.
     pub axes: [[f64; 6]; 6],
     /// Box centre in P (scaled units).
     pub center: [f64; 6],
@@ -88,74 +115,48 @@ fn axis_scales(vertices: &[Wrench], m: &Vector6<f64>) -> Vector6<f64> {
     })
 }
 
-/// Every permutation of `0..6` in lexicographic order.
-fn permutations() -> Vec<[usize; 6]> {
-    let mut out = Vec::with_capacity(720);
-    let mut p = [0, 1, 2, 3, 4, 5];
-    loop {
-        out.push(p);
-        // Next permutation (lexicographic).
-        let Some(i) = (0..5).rev().find(|&i| p[i] < p[i + 1]) else {
-            return out;
-        };
-        let j = (i + 1..6)
-            .rev()
-            .find(|&j| p[j] > p[i])
-            .expect("a larger element");
-        p.swap(i, j);
-        p[i + 1..].reverse();
-    }
-}
-
-/// The canonical principal axes of a symmetric covariance (module docs):
-/// row `k` is matched to body axis `k` and positive along it.
+/// The canonical axes of a symmetric covariance (module docs): row `k` is
+/// matched to body axis `k` and positive along it.
 pub fn canonical_axes(cov: &Matrix6<f64>) -> Matrix6<f64> {
     let eig = cov.symmetric_eigen();
-    let mut order: Vec<usize> = (0..6).collect();
-    order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
     let largest = eig.eigenvalues.amax().max(f64::MIN_POSITIVE);
-    // Eigenspaces: runs of (sorted) eigenvalues within the tolerance.
-    let mut spaces: Vec<Vec<usize>> = Vec::new();
-    for &k in &order {
-        match spaces.last_mut() {
-            Some(s)
-                if (eig.eigenvalues[s[0]] - eig.eigenvalues[k]).abs()
-                    <= EIGEN_CLUSTER_TOLERANCE * largest =>
-            {
-                s.push(k)
-            }
-            _ => spaces.push(vec![k]),
-        }
-    }
-    // Slot `j` of the assignment is a dimension of eigenspace `slot[j]`.
-    let slot: Vec<usize> = spaces
-        .iter()
-        .enumerate()
-        .flat_map(|(s, v)| std::iter::repeat_n(s, v.len()))
-        .collect();
-    // Length of body axis `b`'s projection onto eigenspace `s`.
-    let proj = |s: usize, b: usize| -> f64 {
-        spaces[s]
+    // The span (eigenvalues above the tolerance), then the null space.
+    let (span, null): (Vec<usize>, Vec<usize>) =
+        (0..6).partition(|&k| eig.eigenvalues[k] > NULL_VARIANCE_TOLERANCE * largest);
+    let spaces: Vec<Vec<usize>> = [span, null].into_iter().filter(|s| !s.is_empty()).collect();
+    // The body axes the span takes: greedily in CHART_PREFERENCE order, each
+    // kept if its projection onto the span is independent enough of those
+    // already kept; the null space takes the others.
+    let span_dim = spaces[0].len().min(6);
+    let coords_of = |b: usize| -> Vec<f64> {
+        spaces[0]
             .iter()
-            .map(|&k| eig.eigenvectors[(b, k)].powi(2))
-            .sum::<f64>()
-            .sqrt()
+            .map(|&k| eig.eigenvectors[(b, k)])
+            .collect()
     };
-    let score: Vec<Vec<f64>> = (0..spaces.len())
-        .map(|s| (0..6).map(|b| proj(s, b)).collect())
-        .collect();
-    // perm[b] = the slot body axis b takes.
-    let mut best: Option<([usize; 6], f64)> = None;
-    for perm in permutations() {
-        let total: f64 = (0..6).map(|b| score[slot[perm[b]]][b]).sum();
-        if best.is_none_or(|(_, t)| total > t + ASSIGNMENT_TIE_TOLERANCE) {
-            best = Some((perm, total));
+    let least_singular = |chosen: &[usize]| -> f64 {
+        let c = DMatrix::from_fn(span_dim, chosen.len(), |i, j| coords_of(chosen[j])[i]);
+        c.singular_values().min()
+    };
+    let mut chosen: Vec<usize> = Vec::with_capacity(span_dim);
+    for tolerance in [CHART_TOLERANCE, 0.0] {
+        for &b in &CHART_PREFERENCE {
+            if chosen.len() == span_dim || chosen.contains(&b) {
+                continue;
+            }
+            let mut with = chosen.clone();
+            with.push(b);
+            if least_singular(&with) > tolerance {
+                chosen = with;
+            }
         }
     }
-    let (perm, _) = best.expect("720 permutations");
+    chosen.sort_unstable();
+    let others: Vec<usize> = (0..6).filter(|b| !chosen.contains(b)).collect();
+    let members = [chosen, others];
     let mut axes = Matrix6::zeros();
     for (s, space) in spaces.iter().enumerate() {
-        let bodies: Vec<usize> = (0..6).filter(|&b| slot[perm[b]] == s).collect();
+        let bodies = &members[s];
         let m = space.len();
         // Coordinates of the assigned body axes' projections in the
         // eigenbasis of the space (m × m), then its polar factor.
@@ -177,14 +178,54 @@ pub fn canonical_axes(cov: &Matrix6<f64>) -> Matrix6<f64> {
     axes
 }
 
+/// The frame map of version 3: the canonical axes `r` (orthonormal rows),
+/// with the rows in the set's span replaced by their symmetric (ZCA)
+/// whitening `C_U^(−1/2) R_U`, `C_U` the covariance in those axes. The
+/// whitening is the one closest to the axes themselves and a smooth function
+/// of the covariance, so the frame stays continuous across airframes; it
+/// makes the set's spread equal in every direction of its span, so that the
+/// box is tight where the set is thin (a tilted hexarotor's lateral force
+/// and the torque it couples to), where a body-aligned box would ask
+/// thrusts a hundred times the range at its corners. The null-space rows
+/// stay orthonormal. On a set whose covariance is diagonal in the axes
+/// (the symmetric airframes) it only rescales each axis, which leaves the
+/// command → wrench map of the box unchanged.
+fn whitened_frame(r: &Matrix6<f64>, cov: &Matrix6<f64>) -> Matrix6<f64> {
+    let c = r * cov * r.transpose();
+    let largest = c.diagonal().amax().max(f64::MIN_POSITIVE);
+    let span: Vec<usize> = (0..6)
+        .filter(|&k| c[(k, k)] > NULL_VARIANCE_TOLERANCE * largest)
+        .collect();
+    let n = span.len();
+    if n == 0 {
+        return *r;
+    }
+    let cu = DMatrix::from_fn(n, n, |i, j| c[(span[i], span[j])]);
+    let eig = cu.symmetric_eigen();
+    let inv_sqrt = DMatrix::from_diagonal(
+        &eig.eigenvalues
+            .map(|l| 1.0 / l.max(f64::MIN_POSITIVE).sqrt()),
+    );
+    let w = &eig.eigenvectors * inv_sqrt * eig.eigenvectors.transpose();
+    let mut a = *r;
+    for (i, &k) in span.iter().enumerate() {
+        let mut row = nalgebra::RowVector6::zeros();
+        for (j, &l) in span.iter().enumerate() {
+            row += r.row(l) * w[(i, j)];
+        }
+        a.set_row(k, &row);
+    }
+    a
+}
+
 impl WrenchBox {
     /// The box of an admissible set.
     pub fn of(problem: &AllocationProblem) -> Result<Self, AllocationError> {
         Ok(Self::from_vertices(&WrenchSet::of(problem)?.vertices))
     }
 
-    /// Canonical PCA of the given hull vertices in scaled units, then their
-    /// bounding box in that frame.
+    /// The canonical frame of the given hull vertices in scaled units, then
+    /// their bounding box in that frame.
     pub fn from_vertices(vertices: &[Wrench]) -> Self {
         let m = mean(vertices);
         let scale = axis_scales(vertices, &m);
@@ -196,7 +237,7 @@ impl WrenchBox {
             .iter()
             .fold(Matrix6::zeros(), |acc, z| acc + z * z.transpose())
             / vertices.len().max(1) as f64;
-        let r = canonical_axes(&cov);
+        let r = whitened_frame(&canonical_axes(&cov), &cov);
         let mut lo = Vector6::repeat(f64::INFINITY);
         let mut hi = Vector6::repeat(f64::NEG_INFINITY);
         for z in &scaled {
@@ -228,9 +269,18 @@ impl WrenchBox {
         }
     }
 
-    /// R_PS as a matrix (orthonormal, on scaled wrenches).
-    pub fn rotation(&self) -> Matrix6<f64> {
+    /// The frame map A (scaled wrench → box frame) as a matrix: orthonormal
+    /// for box version 2, whitened on the span for version 3.
+    pub fn frame(&self) -> Matrix6<f64> {
         Matrix6::from_fn(|i, j| self.axes[i][j])
+    }
+
+    /// A⁻¹ (box frame → scaled wrench); the pseudo-inverse if a file's A
+    /// is singular.
+    pub fn frame_inverse(&self) -> Matrix6<f64> {
+        let a = self.frame();
+        a.try_inverse()
+            .unwrap_or_else(|| a.pseudo_inverse(1e-12).unwrap_or_else(|_| a.transpose()))
     }
 
     /// Whether box axis `k` carries a command.
@@ -245,7 +295,7 @@ impl WrenchBox {
 
     /// Box-frame coordinates (scaled) of a wrench.
     fn to_frame(&self, wrench: &Wrench) -> Vector6<f64> {
-        self.rotation()
+        self.frame()
             * (wrench.0 - Vector6::from(self.mean)).component_div(&Vector6::from(self.scale))
     }
 
@@ -256,7 +306,7 @@ impl WrenchBox {
         for k in 0..6 {
             y[k] = self.center[k] + self.half_width[k] * command[k];
         }
-        let z = self.rotation().transpose() * y;
+        let z = self.frame_inverse() * y;
         Wrench(Vector6::from(self.mean) + z.component_mul(&Vector6::from(self.scale)))
     }
 
@@ -307,7 +357,7 @@ impl WrenchBox {
     pub fn hull_volume(&self, problem: &AllocationProblem) -> f64 {
         let n = problem.rotor_count();
         let active: Vec<usize> = (0..6).filter(|&k| self.is_active(k)).collect();
-        let r = self.rotation();
+        let r = self.frame();
         let f = problem.effectiveness();
         let g = DMatrix::from_fn(active.len(), n, |a, i| {
             let axis = r.row(active[a]);

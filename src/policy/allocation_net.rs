@@ -14,7 +14,9 @@ use sha2::{Digest, Sha256};
 
 use super::{NetSpec, OnnxNet, PolicyError};
 use crate::airframe::Airframe;
-use crate::allocation::{AllocationError, AllocationProblem, Allocator, Method, WrenchBox};
+use crate::allocation::{
+    AllocationError, AllocationProblem, Allocator, BOX_VERSION, Method, WrenchBox,
+};
 use crate::wrench::Wrench;
 
 /// Version of the metadata layout.
@@ -109,7 +111,11 @@ pub struct AllocationMeta {
     pub onnx_sha256: String,
     /// Number of rotors (output width).
     pub rotors: usize,
-    /// The PCA box the inputs are coordinates of.
+    /// How the box was built ([`BOX_VERSION`]; files without the field
+    /// predate it and are version 2).
+    #[serde(default = "box_version_2")]
+    pub box_version: u32,
+    /// The box the inputs are coordinates of.
     #[serde(rename = "box")]
     pub wrench_box: WrenchBox,
     /// Accuracy measured against the expert after training.
@@ -218,6 +224,10 @@ pub(crate) fn write_toml<T: Serialize>(path: &Path, value: &T) -> Result<(), Bun
     })
 }
 
+fn box_version_2() -> u32 {
+    2
+}
+
 impl AllocationMeta {
     /// Path of the metadata file of `kind` in a model directory.
     pub fn path(dir: &Path, kind: AllocationKind) -> PathBuf {
@@ -226,7 +236,17 @@ impl AllocationMeta {
 
     /// Reads a metadata file.
     pub fn load(path: &Path) -> Result<Self, BundleError> {
-        read_versioned_toml(path, ALLOCATION_META_VERSION, ALLOCATION_OUTDATED)
+        let meta: Self = read_versioned_toml(path, ALLOCATION_META_VERSION, ALLOCATION_OUTDATED)?;
+        if !(2..=BOX_VERSION).contains(&meta.box_version) {
+            return Err(BundleError::Invalid {
+                path: path.into(),
+                message: format!(
+                    "box_version {} is not one this program reads (2 to {BOX_VERSION})",
+                    meta.box_version
+                ),
+            });
+        }
+        Ok(meta)
     }
 
     /// Writes it as TOML.

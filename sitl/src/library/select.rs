@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use wrenchpilot::Airframe;
-use wrenchpilot::policy::{AllocationKind, NetAllocator};
+use wrenchpilot::policy::{AllocationKind, AllocationMeta, NetAllocator};
 
 use super::build::{IndexRow, LIBRARY_FILE, LibraryIndex};
 use super::entry::{ENTRY_FILE, EntryRecord};
@@ -201,7 +201,7 @@ pub fn select_among(
             },
             Measure::Wd => m_wd(airframe, &theirs, 1).map_err(|e| entry_err(e.to_string()))?,
             Measure::R => {
-                let alloc = match &allocation {
+                let (alloc, version) = match &allocation {
                     Some(a) => a,
                     None => {
                         let net =
@@ -216,9 +216,28 @@ pub fn select_among(
                                 message: e.to_string(),
                             }
                         })?;
-                        allocation.insert(frozen)
+                        allocation.insert((frozen, net.meta().box_version))
                     }
                 };
+                // A policy commands box coordinates: flown through a net of
+                // another box construction its commands mean other wrenches.
+                let meta_path =
+                    AllocationMeta::path(&dir.join("alloc"), AllocationKind::Unconstrained);
+                let theirs_version = AllocationMeta::load(&meta_path)
+                    .map_err(|e| entry_err(e.to_string()))?
+                    .box_version;
+                if theirs_version != *version {
+                    skipped.push((
+                        row.name.clone(),
+                        format!(
+                            "trained in box version {theirs_version}, the new airframe's net \
+                             ({}) is version {version}: regenerate that net with train-alloc, \
+                             or rebuild the library",
+                            alloc_dir.display()
+                        ),
+                    ));
+                    continue;
+                }
                 let (learner, _) = checkpoint::load(&checkpoint_dir, &PpoConfig::default())
                     .map_err(|e| entry_err(e.to_string()))?;
                 let m = m_r(

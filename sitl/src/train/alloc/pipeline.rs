@@ -230,6 +230,7 @@ pub fn train_allocation(
         onnx: format!("{stem}.onnx"),
         onnx_sha256: sha256_hex(&bytes),
         rotors: n,
+        box_version: wrenchpilot::allocation::BOX_VERSION,
         wrench_box,
         accuracy: MeasuredAccuracy {
             max_abs: accuracy.max_abs,
