@@ -407,3 +407,41 @@ fn the_symmetric_airframes_keep_the_box_their_shipped_nets_were_trained_in() {
         assert_eq!(b.dimension(), s.dimension(), "{model}");
     }
 }
+
+#[test]
+fn the_whitened_box_against_the_principal_one_on_every_table_ii_airframe() {
+    // What the allocation nets are trained on is the box: the larger it is
+    // against the set, the more of its samples the expert can only clip.
+    // Version 3's box against the version-2 box each shipped net stores
+    // (box volume / hull volume, both in their own frames). Measured: the
+    // same on quad_x, quad_x_tilt10 and hex_x (16, 16, 8); looser on
+    // hex_x_tilt10 (149 against 129), hex_random (90 against 60) and
+    // quad_random (14.8 against 6.3): the price of a frame that does not
+    // follow the principal axes. Bounded here so it cannot grow unseen.
+    use wrenchpilot::policy::{AllocationKind, AllocationMeta};
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut worst: f64 = 0.0;
+    for name in [
+        "quad_x",
+        "quad_x_tilt10",
+        "quad_random",
+        "hex_x",
+        "hex_x_tilt10",
+        "hex_random",
+    ] {
+        let problem = AllocationProblem::from_airframe(&common::shipped(name));
+        let meta = AllocationMeta::load(&AllocationMeta::path(
+            &root.join("models").join(name),
+            AllocationKind::Unconstrained,
+        ))
+        .unwrap();
+        let old = &meta.wrench_box;
+        let new = WrenchBox::of(&problem).unwrap();
+        let ratio_old = old.volume() / old.hull_volume(&problem);
+        let ratio_new = new.volume() / new.hull_volume(&problem);
+        eprintln!("{name}: box/hull version 2 {ratio_old:.2}, version 3 {ratio_new:.2}");
+        assert!(ratio_new >= 1.0 - 1e-9, "{name}: the box holds the set");
+        worst = worst.max(ratio_new / ratio_old);
+    }
+    assert!(worst < 2.5, "{worst}");
+}

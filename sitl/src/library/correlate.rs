@@ -59,6 +59,9 @@ pub struct CorrelationRow {
     pub goal: f64,
     /// |Spearman ρ| of the measure and the interactions saved.
     pub abs_rho: f64,
+    /// ρ itself: a useful measure has m_r positive (a higher return saves
+    /// more) and m_c, m_wd negative (a nearer airframe saves more).
+    pub rho: f64,
     /// Two-sided permutation p-value.
     pub p_value: f64,
     /// Pairs it is over.
@@ -304,6 +307,7 @@ pub fn correlation_rows(runs: &[PairRun]) -> Vec<CorrelationRow> {
                     rotors,
                     goal,
                     abs_rho: rho.abs(),
+                    rho,
                     p_value: p,
                     pairs: xs.len(),
                 });
@@ -337,11 +341,11 @@ pub fn write_correlation(
     }
     let pairs = out.join("pairs.csv");
     std::fs::write(&pairs, text)?;
-    let mut text = String::from("measure,rotors,goal,abs_rho,p_value\n");
+    let mut text = String::from("measure,rotors,goal,abs_rho,p_value,rho,pairs\n");
     for r in rows {
         text.push_str(&format!(
-            "{},{},{},{:.4},{:.4}\n",
-            r.measure, r.rotors, r.goal, r.abs_rho, r.p_value
+            "{},{},{},{:.4},{:.4},{:.4},{}\n",
+            r.measure, r.rotors, r.goal, r.abs_rho, r.p_value, r.rho, r.pairs
         ));
     }
     let corr = out.join("correlation.csv");
@@ -352,6 +356,51 @@ pub fn write_correlation(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn rows_carry_the_sign_and_skip_pairs_without_a_saving() {
+        // Eight quad pairs: saving grows with m_r, shrinks with m_c; m_wd
+        // is unrelated (alternating). At goal 0.95 two pairs have no
+        // saving (the scratch run never got there) and are left out.
+        let runs: Vec<PairRun> = (0..8)
+            .map(|i| PairRun {
+                target: format!("t{i}"),
+                source: format!("s{i}"),
+                rotors: 4,
+                m_c: 10.0 - i as f64,
+                m_wd: if i % 2 == 0 { 1.0 } else { 2.0 } + 0.01 * i as f64,
+                m_r: 100.0 * i as f64,
+                saved: vec![
+                    i as f64,
+                    i as f64,
+                    i as f64,
+                    if i < 2 { f64::NAN } else { i as f64 },
+                ],
+            })
+            .collect();
+        let rows = correlation_rows(&runs);
+        assert_eq!(rows.len(), 3 * GOALS.len());
+        let row = |m: &str, g: f64| rows.iter().find(|r| r.measure == m && r.goal == g).unwrap();
+        assert!((row("r", 0.5).rho - 1.0).abs() < 1e-12);
+        assert!(row("r", 0.5).p_value < 0.001);
+        assert!((row("c", 0.5).rho + 1.0).abs() < 1e-12);
+        assert_eq!(row("c", 0.5).abs_rho, 1.0);
+        assert!(row("wd", 0.5).p_value > 0.05, "{:?}", row("wd", 0.5));
+        assert_eq!(row("r", 0.95).pairs, 6);
+        assert_eq!(row("r", 0.5).pairs, 8);
+        let dir = std::env::temp_dir().join(format!("wp-corr-{}", std::process::id()));
+        write_correlation(&dir, &runs, &rows).unwrap();
+        let csv = std::fs::read_to_string(dir.join("correlation.csv")).unwrap();
+        assert!(
+            csv.starts_with("measure,rotors,goal,abs_rho,p_value,"),
+            "{csv}"
+        );
+        assert_eq!(csv.lines().count(), 1 + rows.len());
+        let pairs = std::fs::read_to_string(dir.join("pairs.csv")).unwrap();
+        assert_eq!(pairs.lines().count(), 9);
+        assert!(pairs.lines().nth(1).unwrap().ends_with(",NaN"), "{pairs}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
 
     #[test]
     fn a_run_that_never_reaches_the_goal_is_counted_at_its_budget() {

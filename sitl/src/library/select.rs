@@ -96,9 +96,10 @@ pub enum SelectError {
         /// What went wrong.
         message: String,
     },
-    /// Nothing to choose from.
-    #[error("{0}: no learned entry can be scored")]
-    Empty(PathBuf),
+    /// Nothing to choose from: the library, and why its entries were
+    /// skipped (the first entry's reason, if any was).
+    #[error("{0}: no learned entry can be scored{1}")]
+    Empty(PathBuf, String),
 }
 
 pub(super) fn read_toml<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, SelectError> {
@@ -261,7 +262,10 @@ pub fn select_among(
         });
     }
     if ranking.is_empty() {
-        return Err(SelectError::Empty(library.to_path_buf()));
+        let why = skipped
+            .first()
+            .map_or(String::new(), |(name, why)| format!(" ({name}: {why})"));
+        return Err(SelectError::Empty(library.to_path_buf(), why));
     }
     ranking.sort_by(|a, b| {
         let o = a.score.total_cmp(&b.score);

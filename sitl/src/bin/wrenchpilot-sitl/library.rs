@@ -278,11 +278,11 @@ fn correlate_cmd(args: &CorrelateArgs) -> Result<()> {
     let rows = correlation_rows(&runs);
     let written = write_correlation(&args.out, &runs, &rows)
         .with_context(|| format!("writing to {}", args.out.display()))?;
-    println!("measure rotors goal  |rho|  p      pairs");
+    println!("measure rotors goal  rho     p      pairs");
     for r in &rows {
         println!(
-            "{:<7} {:>6} {:>4.2} {:>6.3} {:>6.4} {}",
-            r.measure, r.rotors, r.goal, r.abs_rho, r.p_value, r.pairs
+            "{:<7} {:>6} {:>4.2} {:>+6.3} {:>6.4} {}",
+            r.measure, r.rotors, r.goal, r.rho, r.p_value, r.pairs
         );
     }
     for f in written {
