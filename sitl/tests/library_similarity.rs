@@ -443,3 +443,70 @@ fn the_savings_experiment_runs_end_to_end_on_a_tiny_budget() {
     assert_eq!(csv.lines().count(), 1 + rows.len());
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn correlate_runs_end_to_end_on_a_tiny_budget() {
+    use wrenchpilot_sitl::library::{
+        CorrelateProgress, GOALS, correlate_runs, correlation_rows, write_correlation,
+    };
+    let dir = std::env::temp_dir().join(format!("wp-correlate-{}", std::process::id()));
+    hand_made_library(&dir);
+    // A second quad entry (quad_x again, its own copy) so that each quad
+    // has a source; every entry gets a scratch curve that reaches 50 % and
+    // 70 % at 1 M and 2 M interactions.
+    let own = dir.join("entries/own");
+    let twin = dir.join("entries/twin");
+    std::fs::create_dir_all(&twin).unwrap();
+    let status = std::process::Command::new("cp")
+        .arg("-r")
+        .arg(own.join("."))
+        .arg(&twin)
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let index_path = dir.join("library.toml");
+    let mut index: wrenchpilot_sitl::library::LibraryIndex =
+        toml::from_str(&std::fs::read_to_string(&index_path).unwrap()).unwrap();
+    let mut row = index.entries[0].clone();
+    row.name = "twin".into();
+    index.entries.push(row);
+    std::fs::write(&index_path, toml::to_string(&index).unwrap()).unwrap();
+    for e in ["own", "twin", "hex"] {
+        std::fs::write(
+            dir.join("entries")
+                .join(e)
+                .join("seed-0/learning_curve.csv"),
+            "iteration,env_steps,det_success\n1,1000000,0.55\n2,2000000,0.75\n",
+        )
+        .unwrap();
+    }
+    let mut done = Vec::new();
+    let runs = correlate_runs(&dir, 3, 1, Some(20_000), &dir.join("pairs"), |p| {
+        if let CorrelateProgress::Done(r) = p {
+            done.push(format!("{}<-{}", r.target, r.source));
+        }
+    })
+    .unwrap();
+    // Quads pair with each other only; the lone hex has no partner; the
+    // discarded entry takes no part.
+    done.sort();
+    assert_eq!(done, ["own<-twin", "twin<-own"]);
+    for r in &runs {
+        assert_eq!(r.rotors, 4);
+        assert_eq!(r.m_c, 0.0, "the same airframe");
+        assert_eq!(r.m_wd, 0.0);
+        assert!(r.m_r > 0.0);
+        // 20 k interactions reach nothing: censored at the budget, so the
+        // saving is the scratch run's interactions less the budget.
+        assert_eq!(r.saved.len(), GOALS.len());
+        assert_eq!(r.saved[0], 1_000_000.0 - 20_000.0, "{r:?}");
+        assert_eq!(r.saved[1], 2_000_000.0 - 20_000.0);
+        assert!(r.saved[2].is_nan() && r.saved[3].is_nan());
+    }
+    // Two pairs are too few for a correlation: no rows, but the files.
+    let rows = correlation_rows(&runs);
+    assert!(rows.is_empty());
+    let written = write_correlation(&dir.join("out"), &runs, &rows).unwrap();
+    assert_eq!(written.len(), 2);
+    std::fs::remove_dir_all(&dir).ok();
+}
