@@ -226,6 +226,19 @@ pub struct SampleArgs {
     out: PathBuf,
 }
 
+/// Iterations between progress lines when the bar is hidden.
+const PLAIN_EVERY: u64 = 10;
+
+/// A line above the progress bar, or on stderr when the bar is hidden (no
+/// terminal: a Slurm log, a pipe), so a log keeps what a terminal shows.
+fn say(bar: &ProgressBar, line: String) {
+    if bar.is_hidden() {
+        eprintln!("{line}");
+    } else {
+        bar.println(line);
+    }
+}
+
 pub fn library_cmd(cmd: &LibraryCommand, repo: &Path) -> Result<()> {
     match cmd {
         LibraryCommand::Sample(args) => sample_cmd(args, repo),
@@ -258,20 +271,23 @@ fn correlate_cmd(args: &CorrelateArgs) -> Result<()> {
                 bar.set_position(k as u64);
                 bar.set_message(format!("{target} from {source}"));
             }
-            CorrelateProgress::Done(r) => bar.println(format!(
-                "{} from {}: m_c {:.3}, m_wd {:.3}, m_r {:.1}; saved {}",
-                r.target,
-                r.source,
-                r.m_c,
-                r.m_wd,
-                r.m_r,
-                GOALS
-                    .iter()
-                    .zip(&r.saved)
-                    .map(|(g, s)| format!("{:.2} M at {g}", s / 1e6))
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            )),
+            CorrelateProgress::Done(r) => say(
+                &bar,
+                format!(
+                    "{} from {}: m_c {:.3}, m_wd {:.3}, m_r {:.1}; saved {}",
+                    r.target,
+                    r.source,
+                    r.m_c,
+                    r.m_wd,
+                    r.m_r,
+                    GOALS
+                        .iter()
+                        .zip(&r.saved)
+                        .map(|(g, s)| format!("{:.2} M at {g}", s / 1e6))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ),
+            ),
         },
     )?;
     bar.finish_and_clear();
@@ -312,19 +328,22 @@ fn savings_cmd(args: &SavingsArgs) -> Result<()> {
             bar.set_position(k as u64);
             bar.set_message(format!("{name} {variant} seed {seed}"));
         }
-        SavingsProgress::Done(r) => bar.println(format!(
-            "{} {} seed {}: {} interactions to the goal{}",
-            r.airframe,
-            r.variant,
-            r.seed,
-            r.interactions_to_goal
-                .map_or("not reached".into(), |n| n.to_string()),
-            if r.entry.is_empty() {
-                String::new()
-            } else {
-                format!(" (from {}, scoring {})", r.entry, r.scoring_interactions)
-            }
-        )),
+        SavingsProgress::Done(r) => say(
+            &bar,
+            format!(
+                "{} {} seed {}: {} interactions to the goal{}",
+                r.airframe,
+                r.variant,
+                r.seed,
+                r.interactions_to_goal
+                    .map_or("not reached".into(), |n| n.to_string()),
+                if r.entry.is_empty() {
+                    String::new()
+                } else {
+                    format!(" (from {}, scoring {})", r.entry, r.scoring_interactions)
+                }
+            ),
+        ),
     })?;
     bar.finish_and_clear();
     let rows = summarize(&runs, settings.training.max_steps);
@@ -512,14 +531,24 @@ fn train_entry_cmd(args: &TrainEntryArgs) -> Result<()> {
         .expect("template"),
     );
     let record = train_entry(&args.airframe, &args.out, &settings, |p| match p {
-        EntryProgress::SeedDone(s) => bar.println(format!("seed {}: done before", s.seed)),
+        EntryProgress::SeedDone(s) => say(&bar, format!("seed {}: done before", s.seed)),
         EntryProgress::Iteration(seed, p) => {
+            let det = if p.det_success.is_finite() {
+                format!("deterministic {:.0}%", 100.0 * p.det_success)
+            } else {
+                "deterministic not flown yet".into()
+            };
+            let msg = format!(
+                "seed {seed}: success {:.0}% ({det})",
+                100.0 * p.success_rate
+            );
+            // Without a terminal (a Slurm log, a pipe) the bar is hidden:
+            // a line every PLAIN_EVERY iterations instead.
+            if bar.is_hidden() && p.iteration % PLAIN_EVERY == 0 {
+                eprintln!("{} interactions, {msg}", p.env_steps);
+            }
             bar.set_position(p.env_steps);
-            bar.set_message(format!(
-                "seed {seed}: success {:.0}% (deterministic {:.0}%)",
-                100.0 * p.success_rate,
-                100.0 * p.det_success
-            ));
+            bar.set_message(msg);
         }
     })?;
     bar.finish_and_clear();
@@ -588,7 +617,7 @@ fn build_cmd(args: &BuildArgs, repo: &Path) -> Result<()> {
         };
         build_library_slurm(&config, &settings, &args.out, &options, |p| match p {
             SlurmProgress::Submitted(job, tasks) => {
-                bar.println(format!("submitted job array {job} ({tasks} tasks)"));
+                say(&bar, format!("submitted job array {job} ({tasks} tasks)"));
             }
             SlurmProgress::Finished(done, total) => {
                 bar.set_length(total as u64);
