@@ -628,16 +628,23 @@ fn build_cmd(args: &BuildArgs, repo: &Path) -> Result<()> {
     } else {
         build_library(&config, &settings, &args.out, |p| match p {
             BuildProgress::Entry(k, total, name) => {
+                if bar.is_hidden() {
+                    eprintln!("entry {} of {total}: {name}", k + 1);
+                }
                 bar.set_length(total as u64);
                 bar.set_position(k as u64);
                 bar.set_message(name.to_string());
             }
             BuildProgress::Training(EntryProgress::Iteration(seed, p)) => {
-                bar.set_message(format!(
+                let msg = format!(
                     "seed {seed}: {} interactions, deterministic success {:.0}%",
                     p.env_steps,
                     100.0 * p.det_success
-                ));
+                );
+                if bar.is_hidden() && p.iteration % PLAIN_EVERY == 0 {
+                    eprintln!("{msg}");
+                }
+                bar.set_message(msg);
             }
             BuildProgress::Training(EntryProgress::SeedDone(_)) => {}
         })?
