@@ -412,19 +412,20 @@ fn the_savings_experiment_runs_end_to_end_on_a_tiny_budget() {
     let out = dir.join("out");
     let runs = savings(&dir, &settings, &out, |_| {}).unwrap();
     let kinds: Vec<(&str, &str)> = runs.iter().map(|r| (r.variant, r.entry.as_str())).collect();
-    // m_r over the whole library picks quad_x's own policy; over the other
-    // rotor count the hex; the random pick is one of the learned entries.
+    // m_r over the quads of the library picks quad_x's own policy; over
+    // the other rotor count the hex; the random pick is among the learned
+    // quads, of which there is one.
     assert_eq!(kinds[0], ("scratch", ""));
     assert_eq!(kinds[1], ("full", "own"));
     assert_eq!(kinds[2], ("cross", "hex"));
-    assert!(["own", "hex"].contains(&kinds[3].1), "{kinds:?}");
+    assert_eq!(kinds[3], ("random", "own"));
     // Scoring is counted: a jump-started run starts at its cost (here more
     // than the 20 k budget: it ends where it starts, without the goal).
     assert!(runs[1].scoring_interactions > 20_000, "{:?}", runs[1]);
     assert_eq!(runs[1].interactions, runs[1].scoring_interactions);
     assert!(runs[1].interactions_to_goal.is_none());
     // Scratch uses its budget; the random pick uses its budget or reaches
-    // the goal (hex_x's policy flies quad_x well enough to meet it).
+    // the goal (quad_x's own policy may meet it at once).
     let spent = |r: &wrenchpilot_sitl::library::SavingsRun| {
         r.interactions >= 20_000 || r.interactions_to_goal == Some(r.interactions)
     };

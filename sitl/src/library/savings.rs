@@ -29,13 +29,14 @@ use crate::train::ppo::{setup, train};
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Variant {
-    /// The best entry by `m_r` over the whole library.
+    /// The best entry by `m_r` over the library of the airframe's rotor
+    /// count (the paper's libraries are one per rotor count).
     Full,
-    /// The best by `m_r` over base airframes only.
+    /// The best by `m_r` over that library's base airframes only.
     Sparse,
     /// The best by `m_r` over the other rotor count.
     Cross,
-    /// A learned entry at random.
+    /// A learned entry of the airframe's rotor count at random.
     Random,
 }
 
@@ -249,15 +250,17 @@ pub fn savings(
                     None => None,
                     Some(Variant::Random) => {
                         let mut rng = StdRng::seed_from_u64(seed ^ 0x5A5A_0F0F);
-                        let row = learned
-                            .get(rng.random_range(0..learned.len().max(1)))
+                        let same: Vec<&&IndexRow> =
+                            learned.iter().filter(|r| r.rotors == rotors).collect();
+                        let row = same
+                            .get(rng.random_range(0..same.len().max(1)))
                             .ok_or_else(|| run_err("the library has no learned entry".into()))?;
                         Some((row.name.clone(), 0u64, f64::NAN))
                     }
                     Some(v) => {
                         let keep = |r: &IndexRow| match v {
-                            Variant::Full => true,
-                            Variant::Sparse => r.neighbour.is_none(),
+                            Variant::Full => r.rotors == rotors,
+                            Variant::Sparse => r.rotors == rotors && r.neighbour.is_none(),
                             Variant::Cross => r.rotors != rotors,
                             Variant::Random => unreachable!(),
                         };
