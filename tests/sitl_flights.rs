@@ -313,8 +313,12 @@ fn shutdown_hands_back_mid_flight() {
     let (tx, rx) = tokio::sync::watch::channel(false);
     let f = rt
         .block_on(async {
+            // Late enough that the daemon has taken over whatever its
+            // start-up took (the feed-forward identification, the link):
+            // after 600 ms it had not, now and then, and had nothing to hand
+            // back.
             tokio::spawn(async move {
-                tokio::time::sleep(Duration::from_millis(600)).await;
+                tokio::time::sleep(Duration::from_millis(2500)).await;
                 let _ = tx.send(true);
             });
             fly_until(&o, rx).await
