@@ -302,11 +302,18 @@ impl WrenchBox {
     /// Normalized command → body wrench. Components on degenerate axes are
     /// ignored.
     pub fn to_wrench(&self, command: &[f64; 6]) -> Wrench {
+        self.to_wrench_with(&self.frame_inverse(), command)
+    }
+
+    /// [`to_wrench`](Self::to_wrench) with `A⁻¹` ([`frame_inverse`](Self::frame_inverse))
+    /// computed once by the caller: for a control loop that maps a command
+    /// every tick.
+    pub fn to_wrench_with(&self, frame_inverse: &Matrix6<f64>, command: &[f64; 6]) -> Wrench {
         let mut y = Vector6::zeros();
         for k in 0..6 {
             y[k] = self.center[k] + self.half_width[k] * command[k];
         }
-        let z = self.frame_inverse() * y;
+        let z = frame_inverse * y;
         Wrench(Vector6::from(self.mean) + z.component_mul(&Vector6::from(self.scale)))
     }
 

@@ -134,6 +134,8 @@ pub struct ControlStep {
     controller: OnnxNet,
     allocation: NetAllocator,
     wrench_box: WrenchBox,
+    /// The box's `A⁻¹`, inverted once at load, not every tick.
+    box_inverse: nalgebra::Matrix6<f64>,
     problem: AllocationProblem,
     guard: Guard,
     box_raw: [f32; 6],
@@ -169,6 +171,7 @@ impl ControlStep {
             guard: Guard::new(problem.clone(), bundle.meta.guard_residual_bound)?,
             problem,
             wrench_box: bundle.meta.wrench_box.clone(),
+            box_inverse: bundle.meta.wrench_box.frame_inverse(),
             controller: bundle.controller,
             allocation: bundle.allocation,
             box_raw: [0.0; 6],
@@ -201,7 +204,7 @@ impl ControlStep {
         let o = self.frame.observe(&pe, &z, &q, &w, &z, &z, 0.0);
         self.controller.run(&o, &mut self.box_raw).ok()?;
         let c = self.box_raw.map(|c| (c as f64).clamp(-1.0, 1.0));
-        let wrench = self.wrench_box.to_wrench(&c);
+        let wrench = self.wrench_box.to_wrench_with(&self.box_inverse, &c);
         wrench.is_finite().then_some(wrench)
     }
 
@@ -413,7 +416,9 @@ impl ControlStep {
             )));
         }
         let box_command = self.box_raw.map(|c| (c as f64).clamp(-1.0, 1.0));
-        let wrench = self.wrench_box.to_wrench(&box_command);
+        let wrench = self
+            .wrench_box
+            .to_wrench_with(&self.box_inverse, &box_command);
         let net_ok = self
             .allocation
             .allocate_into(&wrench, &mut self.thrusts)
