@@ -13,14 +13,7 @@ use wrenchpilot::allocation::{
 };
 use wrenchpilot::{Axis, Wrench};
 
-const AIRFRAMES: [&str; 6] = [
-    "quad_x",
-    "quad_x_tilt10",
-    "quad_random",
-    "hex_x",
-    "hex_x_tilt10",
-    "hex_random",
-];
+const AIRFRAMES: [&str; 6] = common::TABLE_II;
 
 /// The slack metric of the expert, derived here from its definition: each
 /// axis divided by its half-range `½ Σ_i |F_ki| Δu_i`.

@@ -421,14 +421,7 @@ fn the_whitened_box_against_the_principal_one_on_every_table_ii_airframe() {
     use wrenchpilot::policy::{AllocationKind, AllocationMeta};
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
     let mut worst: f64 = 0.0;
-    for name in [
-        "quad_x",
-        "quad_x_tilt10",
-        "quad_random",
-        "hex_x",
-        "hex_x_tilt10",
-        "hex_random",
-    ] {
+    for name in common::TABLE_II {
         let problem = AllocationProblem::from_airframe(&common::shipped(name));
         let meta = AllocationMeta::load(&AllocationMeta::path(
             &root.join("models").join(name),

@@ -29,6 +29,16 @@ pub fn shipped_names() -> Vec<String> {
     names
 }
 
+/// The six airframes of the paper's Table II, in its order.
+pub const TABLE_II: [&str; 6] = [
+    "quad_x",
+    "quad_x_tilt10",
+    "quad_random",
+    "hex_x",
+    "hex_x_tilt10",
+    "hex_random",
+];
+
 /// A minimal valid quad X file with room for replacements in tests.
 pub const QUAD_TOML: &str = r#"
 name = "test_quad"
