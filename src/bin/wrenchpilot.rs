@@ -251,6 +251,15 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     worst(|f| f.max_error_m),
                     wrenchpilot::daemon::PROBE_MAX_EXCURSION_M
                 );
+                let r = &check.resting;
+                wrenchpilot::outln!(
+                    "  at rest on the set-point (noise-free, no integral action): collective {:.3} N = {:.1} % of hover {:.3} N, yaw torque {:+.2e} N·m; settles {:+.1}° off the heading it is told to hold",
+                    r.collective_n,
+                    100.0 * r.collective_ratio,
+                    r.hover_n,
+                    r.torque_nm[2],
+                    r.heading_offset_deg
+                );
             }
             Ok(ExitCode::SUCCESS)
         }

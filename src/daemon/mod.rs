@@ -42,5 +42,6 @@ pub use step::{
     StepBuildError, StepFault,
 };
 pub use validate::{
-    BundleCheck, MAX_OVER_BOUND, PROBE_STATES, PROBE_WRENCHES, ValidationError, validate_bundle,
+    BundleCheck, MAX_OVER_BOUND, PROBE_STATES, PROBE_WRENCHES, RestingCommand, ValidationError,
+    resting_command, validate_bundle,
 };

@@ -8,7 +8,10 @@
 //!   may miss by more than the bundle's guard residual bound (the guard
 //!   would otherwise fall back constantly);
 //! - closed-loop probe flights ([`super::probe_flight`]): from eight
-//!   offsets and headings near the set-point the bundle must settle.
+//!   offsets and headings near the set-point the bundle must settle;
+//! - and, reported but not judged: the noise-free command at rest on the
+//!   set-point (its collective against the hover thrust) and the heading
+//!   the net settles at ([`RestingCommand`]).
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -55,6 +58,30 @@ pub struct BundleCheck {
     pub thrust_gap_max: f64,
     /// The closed-loop probe flights.
     pub probe_flights: Vec<ProbeFlight>,
+    /// The command at rest on the set-point.
+    pub resting: RestingCommand,
+}
+
+/// What the bundle commands resting level on its set-point (zero velocity
+/// and rates, told to hold the heading it has, no integral action, no
+/// sensor noise): a feed-forward net with a bias shows it here, and the
+/// vehicle then settles off the set-point until the integral action has
+/// absorbed it.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct RestingCommand {
+    /// Commanded collective (sum of thrusts), N.
+    pub collective_n: f64,
+    /// The hover thrust (sum), N.
+    pub hover_n: f64,
+    /// `collective_n / hover_n`.
+    pub collective_ratio: f64,
+    /// Commanded body force `[F_x, F_y, F_z]` (FLU body axes), N.
+    pub force_n: [f64; 3],
+    /// Commanded body torque `[τ_x, τ_y, τ_z]`, N·m.
+    pub torque_nm: [f64; 3],
+    /// The heading relative to its reference at which the net, at rest on
+    /// its set-point, commands no yaw torque (where it settles), degrees.
+    pub heading_offset_deg: f64,
 }
 
 /// Why a bundle must not fly.
@@ -177,6 +204,14 @@ pub fn validate_bundle(
         },
         thrust_gap_max: gap,
         probe_flights: Vec::new(),
+        resting: RestingCommand {
+            collective_n: f64::NAN,
+            hover_n: f64::NAN,
+            collective_ratio: f64::NAN,
+            force_n: [f64::NAN; 3],
+            torque_nm: [f64::NAN; 3],
+            heading_offset_deg: f64::NAN,
+        },
     };
     if check.over_bound > MAX_OVER_BOUND {
         return Err(ValidationError::Residual {
@@ -218,6 +253,13 @@ pub fn validate_bundle(
             return Err(fail(format!("motor {} command {}", i + 1, c.controls[i])));
         }
     }
+    check.resting =
+        resting_command(airframe, &mut step).map_err(|message| ValidationError::Probe {
+            dir: dir.to_path_buf(),
+            probe: PROBE_STATES,
+            position: [0.0; 3],
+            message,
+        })?;
     let flights = probe_flights(airframe, &mut step).unwrap_or_default();
     if let Some(bad) = flights.iter().find(|f| !f.passed()) {
         return Err(ValidationError::ProbeFlight {
@@ -228,4 +270,42 @@ pub fn validate_bundle(
     check.probe_flights = flights;
     step.guard_mut().reset_counts();
     Ok((step, check))
+}
+
+/// The step's command resting level on the set-point at heading 0 (the
+/// `heading` observation makes it the same at every heading); the step is
+/// reset before and after.
+pub fn resting_command(
+    airframe: &Airframe,
+    step: &mut ControlStep,
+) -> Result<RestingCommand, String> {
+    let hover_n: f64 = crate::allocation::Flyability::of(airframe)
+        .map_err(|e| format!("hover thrust: {e}"))?
+        .hover_thrust
+        .iter()
+        .sum();
+    let p = Vector3::zeros();
+    let state = VehicleEstimate {
+        time_usec: 0,
+        position: p,
+        velocity: Vector3::zeros(),
+        attitude: UnitQuaternion::identity(),
+        body_rates: Vector3::zeros(),
+    };
+    step.reset();
+    let c = step
+        .step(&state, &Reference::hold(p).with_yaw(0.0), Duration::ZERO)
+        .map_err(|e| format!("at rest on the set-point: {e}"))?;
+    step.reset();
+    let collective_n: f64 = c.thrusts[..c.motors].iter().sum();
+    let w = crate::allocation::AllocationProblem::from_airframe(airframe)
+        .achieved(&c.thrusts[..c.motors]);
+    Ok(RestingCommand {
+        collective_n,
+        hover_n,
+        collective_ratio: collective_n / hover_n,
+        force_n: w.force().into(),
+        torque_nm: w.torque().into(),
+        heading_offset_deg: step.feedforward().heading_offset().to_degrees(),
+    })
 }
