@@ -369,3 +369,41 @@ fn the_bundle_exports_the_validated_best_iterate() {
     );
     std::fs::remove_dir_all(&opts.out).ok();
 }
+
+#[test]
+fn a_jump_start_flies_the_deterministic_measure_from_the_first_check() {
+    // With a success target, a run from scratch waits for its stochastic
+    // success to reach half the target before it flies the measure; a run
+    // initialized from a checkpoint flies it at the first check
+    // (iteration DETERMINISTIC_EVERY), whatever its stochastic success.
+    let every = ppo::DETERMINISTIC_EVERY as usize;
+    let mut opts = options(32, "gate");
+    opts.target_success = Some(0.95);
+    opts.max_steps = (every * 32 * opts.ppo.rollout_steps) as u64;
+    let mut scratch = ppo::setup(&opts).unwrap();
+    ppo::train(&mut scratch, &opts, |_| {}).unwrap();
+    let first = |learner: &ppo::Learner| {
+        let p = &learner.curve[every - 1];
+        assert_eq!(p.iteration as usize, every);
+        (p.success_rate, p.det_success)
+    };
+    let (stochastic, det) = first(&scratch.ppo.learner);
+    assert!(
+        stochastic < ppo::DETERMINISTIC_GATE * 0.95,
+        "a fresh learner succeeded in {stochastic} of its episodes"
+    );
+    assert!(det.is_nan(), "scratch flew the measure at {stochastic}");
+    let dir = opts.out.join("checkpoint");
+    checkpoint::save(&dir, &scratch.ppo.learner, None, &toml::Table::new()).unwrap();
+    let mut jump = opts.clone();
+    jump.init_from = Some(dir);
+    let mut init = ppo::setup(&jump).unwrap();
+    ppo::train(&mut init, &jump, |_| {}).unwrap();
+    let (stochastic, det) = first(&init.ppo.learner);
+    assert!(stochastic < ppo::DETERMINISTIC_GATE * 0.95, "{stochastic}");
+    assert!(
+        (0.0..=1.0).contains(&det),
+        "the jump-start's first check: {det}"
+    );
+    std::fs::remove_dir_all(&opts.out).ok();
+}

@@ -47,6 +47,11 @@ pub struct ControllerTraining {
     pub fidelity: String,
     /// `paper` or `position-only`.
     pub reward: String,
+    /// The kernels of that setting as trained (`params/reward.toml`'s
+    /// table, or `--reward-file`'s); absent in bundles from before it was
+    /// recorded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reward_weights: Option<toml::Table>,
     /// Environment interactions used.
     pub env_steps: u64,
     /// Seed.

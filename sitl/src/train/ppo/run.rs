@@ -13,7 +13,8 @@ use super::checkpoint::{self, CheckpointError};
 use super::deterministic::{DETERMINISTIC_EVERY, PolicyEvaluator};
 use super::trainer::{CurvePoint, Learner, Ppo, PpoConfig};
 use crate::env::{
-    DomainRandomization, EnvConfig, EnvError, FrozenAllocation, RewardKind, RewardTable, VecEnv,
+    DomainRandomization, EnvConfig, EnvError, FrozenAllocation, RewardKind, RewardTable,
+    RewardWeights, VecEnv,
 };
 use crate::plant::Fidelity;
 
@@ -245,6 +246,8 @@ pub struct Setup {
     pub init_from: Option<PathBuf>,
     /// The library's choice, with what it cost.
     pub selection: Option<LibrarySelection>,
+    /// The reward weights the run trains on (recorded in `bundle.toml`).
+    pub reward: RewardWeights,
 }
 
 /// Loads everything `opts` names and builds the trainer.
@@ -277,12 +280,8 @@ pub fn setup(opts: &TrainOptions) -> Result<Setup, TrainError> {
         Some(p) => step("reward", RewardTable::load(p))?,
         None => step("reward", RewardTable::shipped())?,
     };
-    let mut env_cfg = EnvConfig::new(
-        opts.n_envs,
-        opts.fidelity,
-        table.get(opts.reward).clone(),
-        opts.seed,
-    );
+    let reward = table.get(opts.reward).clone();
+    let mut env_cfg = EnvConfig::new(opts.n_envs, opts.fidelity, reward.clone(), opts.seed);
     env_cfg.randomization = opts.randomization;
     env_cfg.observation = opts.observation;
     env_cfg.init = crate::env::InitDistribution::for_frame(opts.observation);
@@ -355,6 +354,7 @@ pub fn setup(opts: &TrainOptions) -> Result<Setup, TrainError> {
         evaluator,
         init_from,
         selection,
+        reward,
     })
 }
 
@@ -405,20 +405,31 @@ pub struct TrainOutcome {
 }
 
 /// Fraction of the success target the iteration's stochastic success must
-/// reach before the deterministic measure is flown (with a target).
+/// reach before the deterministic measure is flown (with a target, in a run
+/// from scratch).
 pub const DETERMINISTIC_GATE: f64 = 0.5;
 
 /// Trains until a stop condition; `on_iteration` sees every curve point.
 /// Every [`DETERMINISTIC_EVERY`] iterations the deterministic success
 /// measure is flown and recorded in the curve point (`det_success`); the
-/// success target is judged on it (and with a target, the measure waits
-/// until the stochastic success reaches [`DETERMINISTIC_GATE`] of it).
+/// success target is judged on it. With a target, a run from scratch flies
+/// the measure only once the stochastic success reaches
+/// [`DETERMINISTIC_GATE`] of it; a run initialized from a checkpoint
+/// (`--init-from`, a library's choice) flies it from the first check, as
+/// its mean action may meet the target while exploration noise keeps the
+/// stochastic success low.
 pub fn train(
     setup: &mut Setup,
     opts: &TrainOptions,
     mut on_iteration: impl FnMut(&CurvePoint),
 ) -> Result<TrainOutcome, TrainError> {
-    let Setup { ppo, evaluator, .. } = setup;
+    let Setup {
+        ppo,
+        evaluator,
+        init_from,
+        ..
+    } = setup;
+    let gated = init_from.is_none();
     let start = Instant::now();
     let mut reached = None;
     let mut candidates: Vec<Candidate> = Vec::new();
@@ -434,13 +445,14 @@ pub fn train(
         }
         let stats = ppo.iterate()?;
         let mut p = stats.point.expect("an iteration records a point");
-        // With a success target, the measure is flown only once the
-        // iteration's own (stochastic) success has reached half of it: far
-        // from the target it cannot stop the run, and each evaluation is
-        // 80 k single-vehicle steps.
-        let worth_it = opts
-            .target_success
-            .is_none_or(|t| p.success_rate >= DETERMINISTIC_GATE * t);
+        // With a success target, a run from scratch flies the measure only
+        // once the iteration's own (stochastic) success has reached half of
+        // it: far from the target it cannot stop the run, and each
+        // evaluation is 80 k single-vehicle steps.
+        let worth_it = !gated
+            || opts
+                .target_success
+                .is_none_or(|t| p.success_rate >= DETERMINISTIC_GATE * t);
         if p.iteration % DETERMINISTIC_EVERY == 0 && worth_it {
             let report =
                 evaluator
@@ -792,6 +804,7 @@ pub fn write_outputs(
             method: "ppo".into(),
             fidelity: opts.fidelity.name().into(),
             reward: opts.reward.name().into(),
+            reward_weights: toml::Table::try_from(&setup.reward).ok(),
             env_steps: outcome.env_steps,
             seed: opts.seed,
             wall_s: outcome.wall_s,
