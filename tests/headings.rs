@@ -18,16 +18,14 @@ use wrenchpilot_sitl::fly::{FlyOptions, Scenario, fly};
 const HEADINGS_DEG: [f64; 8] = [0.0, 45.0, 90.0, 135.0, 180.0, -135.0, -90.0, -45.0];
 
 /// The shipped bundles, with their airframes and whether they are held to
-/// the noise-free hover command within 5 %. quad_x (96.1 %) and
-/// hex_random (98.3 %) meet it; hex_x (93.5 %) and quad_x_constrained
-/// (144 %) miss it: they hover within millimetres on their noisy measurements (the
-/// integral action absorbs the rest) but their command for the exact,
-/// noise-free resting state is off (README, shipped bundles). Every one
-/// must command the same at every heading.
+/// the noise-free hover command within 5 %. All four are (quad_x 97.7 %,
+/// quad_x_constrained 100.9 %, hex_x 97.0 %, hex_random 96.4 %; the
+/// bundles before them asked 96.1, 144, 93.5 and 96.2 %: README, shipped
+/// bundles). Every one must command the same at every heading.
 const BUNDLES: [(&str, &str, bool); 4] = [
     ("quad_x", "quad_x", true),
-    ("quad_x_constrained", "quad_x", false),
-    ("hex_x", "hex_x", false),
+    ("quad_x_constrained", "quad_x", true),
+    ("hex_x", "hex_x", true),
     ("hex_random", "hex_random", true),
 ];
 

@@ -74,3 +74,29 @@ fn a_constant_command_is_reported_as_its_share_of_hover() {
         );
     }
 }
+
+#[test]
+fn the_shipped_bundles_settle_near_the_heading_they_are_told_to_hold() {
+    // Trained with the narrow heading kernels of params/reward.toml; the
+    // bundles before them settled 20–50° off. The offset is what `fly`
+    // measures as `heading_offset_deg` on a flown hover (README, shipped
+    // bundles; within 2.5° of it).
+    let mut misses = Vec::new();
+    for (bundle, frame) in [
+        ("quad_x", "quad_x"),
+        ("quad_x_constrained", "quad_x"),
+        ("hex_x", "hex_x"),
+        ("hex_random", "hex_random"),
+    ] {
+        let af = Airframe::load(&root().join(format!("params/airframes/{frame}.toml"))).unwrap();
+        let dir = root().join("models").join(bundle);
+        let (mut step, check) = wrenchpilot::daemon::validate_bundle(&af, &dir).unwrap();
+        let again = resting_command(&af, &mut step).unwrap();
+        assert_eq!(check.resting.collective_n, again.collective_n, "{bundle}");
+        let offset = check.resting.heading_offset_deg;
+        if offset.abs() > 8.0 {
+            misses.push(format!("{bundle}: heading offset {offset:.1}°"));
+        }
+    }
+    assert!(misses.is_empty(), "{}", misses.join("\n"));
+}
