@@ -50,6 +50,73 @@ pub enum LibraryCommand {
     /// several goal levels, with permutation p-values; writes pairs.csv and
     /// correlation.csv to --out.
     Correlate(CorrelateArgs),
+    /// The paper's evaluation in one command: build a library into
+    /// DIR/library, then the savings experiment (Fig. 7) and the
+    /// correlation (Table I) on it, their CSVs and plots into DIR. The
+    /// default sizes are the shipped library's (about 50 minutes on 2
+    /// cores); --quick runs the same structure small (under 10 minutes).
+    /// Resumable: finished entries are kept.
+    Paper(PaperArgs),
+}
+
+/// Sizes of `library paper`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct PaperSizes {
+    count: usize,
+    neighbours: usize,
+    entry_seeds: usize,
+    entry_steps: u64,
+    savings_seeds: usize,
+    savings_steps: u64,
+    pairs: usize,
+    pair_steps: u64,
+}
+
+impl PaperSizes {
+    /// The shipped library and its committed results (`results/library`).
+    const DEFAULT: PaperSizes = PaperSizes {
+        count: 3,
+        neighbours: 1,
+        entry_seeds: 1,
+        entry_steps: 20_000_000,
+        savings_seeds: 3,
+        savings_steps: 20_000_000,
+        pairs: 3,
+        pair_steps: 10_000_000,
+    };
+    /// One base airframe and two neighbours per family (three entries, so
+    /// that each rotor count has the three pairs a rank correlation
+    /// needs), one seed, budgets of 6 M interactions (the shipped entries
+    /// took 3.4–10.5 M).
+    const QUICK: PaperSizes = PaperSizes {
+        count: 1,
+        neighbours: 2,
+        entry_seeds: 1,
+        entry_steps: 6_000_000,
+        savings_seeds: 1,
+        savings_steps: 6_000_000,
+        pairs: 1,
+        pair_steps: 6_000_000,
+    };
+}
+
+#[derive(clap::Args, Debug)]
+pub struct PaperArgs {
+    /// The small sizes (1 base airframe + 2 neighbours per family, 1 seed,
+    /// 1 pair per entry, 6 M interactions per run) instead of the shipped
+    /// library's (3 + 1 per family, 3 savings seeds, 3 pairs per entry,
+    /// 20 M per entry, 10 M per pair).
+    #[arg(long)]
+    quick: bool,
+    /// Interactions at most per training run, overriding the sizes'.
+    #[arg(long, value_parser = wrenchpilot::arg_range::count(1_000, 10_000_000_000))]
+    max_steps: Option<u64>,
+    /// Sampling settings.
+    #[arg(long, default_value = "params/sampling.toml")]
+    sampling: PathBuf,
+    /// Output directory.
+    #[arg(long, default_value = "results/paper")]
+    out: PathBuf,
 }
 
 #[derive(clap::Args, Debug)]
@@ -247,7 +314,79 @@ pub fn library_cmd(cmd: &LibraryCommand, repo: &Path) -> Result<()> {
         LibraryCommand::Select(args) => select_cmd(args, repo),
         LibraryCommand::Savings(args) => savings_cmd(args),
         LibraryCommand::Correlate(args) => correlate_cmd(args),
+        LibraryCommand::Paper(args) => paper_cmd(args, repo),
     }
+}
+
+fn paper_cmd(args: &PaperArgs, repo: &Path) -> Result<()> {
+    let sizes = if args.quick {
+        PaperSizes::QUICK
+    } else {
+        PaperSizes::DEFAULT
+    };
+    let budget = |steps: u64| args.max_steps.unwrap_or(steps);
+    let training = |seeds: usize, steps: u64| EntryArgs {
+        seeds,
+        max_steps: budget(steps),
+        target_success: 0.95,
+        n_envs: 1024,
+        alloc_samples: EntrySettings::library().alloc_samples,
+    };
+    let library = args.out.join("library");
+    let start = std::time::Instant::now();
+    eprintln!("library paper: 1/3 building {}", library.display());
+    build_cmd(
+        &BuildArgs {
+            sampling: args.sampling.clone(),
+            families: "quad,hex".into(),
+            count: sizes.count,
+            neighbours: sizes.neighbours,
+            sampling_seed: 1,
+            training: training(sizes.entry_seeds, sizes.entry_steps),
+            out: library.clone(),
+            slurm: false,
+            slurm_script: PathBuf::new(),
+            sbatch: PathBuf::new(),
+            sbatch_args: String::new(),
+        },
+        repo,
+    )?;
+    eprintln!(
+        "library paper: 2/3 savings on the held-out airframes ({:.0} s so far)",
+        start.elapsed().as_secs_f64()
+    );
+    savings_cmd(&SavingsArgs {
+        library: library.clone(),
+        airframes: ["quad_random", "hex_random"]
+            .iter()
+            .map(|n| repo.join(format!("params/airframes/{n}.toml")))
+            .collect(),
+        variants: vec![
+            wrenchpilot_sitl::library::Variant::Full,
+            wrenchpilot_sitl::library::Variant::Sparse,
+            wrenchpilot_sitl::library::Variant::Cross,
+            wrenchpilot_sitl::library::Variant::Random,
+        ],
+        training: training(sizes.savings_seeds, sizes.savings_steps),
+        out: args.out.clone(),
+    })?;
+    eprintln!(
+        "library paper: 3/3 correlation of the measures ({:.0} s so far)",
+        start.elapsed().as_secs_f64()
+    );
+    correlate_cmd(&CorrelateArgs {
+        library,
+        pairs: sizes.pairs,
+        seed: 1,
+        max_steps: Some(budget(sizes.pair_steps)),
+        out: args.out.clone(),
+    })?;
+    println!(
+        "library paper: done in {:.0} s; results in {}",
+        start.elapsed().as_secs_f64(),
+        args.out.display()
+    );
+    Ok(())
 }
 
 fn correlate_cmd(args: &CorrelateArgs) -> Result<()> {
