@@ -39,7 +39,8 @@ fn the_quick_paper_run_writes_every_result() {
     ] {
         assert!(index.contains(name), "{name} missing from the index");
     }
-    // Savings: one row per rotor count and variant, fractions below 1.
+    // Savings: rows for both rotor counts, fractions below 1 (a variant
+    // whose entries were all discarded is skipped, not fatal).
     let savings = rows(&out.join("savings.csv"));
     assert_eq!(
         savings[0],
@@ -52,14 +53,14 @@ fn the_quick_paper_run_writes_every_result() {
         ]
     );
     for rotors in ["4", "6"] {
-        for variant in ["full", "sparse", "cross", "random"] {
-            let row = savings
-                .iter()
-                .find(|r| r[0] == rotors && r[1] == variant)
-                .unwrap_or_else(|| panic!("no savings row {rotors} {variant}"));
-            let s: f64 = row[2].parse().unwrap();
-            assert!(s.is_finite() && s < 1.0, "{rotors} {variant}: {s}");
-        }
+        assert!(
+            savings.iter().any(|r| r[0] == rotors),
+            "no savings row for {rotors} rotors"
+        );
+    }
+    for row in &savings[1..] {
+        let s: f64 = row[2].parse().unwrap();
+        assert!(s.is_finite() && s < 1.0, "{row:?}");
     }
     assert!(out.join("savings.png").is_file());
     // Correlation: every measure for each rotor count that has pairs.

@@ -384,11 +384,20 @@ fn a_library_jump_start_initializes_from_the_best_entry_and_counts_its_cost() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// One seed of 20 k interactions on 16 environments: the savings tests' runs.
+fn tiny_training() -> wrenchpilot_sitl::library::EntrySettings {
+    wrenchpilot_sitl::library::EntrySettings {
+        seeds: vec![0],
+        max_steps: 20_000,
+        target_success: 0.95,
+        n_envs: 16,
+        alloc_samples: 2_000,
+    }
+}
+
 #[test]
 fn the_savings_experiment_runs_end_to_end_on_a_tiny_budget() {
-    use wrenchpilot_sitl::library::{
-        EntrySettings, SavingsSettings, Variant, savings, summarize, write_savings,
-    };
+    use wrenchpilot_sitl::library::{SavingsSettings, Variant, savings, summarize, write_savings};
     let dir = std::env::temp_dir().join(format!("wp-savings-{}", std::process::id()));
     hand_made_library(&dir);
     // The experiment fits the held-out airframe's net today (box version
@@ -401,13 +410,7 @@ fn the_savings_experiment_runs_end_to_end_on_a_tiny_budget() {
     let settings = SavingsSettings {
         airframes: vec![root().join("params/airframes/quad_x.toml")],
         variants: vec![Variant::Full, Variant::Cross, Variant::Random],
-        training: EntrySettings {
-            seeds: vec![0],
-            max_steps: 20_000,
-            target_success: 0.95,
-            n_envs: 16,
-            alloc_samples: 2_000,
-        },
+        training: tiny_training(),
     };
     let out = dir.join("out");
     let runs = savings(&dir, &settings, &out, |_| {}).unwrap();
@@ -442,6 +445,60 @@ fn the_savings_experiment_runs_end_to_end_on_a_tiny_budget() {
         "{csv}"
     );
     assert_eq!(csv.lines().count(), 1 + rows.len());
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_variant_without_an_entry_to_start_from_is_skipped_not_fatal() {
+    // A small library can lose the only entry a variant may start from
+    // (`library paper --quick` lost its one hexarotor base airframe): the
+    // experiment says so and goes on with the other runs.
+    use wrenchpilot_sitl::library::{
+        ENTRY_FILE, LIBRARY_FILE, SavingsProgress, SavingsSettings, Variant, savings,
+    };
+    let dir = std::env::temp_dir().join(format!("wp-savings-skip-{}", std::process::id()));
+    hand_made_library(&dir);
+    for name in ["own", "hex", "dropped"] {
+        mark_box_version(&dir, name, 3);
+    }
+    let index = dir.join(LIBRARY_FILE);
+    let text = std::fs::read_to_string(&index).unwrap();
+    let mut table: toml::Table = toml::from_str(&text).unwrap();
+    for row in table["entries"].as_array_mut().unwrap() {
+        if row["name"].as_str() == Some("hex") {
+            row.as_table_mut()
+                .unwrap()
+                .insert("status".into(), "discarded".into());
+        }
+    }
+    std::fs::write(&index, toml::to_string(&table).unwrap()).unwrap();
+    let record = dir.join("entries/hex").join(ENTRY_FILE);
+    let mut entry: toml::Table =
+        toml::from_str(&std::fs::read_to_string(&record).unwrap()).unwrap();
+    entry.insert("status".into(), "discarded".into());
+    for seed in entry["seeds"].as_array_mut().unwrap() {
+        seed.as_table_mut().unwrap().remove("interactions_to_goal");
+    }
+    std::fs::write(&record, toml::to_string(&entry).unwrap()).unwrap();
+    let settings = SavingsSettings {
+        airframes: vec![root().join("params/airframes/quad_x.toml")],
+        variants: vec![Variant::Cross, Variant::Full],
+        training: tiny_training(),
+    };
+    let mut skipped = Vec::new();
+    let runs = savings(&dir, &settings, &dir.join("out"), |p| {
+        if let SavingsProgress::Skipped(name, variant, seed, why) = p {
+            skipped.push(format!("{name} {variant} {seed}: {why}"));
+        }
+    })
+    .unwrap();
+    let kinds: Vec<&str> = runs.iter().map(|r| r.variant).collect();
+    assert_eq!(kinds, ["scratch", "full"]);
+    assert_eq!(skipped.len(), 1, "{skipped:?}");
+    assert!(
+        skipped[0].starts_with("quad_x cross 0: ") && skipped[0].contains("discarded"),
+        "{skipped:?}"
+    );
     std::fs::remove_dir_all(&dir).ok();
 }
 

@@ -22,7 +22,7 @@ use wrenchpilot::policy::LibrarySelection;
 
 use super::build::{IndexRow, LIBRARY_FILE, LibraryIndex};
 use super::entry::{EntrySettings, det_success_curve, fit_allocation, run_options};
-use super::select::{Measure, select_among};
+use super::select::{Measure, SelectError, select_among};
 use crate::train::ppo::{setup, train};
 
 /// A way of picking the initial entry.
@@ -198,6 +198,10 @@ pub enum SavingsProgress<'a> {
     Run(usize, usize, &'a str, &'static str, u64),
     /// A run finished.
     Done(&'a SavingsRun),
+    /// A variant had no entry to start from (airframe, variant, seed, why:
+    /// e.g. a sparse library whose base airframes were all discarded); the
+    /// experiment goes on without that run.
+    Skipped(&'a str, &'static str, u64, String),
 }
 
 /// Runs the experiment with the library in `library`, writing each
@@ -252,9 +256,15 @@ pub fn savings(
                         let mut rng = StdRng::seed_from_u64(seed ^ 0x5A5A_0F0F);
                         let same: Vec<&&IndexRow> =
                             learned.iter().filter(|r| r.rotors == rotors).collect();
-                        let row = same
-                            .get(rng.random_range(0..same.len().max(1)))
-                            .ok_or_else(|| run_err("the library has no learned entry".into()))?;
+                        let Some(row) = same.get(rng.random_range(0..same.len().max(1))) else {
+                            progress(SavingsProgress::Skipped(
+                                &name,
+                                vname,
+                                seed,
+                                format!("the library has no learned {rotors}-rotor entry"),
+                            ));
+                            continue;
+                        };
                         Some((row.name.clone(), 0u64, f64::NAN))
                     }
                     Some(v) => {
@@ -264,8 +274,20 @@ pub fn savings(
                             Variant::Cross => r.rotors != rotors,
                             Variant::Random => unreachable!(),
                         };
-                        let sel = select_among(library, &airframe, &alloc_dir, Measure::R, &keep)
-                            .map_err(|e| run_err(e.to_string()))?;
+                        let sel =
+                            match select_among(library, &airframe, &alloc_dir, Measure::R, &keep) {
+                                Ok(sel) => sel,
+                                Err(e @ SelectError::Empty(..)) => {
+                                    progress(SavingsProgress::Skipped(
+                                        &name,
+                                        vname,
+                                        seed,
+                                        e.to_string(),
+                                    ));
+                                    continue;
+                                }
+                                Err(e) => return Err(run_err(e.to_string())),
+                            };
                         let top = &sel.ranking[0];
                         Some((top.entry.clone(), sel.interactions, top.score))
                     }

@@ -54,8 +54,8 @@ pub enum LibraryCommand {
     /// DIR/library, then the savings experiment (Fig. 7) and the
     /// correlation (Table I) on it, their CSVs and plots into DIR. The
     /// default sizes are the shipped library's (about 50 minutes on 2
-    /// cores); --quick runs the same structure small (under 10 minutes).
-    /// Resumable: finished entries are kept.
+    /// cores); --quick runs the same structure small. Resumable: finished
+    /// entries are kept.
     Paper(PaperArgs),
 }
 
@@ -467,6 +467,10 @@ fn savings_cmd(args: &SavingsArgs) -> Result<()> {
             bar.set_position(k as u64);
             bar.set_message(format!("{name} {variant} seed {seed}"));
         }
+        SavingsProgress::Skipped(name, variant, seed, why) => say(
+            &bar,
+            format!("{name} {variant} seed {seed}: skipped, {why}"),
+        ),
         SavingsProgress::Done(r) => say(
             &bar,
             format!(
