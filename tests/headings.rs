@@ -19,7 +19,7 @@ const HEADINGS_DEG: [f64; 8] = [0.0, 45.0, 90.0, 135.0, 180.0, -135.0, -90.0, -4
 
 /// The shipped bundles, with their airframes and whether they are held to
 /// the noise-free hover command within 5 %. All four are (quad_x 97.7 %,
-/// quad_x_constrained 100.9 %, hex_x 97.0 %, hex_random 96.4 %; the
+/// quad_x_constrained 100.9 %, hex_x 97.0 %, hex_random 98.1 %; the
 /// bundles before them asked 96.1, 144, 93.5 and 96.2 %: README, shipped
 /// bundles). Every one must command the same at every heading.
 const BUNDLES: [(&str, &str, bool); 4] = [
