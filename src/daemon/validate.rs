@@ -84,6 +84,18 @@ pub struct RestingCommand {
     pub heading_offset_deg: f64,
 }
 
+impl RestingCommand {
+    /// Not measured (a bundle refused before its step was built).
+    pub const UNMEASURED: RestingCommand = RestingCommand {
+        collective_n: f64::NAN,
+        hover_n: f64::NAN,
+        collective_ratio: f64::NAN,
+        force_n: [f64::NAN; 3],
+        torque_nm: [f64::NAN; 3],
+        heading_offset_deg: f64::NAN,
+    };
+}
+
 /// Why a bundle must not fly.
 #[derive(Debug, thiserror::Error)]
 pub enum ValidationError {
@@ -204,14 +216,7 @@ pub fn validate_bundle(
         },
         thrust_gap_max: gap,
         probe_flights: Vec::new(),
-        resting: RestingCommand {
-            collective_n: f64::NAN,
-            hover_n: f64::NAN,
-            collective_ratio: f64::NAN,
-            force_n: [f64::NAN; 3],
-            torque_nm: [f64::NAN; 3],
-            heading_offset_deg: f64::NAN,
-        },
+        resting: RestingCommand::UNMEASURED,
     };
     if check.over_bound > MAX_OVER_BOUND {
         return Err(ValidationError::Residual {

@@ -361,12 +361,8 @@ fn paper_cmd(args: &PaperArgs, repo: &Path) -> Result<()> {
             .iter()
             .map(|n| repo.join(format!("params/airframes/{n}.toml")))
             .collect(),
-        variants: vec![
-            wrenchpilot_sitl::library::Variant::Full,
-            wrenchpilot_sitl::library::Variant::Sparse,
-            wrenchpilot_sitl::library::Variant::Cross,
-            wrenchpilot_sitl::library::Variant::Random,
-        ],
+        variants: <wrenchpilot_sitl::library::Variant as clap::ValueEnum>::value_variants()
+            .to_vec(),
         training: training(sizes.savings_seeds, sizes.savings_steps),
         out: args.out.clone(),
     })?;
