@@ -226,13 +226,21 @@ pub struct RewardTable {
     pub position_only: RewardWeights,
 }
 
+/// The text of the shipped `params/reward.toml`.
+const SHIPPED_REWARD_TOML: &str = include_str!("../../../params/reward.toml");
+
 impl RewardTable {
     /// Reads and validates a reward file; errors name the file and the term.
     pub fn load(path: &Path) -> Result<Self, String> {
         let text =
             wrenchpilot::files::read_bounded_string(path, wrenchpilot::files::TEXT_FILE_LIMIT)
                 .map_err(|e| format!("{}: cannot read: {e}", path.display()))?;
-        let table: RewardTable = toml::from_str(&text).map_err(|e| {
+        RewardTable::parse(&text, path)
+    }
+
+    /// Parses and validates a reward table's text; `path` names it in errors.
+    fn parse(text: &str, path: &Path) -> Result<Self, String> {
+        let table: RewardTable = toml::from_str(text).map_err(|e| {
             format!(
                 "{}: {}",
                 path.display(),
@@ -247,9 +255,13 @@ impl RewardTable {
         Ok(table)
     }
 
-    /// The shipped `params/reward.toml`.
+    /// The shipped `params/reward.toml`, embedded in the binary at build
+    /// time (so an installed binary needs no checkout).
     pub fn shipped() -> Result<Self, String> {
-        RewardTable::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../params/reward.toml"))
+        RewardTable::parse(
+            SHIPPED_REWARD_TOML,
+            Path::new("params/reward.toml (built in)"),
+        )
     }
 
     /// The weights of one setting.

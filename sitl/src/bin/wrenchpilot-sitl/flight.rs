@@ -1,9 +1,10 @@
 //! The flight verbs: `fly` (vehicle + daemon over loopback MAVLink) and
 //! `serve` (the vehicle alone, for a daemon started separately).
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::Arc;
 
+use crate::shipped::Shipped;
 use anyhow::{Context, Result};
 use mavlink::dialects::common::MavFrame;
 use tokio::sync::watch;
@@ -13,10 +14,6 @@ use wrenchpilot::link::{LinkAddress, Peer, open, udp_halves};
 use wrenchpilot_sitl::fly::{FlyOptions, Scenario, fly, plot};
 use wrenchpilot_sitl::plant::Fidelity;
 use wrenchpilot_sitl::serve::{Pacing, SimVehicle, VehicleConfig, serve};
-
-fn repo_path(rel: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel)
-}
 
 #[derive(clap::Args, Debug)]
 pub struct FlyArgs {
@@ -92,15 +89,9 @@ pub struct FlyArgs {
     json: bool,
 }
 
-pub fn fly_cmd(args: &FlyArgs) -> Result<()> {
-    let airframe = args
-        .airframe
-        .clone()
-        .unwrap_or_else(|| repo_path("params/airframes/quad_x.toml"));
-    let models = args
-        .models
-        .clone()
-        .unwrap_or_else(|| repo_path("models/quad_x"));
+pub fn fly_cmd(args: &FlyArgs, shipped: &Shipped) -> Result<()> {
+    let airframe = shipped.or(&args.airframe, "params/airframes/quad_x.toml")?;
+    let models = shipped.or(&args.models, "models/quad_x")?;
     let mut opts = FlyOptions::new(&airframe, &models, args.scenario);
     if let Some(c) = &args.config {
         opts.daemon = DaemonConfig::load(c)?;

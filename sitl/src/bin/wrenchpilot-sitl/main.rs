@@ -9,6 +9,7 @@
 
 mod flight;
 mod library;
+mod shipped;
 
 use std::fmt::Write as _;
 use std::io::{BufWriter, Write};
@@ -18,6 +19,7 @@ use std::process::ExitCode;
 use anyhow::{Context, Result, anyhow, bail};
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
+use shipped::Shipped;
 use tracing_subscriber::EnvFilter;
 use wrenchpilot::Airframe;
 use wrenchpilot_sitl::bench::{
@@ -37,6 +39,11 @@ use wrenchpilot_sitl::train::alloc::{
     about = "wrenchpilot's simulator and training: plant, allocation nets, benchmarks"
 )]
 struct Cli {
+    /// The wrenchpilot checkout whose params/ and models/ give the defaults
+    /// (else WRENCHPILOT_ROOT, else the working directory or the nearest
+    /// directory above it that holds params/airframes/quad_x.toml).
+    #[arg(long, global = true)]
+    root: Option<PathBuf>,
     #[command(subcommand)]
     command: Command,
 }
@@ -199,7 +206,9 @@ struct TrainArgs {
     /// Airframe file.
     #[arg(long)]
     airframe: PathBuf,
-    /// Directory of the allocation nets (default models/<airframe name>).
+    /// Directory of the allocation nets (default: for an airframe in a
+    /// checkout's params/airframes/, that checkout's models/<airframe name>;
+    /// else ./models/<airframe name>).
     #[arg(long)]
     alloc: Option<PathBuf>,
     /// Fly through the constrained allocation net.
@@ -347,33 +356,32 @@ fn main() -> ExitCode {
 }
 
 fn run(cli: Cli) -> Result<()> {
+    let shipped = Shipped::new(cli.root);
     match cli.command {
-        Command::Fly(args) => flight::fly_cmd(&args),
+        Command::Fly(args) => flight::fly_cmd(&args, &shipped),
         Command::Serve(args) => flight::serve_cmd(&args),
         Command::Simulate(args) => simulate(&args),
         Command::Train(args) => train_controller(&args),
-        Command::Eval(args) => eval_bundle(&args),
-        Command::Library(cmd) => {
-            library::library_cmd(&cmd, &Path::new(env!("CARGO_MANIFEST_DIR")).join(".."))
-        }
+        Command::Eval(args) => eval_bundle(&args, &shipped),
+        Command::Library(cmd) => library::library_cmd(&cmd, &shipped.root()?),
         Command::Bench {
             reliability: true,
             out,
             ..
-        } => bench_reliability(&out),
+        } => bench_reliability(&out, &shipped.root()?),
         Command::Bench {
             soak: true,
             minutes,
             out,
             ..
-        } => bench_soak(minutes, &out),
+        } => bench_soak(minutes, &out, &shipped.root()?),
         Command::Bench {
             quick,
             airframe,
             train,
             flight,
             ..
-        } => bench(quick, airframe, train, flight),
+        } => bench(quick, airframe, train, flight, &shipped.root()?),
         Command::TrainAlloc(args) => train_alloc(&args),
         Command::AllocTable(args) => alloc_table(&args),
     }
@@ -433,10 +441,14 @@ fn simulate(args: &SimulateArgs) -> Result<()> {
     Ok(())
 }
 
-fn bench(quick: bool, airframe: Option<PathBuf>, train: bool, flight: bool) -> Result<()> {
-    let path = airframe.unwrap_or_else(|| {
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../params/airframes/quad_x.toml")
-    });
+fn bench(
+    quick: bool,
+    airframe: Option<PathBuf>,
+    train: bool,
+    flight: bool,
+    repo: &Path,
+) -> Result<()> {
+    let path = airframe.unwrap_or_else(|| repo.join("params/airframes/quad_x.toml"));
     let airframe = Airframe::load(&path)?;
     let opts = if quick {
         PlantBenchOptions::quick()
@@ -454,14 +466,14 @@ fn bench(quick: bool, airframe: Option<PathBuf>, train: bool, flight: bool) -> R
     } else {
         QpBenchOptions::full()
     };
-    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("../params/airframes");
+    let shipped = repo.join("params/airframes");
     for (name, target) in [("quad_x", None), ("hex_x", Some(100.0))] {
         let af = Airframe::load(&shipped.join(format!("{name}.toml")))?;
         rows.extend(qp_rows(&af, &qp_opts, target)?);
     }
     rows.extend(wrenchpilot_sitl::nn::bench_rows());
     let quad = Airframe::load(&shipped.join("quad_x.toml"))?;
-    let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/quad_x");
+    let models = repo.join("models/quad_x");
     rows.extend(
         wrenchpilot_sitl::bench::runtime_rows(&quad, &models).map_err(|e| anyhow::anyhow!(e))?,
     );
@@ -470,10 +482,7 @@ fn bench(quick: bool, airframe: Option<PathBuf>, train: bool, flight: bool) -> R
         eprintln!(
             "flying the daemon against the vehicle ({realtime_s:.0} s real time + lockstep flights) …"
         );
-        let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-        rows.extend(wrenchpilot_sitl::fly::bench::flight_rows(
-            &repo, realtime_s,
-        )?);
+        rows.extend(wrenchpilot_sitl::fly::bench::flight_rows(repo, realtime_s)?);
     }
     if train {
         let seeds = wrenchpilot_sitl::train::ppo::BENCH_SEEDS;
@@ -486,6 +495,7 @@ fn bench(quick: bool, airframe: Option<PathBuf>, train: bool, flight: bool) -> R
         );
         let mut det = f64::NAN;
         rows.extend(wrenchpilot_sitl::train::ppo::train_rows(
+            repo,
             1024,
             30_000_000,
             &seeds,
@@ -515,7 +525,7 @@ fn bench(quick: bool, airframe: Option<PathBuf>, train: bool, flight: bool) -> R
     Ok(())
 }
 
-fn bench_soak(minutes: f64, out: &Path) -> Result<()> {
+fn bench_soak(minutes: f64, out: &Path, repo: &Path) -> Result<()> {
     if cfg!(debug_assertions) {
         eprintln!(
             "warning: debug build; run with `cargo run --release -p wrenchpilot-sitl -- bench --soak`"
@@ -529,9 +539,8 @@ fn bench_soak(minutes: f64, out: &Path) -> Result<()> {
         "soak: {minutes} simulated minutes of Lissajous, swapping models, recording …"
     ));
     bar.enable_steady_tick(std::time::Duration::from_millis(200));
-    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let r =
-        wrenchpilot_sitl::fly::soak::soak(&repo, minutes, std::time::Duration::from_secs(7), out)?;
+        wrenchpilot_sitl::fly::soak::soak(repo, minutes, std::time::Duration::from_secs(7), out)?;
     bar.finish_and_clear();
     std::fs::create_dir_all(out)?;
     let toml = toml::to_string(&r)?;
@@ -544,7 +553,7 @@ fn bench_soak(minutes: f64, out: &Path) -> Result<()> {
     Ok(())
 }
 
-fn bench_reliability(out: &Path) -> Result<()> {
+fn bench_reliability(out: &Path, repo: &Path) -> Result<()> {
     use wrenchpilot_sitl::fly::reliability::{csv_rows, format_rows, reliability_rows};
     if cfg!(debug_assertions) {
         eprintln!(
@@ -559,8 +568,7 @@ fn bench_reliability(out: &Path) -> Result<()> {
         "link faults in real time, vehicle faults, the pilot, broken bundles, a cut record …",
     );
     bar.enable_steady_tick(std::time::Duration::from_millis(200));
-    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    let rows = reliability_rows(&repo)?;
+    let rows = reliability_rows(repo)?;
     bar.finish_and_clear();
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let md = format_rows(&rows);
@@ -802,17 +810,16 @@ fn train_controller(args: &TrainArgs) -> Result<()> {
     Ok(())
 }
 
-fn eval_bundle(args: &EvalArgs) -> Result<()> {
+fn eval_bundle(args: &EvalArgs, shipped: &Shipped) -> Result<()> {
     use wrenchpilot::policy::{BUNDLE_FILE, Bundle, BundleMeta};
     if args.duration < wrenchpilot_sitl::eval::SUCCESS_AFTER_S {
         bail!("--duration {} s: must be at least 5 s", args.duration);
     }
     let meta = BundleMeta::load(&args.bundle.join(BUNDLE_FILE))?;
-    let airframe_path = args.airframe.clone().unwrap_or_else(|| {
-        Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../params/airframes")
-            .join(format!("{}.toml", meta.airframe))
-    });
+    let airframe_path = shipped.or(
+        &args.airframe,
+        &format!("params/airframes/{}.toml", meta.airframe),
+    )?;
     let airframe = Airframe::load(&airframe_path)?;
     let mut bundle = Bundle::load(&args.bundle, &airframe)?;
     let report = if args.baseline {

@@ -29,12 +29,12 @@ struct Run {
 }
 
 fn run_seed(
+    root: &Path,
     n_envs: usize,
     max_steps: u64,
     seed: u64,
     on_iteration: impl FnMut(&CurvePoint),
 ) -> Result<Run, TrainError> {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let mut opts = TrainOptions::new(
         root.join("params/airframes/quad_x.toml"),
         std::env::temp_dir().join("wrenchpilot-train-bench"),
@@ -54,12 +54,14 @@ fn run_seed(
     })
 }
 
-/// Runs the benchmark once per seed of `seeds` (about 40 s each on 2 cores;
+/// Runs the benchmark (quad_x of the checkout at `root`) once per seed of
+/// `seeds` (about 40 s each on 2 cores;
 /// `max_steps` caps a run) and returns its rows: one line per seed, then
 /// the medians over the seeds, which carry the targets. A run that does not
 /// reach the success rate counts as infinitely slow. `on_iteration` sees the
 /// seed and every learning-curve point (for a progress display).
 pub fn train_rows(
+    root: &Path,
     n_envs: usize,
     max_steps: u64,
     seeds: &[u64],
@@ -71,7 +73,7 @@ pub fn train_rows(
     let mut runs = Vec::new();
     for &seed in seeds {
         tracing::info!(seed, "training benchmark run");
-        let run = run_seed(n_envs, max_steps, seed, |p| on_iteration(seed, p))?;
+        let run = run_seed(root, n_envs, max_steps, seed, |p| on_iteration(seed, p))?;
         let what = if run.reached {
             ""
         } else {

@@ -23,7 +23,7 @@ use crate::plant::Fidelity;
 pub struct TrainOptions {
     /// Airframe file.
     pub airframe: PathBuf,
-    /// Directory of the allocation nets (default `models/<airframe name>`).
+    /// Directory of the allocation nets (default: [`default_models_dir`]).
     pub alloc_dir: Option<PathBuf>,
     /// Use the constrained allocation net.
     pub constrained: bool,
@@ -250,6 +250,19 @@ pub struct Setup {
     pub reward: RewardWeights,
 }
 
+/// Where an airframe's allocation nets are when none are named: for an
+/// airframe in a checkout's `params/airframes/`, that checkout's
+/// `models/<name>`; for any other, `models/<name>` below the working
+/// directory.
+pub fn default_models_dir(airframe_file: &Path, name: &str) -> PathBuf {
+    let dir = airframe_file.parent().unwrap_or(Path::new(""));
+    let in_checkout = dir.ends_with("params/airframes");
+    match dir.parent().and_then(Path::parent) {
+        Some(root) if in_checkout => root.join("models").join(name),
+        _ => Path::new("models").join(name),
+    }
+}
+
 /// Loads everything `opts` names and builds the trainer.
 pub fn setup(opts: &TrainOptions) -> Result<Setup, TrainError> {
     step("PPO settings", opts.ppo.validate())?;
@@ -260,11 +273,10 @@ pub fn setup(opts: &TrainOptions) -> Result<Setup, TrainError> {
         });
     }
     let airframe = step("airframe", Airframe::load(&opts.airframe))?;
-    let alloc_dir = opts.alloc_dir.clone().unwrap_or_else(|| {
-        Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../models")
-            .join(&airframe.name)
-    });
+    let alloc_dir = opts
+        .alloc_dir
+        .clone()
+        .unwrap_or_else(|| default_models_dir(&opts.airframe, &airframe.name));
     let alloc_kind = if opts.constrained {
         AllocationKind::Constrained
     } else {
