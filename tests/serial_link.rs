@@ -68,6 +68,7 @@ fn hover_over(scheme: &str) {
                 Pacing::Lockstep,
                 port,
                 wrenchpilot::xrce::PX4_V1_16,
+                None,
                 stop_rx,
             ))
         } else {

@@ -101,11 +101,8 @@ fn a_session_started_over_mid_flight_is_taken_up_again() {
 }
 
 #[test]
-fn px4_1_15_and_mains_topic_names_fly_too() {
-    for v in [
-        wrenchpilot::xrce::PX4_V1_15,
-        wrenchpilot::xrce::PX4_MAIN_2026_03,
-    ] {
+fn every_px4_versions_topic_names_and_status_layout_fly() {
+    for v in wrenchpilot::xrce::Px4Version::ALL {
         let mut o = options(Transport::Xrce);
         o.scenario = Scenario::Hover;
         o.duration_s = Some(2.0);
@@ -133,4 +130,29 @@ fn in_real_time_the_daemon_flies_on_px4s_100_hz_odometry() {
     let ticks = f.report.daemon.offboard_ticks;
     assert!((200..=320).contains(&ticks), "{ticks} offboard ticks");
     assert!(f.report.steady_state_error < 0.1, "{:?}", f.report);
+}
+
+#[test]
+fn a_namespaced_px4_flies_and_another_vehicles_namespace_is_never_flown() {
+    let mut o = options(Transport::Xrce);
+    o.scenario = Scenario::Hover;
+    o.duration_s = Some(2.0);
+    o.px4_namespace = Some("uav_1".into());
+    o.daemon.xrce_namespace = Some("uav_1".into());
+    let f = fly_blocking(&o).unwrap();
+    assert_eq!(f.report.end, EndReason::Completed, "{:?}", f.report);
+    assert!(f.report.handed_back);
+
+    o.daemon.xrce_namespace = Some("uav_2".into());
+    let f = fly_blocking(&o).unwrap();
+    assert_eq!(
+        f.report.end,
+        EndReason::Failsafe(wrenchpilot::daemon::FailsafeReason::LinkLost),
+        "no vehicle_status under uav_2: silent, so the run ends: {:?}",
+        f.report
+    );
+    assert!(
+        f.ticks.iter().all(|t| t.phase != Phase::Offboard),
+        "uav_1's topics flown by uav_2's daemon"
+    );
 }

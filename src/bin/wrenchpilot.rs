@@ -142,6 +142,10 @@ struct RunArgs {
     /// Signing timestamp file (default: the key's path + `.timestamp`).
     #[arg(long)]
     signing_timestamp: Option<PathBuf>,
+    /// uXRCE-DDS links: fly only the PX4 whose topics are under namespace
+    /// NS (its `uxrce_dds_client -n NS`: `rt/NS/fmu/…`); unset, any.
+    #[arg(long, value_name = "NS")]
+    namespace: Option<String>,
     /// Watch the bundle's bundle.toml and swap the bundle in (after full
     /// validation) whenever it changes. SIGHUP always does the same.
     #[arg(long)]
@@ -423,6 +427,9 @@ fn run_daemon(args: RunArgs) -> Result<ExitCode> {
     }
     if args.signing_timestamp.is_some() {
         config.signing_timestamp = args.signing_timestamp.clone();
+    }
+    if args.namespace.is_some() {
+        config.xrce_namespace = args.namespace.clone();
     }
     config.validate()?;
     let airframe_path = config

@@ -106,6 +106,11 @@ pub struct DaemonConfig {
     pub signing_timestamp: Option<PathBuf>,
     /// The link id our signed frames carry.
     pub signing_link_id: u8,
+    /// uXRCE-DDS: fly only the PX4 whose topics are under this namespace
+    /// (its `uxrce_dds_client -n NS`, or main's `UXRCE_DDS_NS_IDX` as
+    /// `uav_N`: topics `rt/NS/fmu/…`); topics of any other namespace are
+    /// refused and counted. Unset: whatever namespace PX4 uses.
+    pub xrce_namespace: Option<String>,
 }
 
 impl Default for DaemonConfig {
@@ -146,6 +151,7 @@ impl Default for DaemonConfig {
             signing_key: None,
             signing_timestamp: None,
             signing_link_id: 1,
+            xrce_namespace: None,
         }
     }
 }
@@ -425,6 +431,13 @@ impl DaemonConfig {
             1.0,
             "must be within 0..=1",
         )?;
+        if let Some(ns) = &self.xrce_namespace {
+            crate::xrce::check_namespace(ns).map_err(|reason| ConfigError::Invalid {
+                key: "xrce_namespace",
+                value: format!("{ns:?}"),
+                reason,
+            })?;
+        }
         Ok(())
     }
 }
@@ -456,5 +469,11 @@ mod tests {
         };
         let e = c.validate().unwrap_err().to_string();
         assert!(e.contains("rate_hz"), "{e}");
+        let c = DaemonConfig {
+            xrce_namespace: Some("uav-1".into()),
+            ..DaemonConfig::default()
+        };
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("xrce_namespace") && e.contains("uav-1"), "{e}");
     }
 }

@@ -161,6 +161,9 @@ pub struct RunReport {
     pub clock_faults: u64,
     /// States dropped as late datagrams (stamped behind the last one flown).
     pub out_of_order: u64,
+    /// States with the stamp of the last one answered (a re-sent
+    /// datagram): answered with the same command again, not flown twice.
+    pub repeated_states: u64,
     /// Ticks not streamed before engagement: the state was outside the
     /// envelope, the set-point too far, or the vehicle in offboard without
     /// an operator switch seen.

@@ -31,11 +31,12 @@ pub use message::{
 };
 pub use port::XrcePort;
 pub use px4_msgs::{
-    ACTUATOR_MOTORS_CONTROLS, ARMING_STATE_ARMED, ActuatorMotors, FRAME_NED,
+    ACTUATOR_MOTORS_CONTROLS, ARMING_STATE_ARMED, ActuatorMotors, FRAME_NED, MAX_NAMESPACE,
     NAVIGATION_STATE_AUTO_LOITER, NAVIGATION_STATE_OFFBOARD, OffboardControlMode, PX4_MAIN_2026_03,
-    PX4_V1_15, PX4_V1_16, Px4Topic, Px4Version, VEHICLE_CMD_COMPONENT_ARM_DISARM,
-    VEHICLE_CMD_DO_SET_MODE, VEHICLE_CMD_RESULT_ACCEPTED, VELOCITY_FRAME_BODY_FRD, VehicleCommand,
-    VehicleCommandAck, VehicleOdometry, VehicleStatus,
+    PX4_V1_15, PX4_V1_16, PX4_V1_17, PX4_V1_18, Px4Topic, Px4Version,
+    VEHICLE_CMD_COMPONENT_ARM_DISARM, VEHICLE_CMD_DO_SET_MODE, VEHICLE_CMD_RESULT_ACCEPTED,
+    VELOCITY_FRAME_BODY_FRD, VehicleCommand, VehicleCommandAck, VehicleOdometry, VehicleStatus,
+    check_namespace,
 };
 pub use streams::{
     BestEffortInput, INPUT_WINDOW, OUTPUT_WINDOW, ReliableInput, ReliableOutput, seq_before,

@@ -171,6 +171,9 @@ pub struct FlyOptions {
     /// Over uXRCE-DDS: the PX4 version whose topic names and
     /// `vehicle_status` size the plant's client uses.
     pub px4_version: wrenchpilot::xrce::Px4Version,
+    /// Over uXRCE-DDS: the namespace the plant's client puts its topics
+    /// under (`uxrce_dds_client -n`).
+    pub px4_namespace: Option<String>,
 }
 
 impl FlyOptions {
@@ -198,6 +201,7 @@ impl FlyOptions {
             keep_ticks: true,
             transport: Transport::Mavlink,
             px4_version: wrenchpilot::xrce::PX4_V1_16,
+            px4_namespace: None,
         }
     }
 }
@@ -376,6 +380,7 @@ pub async fn fly_with(
                     peer: Some(daemon_addr),
                 },
                 opts.px4_version,
+                opts.px4_namespace.clone(),
                 stop_rx,
             ));
             (task, None)

@@ -43,9 +43,10 @@ pub async fn serve_xrce(
     pacing: Pacing,
     mut port: XrcePort,
     version: Px4Version,
+    namespace: Option<String>,
     mut shutdown: watch::Receiver<bool>,
 ) -> SimVehicle {
-    let mut client = XrceClient::new(PLANT_CLIENT_KEY, version, None, &Px4Topic::ALL);
+    let mut client = XrceClient::new(PLANT_CLIENT_KEY, version, namespace, &Px4Topic::ALL);
     let started = Instant::now();
     let mut timer = interval(vehicle.period());
     timer.set_missed_tick_behavior(MissedTickBehavior::Skip);

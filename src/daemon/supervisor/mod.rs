@@ -49,7 +49,7 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use nalgebra::Vector3;
-use tracing::{info, warn};
+use tracing::{debug, info, warn};
 
 use crate::link::{Px4Mode, VehicleEstimate, VehicleStatus};
 
@@ -145,6 +145,9 @@ pub struct Supervisor<'c> {
     engagements: u64,
     clock_faults: u64,
     out_of_order: u64,
+    repeated_states: u64,
+    /// The stamp of the last state answered and the controls sent for it.
+    last_answer: Option<(u64, [f32; MAX_MOTORS])>,
     envelope_holds: u64,
     failsafe_after_ms: Option<f64>,
     last_warn: Option<Instant>,
@@ -221,6 +224,8 @@ impl<'c> Supervisor<'c> {
             engagements: 0,
             clock_faults: 0,
             out_of_order: 0,
+            repeated_states: 0,
+            last_answer: None,
             envelope_holds: 0,
             failsafe_after_ms: None,
             last_warn: None,
@@ -281,6 +286,7 @@ impl<'c> Supervisor<'c> {
             engagements: self.engagements,
             clock_faults: self.clock_faults,
             out_of_order: self.out_of_order,
+            repeated_states: self.repeated_states,
             envelope_holds: self.envelope_holds,
             failsafe_after_ms: self.failsafe_after_ms,
             failed_motors: self.step.failed_motors().to_vec(),
@@ -607,7 +613,7 @@ impl<'c> Supervisor<'c> {
                 info!(
                     "state stream up; streaming setpoints; control is taken when the pilot switches the armed vehicle into offboard"
                 );
-                if !self.operator_out {
+                if self.status.is_some() && !self.operator_out {
                     info!(
                         "the vehicle is in offboard already: it must be switched out and back in"
                     );
@@ -631,6 +637,14 @@ impl<'c> Supervisor<'c> {
         if !self.phase.streams() {
             return;
         }
+        if self.phase == Phase::AwaitOperator && self.status.is_none() {
+            // No mode known yet (over uXRCE-DDS odometry can come before
+            // the first vehicle_status): streaming could have a vehicle
+            // already in offboard fly it unengaged. Not a hold: the next
+            // status decides.
+            debug!("no vehicle status yet: not streaming until the mode is known");
+            return;
+        }
         if self.phase == Phase::AwaitOperator && !self.operator_out {
             // The vehicle is in offboard without a switch the daemon saw (a
             // restart mid-flight, another offboard source): streaming would
@@ -649,6 +663,21 @@ impl<'c> Supervisor<'c> {
             // Hold where the vehicle is, whenever the pilot switches.
             self.centre = s.position;
             self.yaw_ref = crate::policy::heading(&s.attitude);
+        }
+        if self.phase == Phase::Offboard
+            && let Some((stamp, controls)) = self.last_answer
+            && stamp == s.time_usec
+        {
+            // In control, the same sample again (a re-sent datagram, as a
+            // lockstep vehicle sends when an answer is slow): the same
+            // answer, not a second tick on one state. (Before, a frozen
+            // vehicle's states all share a stamp and each is a tick.)
+            self.repeated_states += 1;
+            self.actions.push(Action::Motors {
+                time_usec: stamp,
+                controls,
+            });
+            return;
         }
         self.last_position = Some(s.position);
         let t = if self.phase == Phase::Offboard {
@@ -695,6 +724,7 @@ impl<'c> Supervisor<'c> {
             }
         };
         self.last_thrusts = command.thrusts;
+        self.last_answer = Some((s.time_usec, command.controls));
         self.actions.push(Action::Motors {
             time_usec: s.time_usec,
             controls: command.controls,
@@ -907,6 +937,17 @@ impl<'c> Supervisor<'c> {
                 }
                 return;
             }
+        }
+        if matches!(self.phase, Phase::RequestStreams | Phase::WaitState)
+            && let Some(t) = self.last_heartbeat
+            && now.duration_since(t).as_secs_f64() > self.config.link_timeout_s
+        {
+            // Found, then silent before any state (over uXRCE-DDS: a
+            // session whose status never comes, as under another
+            // namespace): the run ends rather than waits unseen.
+            self.failsafe_after_ms = Some(now.duration_since(t).as_secs_f64() * 1e3);
+            self.failsafe(FailsafeReason::LinkLost);
+            return;
         }
         if !self.phase.is_watched() {
             return;

@@ -473,6 +473,86 @@ fn a_vehicle_already_in_offboard_gets_no_setpoints_until_switched_out_and_in() {
 }
 
 #[test]
+fn states_before_the_first_status_are_not_streamed_nor_taken_for_offboard() {
+    // Over uXRCE-DDS odometry (100 Hz) often comes before the first
+    // vehicle_status (5 Hz): the mode is unknown, so nothing is streamed,
+    // and it is not a vehicle found in offboard.
+    let config = operator_config();
+    let mut rig = Rig::new(&config);
+    rig.streams_up();
+    for _ in 0..20 {
+        assert_eq!(motors(&rig.period()), 0);
+    }
+    assert_eq!(rig.sup.phase(), Phase::AwaitOperator);
+    rig.heartbeat(Px4Mode::Position, true);
+    assert_eq!(motors(&rig.period()), 1, "streams once the mode is known");
+    rig.heartbeat(Px4Mode::Offboard, true);
+    assert_eq!(rig.sup.phase(), Phase::Offboard, "one switch in engages");
+    assert_eq!(rig.finish().envelope_holds, 0);
+}
+
+#[test]
+fn a_vehicle_silent_before_its_first_state_is_link_lost_after_link_timeout_s() {
+    let config = auto_config();
+    let mut rig = Rig::new(&config);
+    rig.streams_up();
+    rig.clock.advance(Duration::from_secs_f64(2.9));
+    rig.feed(Input::Tick);
+    assert!(!rig.sup.is_done(), "within link_timeout_s");
+    rig.clock.advance(Duration::from_millis(200));
+    let a = rig.feed(Input::Tick);
+    assert!(rig.sup.is_done());
+    assert!(
+        requests(&a).is_empty(),
+        "no control was taken: no mode change"
+    );
+    assert_eq!(
+        rig.report().end,
+        EndReason::Failsafe(FailsafeReason::LinkLost)
+    );
+}
+
+#[test]
+fn a_state_sent_again_in_control_gets_the_same_answer_not_a_second_tick() {
+    let config = auto_config();
+    let mut rig = Rig::new(&config);
+    rig.auto_engaged();
+    let first = rig.period();
+    let ticks = rig.sink.ticks.len();
+    // The same sample again (a lockstep vehicle's kick, a duplicated
+    // datagram), then a fresh one.
+    let again = resting(rig.stamp, Vector3::zeros(), 0.0);
+    let received = rig.clock.now();
+    let repeat = rig.feed(Input::State {
+        state: again,
+        received,
+    });
+    let controls = |a: &[Action]| {
+        a.iter()
+            .find_map(|x| match x {
+                Action::Motors {
+                    time_usec,
+                    controls,
+                } => Some((*time_usec, *controls)),
+                _ => None,
+            })
+            .expect("a setpoint")
+    };
+    let (t1, c1) = controls(&first);
+    let (t2, c2) = controls(&repeat);
+    assert_eq!(t1, t2);
+    assert_eq!(
+        c1.map(f32::to_bits),
+        c2.map(f32::to_bits),
+        "the same command again"
+    );
+    assert_eq!(rig.sink.ticks.len(), ticks, "no second tick on one state");
+    assert_eq!(motors(&rig.period()), 1);
+    assert_eq!(rig.sink.ticks.len(), ticks + 1);
+    assert_eq!(rig.finish().repeated_states, 1);
+}
+
+#[test]
 fn stale_state_in_offboard_is_a_failsafe_after_stale_periods() {
     let config = auto_config();
     let mut rig = Rig::new(&config);

@@ -92,7 +92,7 @@ pub async fn open_xrce(
     let task = tokio::spawn(
         LinkTask {
             port,
-            agent: Agent::new(),
+            agent: Agent::with_namespace(config.xrce_namespace.clone()),
             peer: None,
             inputs: inputs_tx,
             found: false,
@@ -267,6 +267,9 @@ impl LinkTask {
             }
             AgentEvent::TopicCreated { topic, name } => {
                 info!(?topic, %name, "PX4 topic bridged");
+            }
+            AgentEvent::OtherNamespace { name } => {
+                warn!(%name, "PX4 topic under another namespace than xrce_namespace: not flown");
             }
             AgentEvent::ReaderReady(topic) => info!(?topic, "PX4 reads"),
             AgentEvent::Sample { topic, data } => self.sample(topic, &data, received).await,

@@ -31,6 +31,12 @@ pub enum AgentEvent {
     },
     /// PX4 deleted its session.
     SessionClosed,
+    /// A topic of ours was created under another namespace than the
+    /// agent's: another vehicle's, not flown.
+    OtherNamespace {
+        /// Its DDS name as PX4 sent it.
+        name: String,
+    },
     /// A topic of ours was created (a writer or a reader of PX4's).
     TopicCreated {
         /// Which.
@@ -60,6 +66,9 @@ pub struct AgentCounters {
     pub other_samples: u64,
     /// Objects created.
     pub created: u64,
+    /// Topics of ours created under a namespace other than the agent's
+    /// (another vehicle's), taken as foreign.
+    pub other_namespace: u64,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -95,6 +104,7 @@ pub struct Agent {
     best_effort_seq: u16,
     fragments: Vec<u8>,
     counters: AgentCounters,
+    namespace: Option<String>,
 }
 
 /// What [`Agent::receive`] returns.
@@ -110,6 +120,16 @@ impl Agent {
     /// An agent with no client yet.
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// An agent that takes only the topics under PX4's namespace `ns`
+    /// (`uxrce_dds_client -n ns`: `rt/ns/fmu/…`; `None`: any namespace,
+    /// including none).
+    pub fn with_namespace(ns: Option<String>) -> Self {
+        Agent {
+            namespace: ns,
+            ..Self::default()
+        }
     }
 
     /// What it counted.
@@ -394,6 +414,7 @@ impl Agent {
                         r.replies.push(m);
                         *self = Agent {
                             counters: self.counters,
+                            namespace: self.namespace.take(),
                             ..Agent::default()
                         };
                         r.events.push(AgentEvent::SessionClosed);
@@ -442,13 +463,20 @@ impl Agent {
                 Representation::Binary(blob) => {
                     let mut b = CdrReader::new(blob, Endian::Little);
                     match b.string() {
-                        Ok(name) => {
-                            let topic = Px4Topic::from_name(&name);
-                            if let Some(t) = topic {
-                                r.events.push(AgentEvent::TopicCreated { topic: t, name });
+                        Ok(name) => match Px4Topic::parse(&name) {
+                            Some((_, ns))
+                                if self.namespace.is_some() && ns != self.namespace.as_deref() =>
+                            {
+                                self.counters.other_namespace += 1;
+                                r.events.push(AgentEvent::OtherNamespace { name });
+                                Object::Topic(None)
                             }
-                            Object::Topic(topic)
-                        }
+                            Some((t, _)) => {
+                                r.events.push(AgentEvent::TopicCreated { topic: t, name });
+                                Object::Topic(Some(t))
+                            }
+                            None => Object::Topic(None),
+                        },
                         Err(_) => return status::ERR_INVALID_DATA,
                     }
                 }

@@ -53,8 +53,18 @@ fn req(n: u16, object: ObjectId) -> BaseObjectRequest {
 /// Topic, publisher or subscriber, and writer or reader for `topic`, as
 /// PX4 creates them, with id `n`.
 fn push_endpoint(m: &mut Vec<u8>, n: u16, topic: Px4Topic, participant: ObjectId) {
+    push_endpoint_in(m, n, topic, participant, None)
+}
+
+fn push_endpoint_in(
+    m: &mut Vec<u8>,
+    n: u16,
+    topic: Px4Topic,
+    participant: ObjectId,
+    ns: Option<&str>,
+) {
     let mut k = 0;
-    for c in topic.creates(n, participant, &PX4_V1_16, None, |o| {
+    for c in topic.creates(n, participant, &PX4_V1_16, ns, |o| {
         k += 1;
         req(100 + 3 * n + k, o)
     }) {
@@ -85,13 +95,29 @@ fn acknacks(replies: &[Vec<u8>]) -> Vec<Reliability> {
     out
 }
 
+/// PX4 acknowledging the agent's reliable stream up to `first_unacked`.
+fn px4_acks(first_unacked: u16) -> Vec<u8> {
+    px4(STREAM_NONE, 0, |m| {
+        Reliability::AckNack {
+            first_unacked,
+            nack: 0,
+            stream_id: 0x80,
+        }
+        .push(m)
+    })
+}
+
 const PARTICIPANT: ObjectId = ObjectId([0x00, 0x11]);
 
 /// An agent with PX4's session up, its participant, a reader of
 /// actuator_motors (id 0x800 + 24, as v1.16) asked for data, and a writer
 /// of vehicle_odometry (id 7); PX4's reliable stream at `seq` next.
 fn session() -> (Agent, u16) {
-    let mut a = Agent::new();
+    session_in(Agent::new(), None)
+}
+
+/// [`session`] with PX4's topics under namespace `ns`.
+fn session_in(mut a: Agent, ns: Option<&str>) -> (Agent, u16) {
     let ping = msg(0x80, 0, 0, push_get_info);
     let r = a.receive(&ping, 0);
     let (_, subs) = submessages(&r.replies[0]).unwrap();
@@ -145,7 +171,7 @@ fn session() -> (Agent, u16) {
         }]
     );
     let reader = px4(STREAM_RELIABLE, 1, |m| {
-        push_endpoint(m, 0x800 + 24, Px4Topic::ActuatorMotors, PARTICIPANT)
+        push_endpoint_in(m, 0x800 + 24, Px4Topic::ActuatorMotors, PARTICIPANT, ns)
     });
     let r = a.receive(&reader, 0);
     assert_eq!(statuses(&r.replies).len(), 3);
@@ -153,18 +179,11 @@ fn session() -> (Agent, u16) {
         r.events,
         [AgentEvent::TopicCreated {
             topic: Px4Topic::ActuatorMotors,
-            name: "rt/fmu/in/actuator_motors".into()
+            name: Px4Topic::ActuatorMotors.name(&PX4_V1_16, ns)
         }]
     );
     // PX4 acknowledges the four STATUS messages.
-    let ack = px4(STREAM_NONE, 0, |m| {
-        Reliability::AckNack {
-            first_unacked: 4,
-            nack: 0,
-            stream_id: 0x80,
-        }
-        .push(m)
-    });
+    let ack = px4_acks(4);
     assert!(a.receive(&ack, 0).replies.is_empty());
     let read = px4(STREAM_RELIABLE, 2, |m| {
         ReadData {
@@ -184,7 +203,7 @@ fn session() -> (Agent, u16) {
         "no STATUS for a good READ_DATA"
     );
     let writer = px4(STREAM_RELIABLE, 3, |m| {
-        push_endpoint(m, 7, Px4Topic::VehicleOdometry, PARTICIPANT)
+        push_endpoint_in(m, 7, Px4Topic::VehicleOdometry, PARTICIPANT, ns)
     });
     let r = a.receive(&writer, 0);
     assert_eq!(
@@ -205,6 +224,61 @@ fn px4s_handshake_creates_a_session_a_reader_and_a_writer() {
     assert!(a.reads(Px4Topic::ActuatorMotors));
     assert!(!a.reads(Px4Topic::VehicleCommand));
     assert_eq!(a.counters().created, 7);
+}
+
+#[test]
+fn with_a_namespace_only_that_vehicles_topics_are_taken() {
+    let (mut a, seq) = session_in(Agent::with_namespace(Some("uav_1".into())), Some("uav_1"));
+    assert!(a.reads(Px4Topic::ActuatorMotors));
+    // PX4 acknowledges the writer's STATUS messages (seq 4 to 6).
+    let ack = px4_acks(7);
+    a.receive(&ack, 0);
+    // Another vehicle's odometry writer (id 8) under uav_2.
+    let name = Px4Topic::VehicleOdometry.name(&PX4_V1_16, Some("uav_2"));
+    let writer = px4(STREAM_RELIABLE, seq, |m| {
+        push_endpoint_in(m, 8, Px4Topic::VehicleOdometry, PARTICIPANT, Some("uav_2"))
+    });
+    let r = a.receive(&writer, 0);
+    assert_eq!(r.events, [AgentEvent::OtherNamespace { name }]);
+    assert_eq!(
+        statuses(&r.replies).len(),
+        3,
+        "created, as the reference agent would"
+    );
+    assert_eq!(a.counters().other_namespace, 1);
+    let sample = |id: u16, seq: u16| {
+        px4(STREAM_BEST_EFFORT, seq, |m| {
+            Sample {
+                request: req(200, ObjectId::new(id, kind::DATAWRITER)),
+                data: &[0xAB; 114],
+            }
+            .push(m, id::WRITE_DATA)
+        })
+    };
+    assert!(
+        a.receive(&sample(8, 0), 0).events.is_empty(),
+        "uav_2's odometry is not flown"
+    );
+    assert_eq!(a.counters().other_samples, 1);
+    assert!(matches!(
+        a.receive(&sample(7, 1), 0).events[..],
+        [AgentEvent::Sample {
+            topic: Px4Topic::VehicleOdometry,
+            ..
+        }]
+    ));
+    // Without a namespace every vehicle's topics are taken, with one or none.
+    let (mut b, seq) = session_in(Agent::new(), Some("px4_1"));
+    let writer = px4(STREAM_RELIABLE, seq, |m| {
+        push_endpoint_in(m, 8, Px4Topic::VehicleStatus, PARTICIPANT, None)
+    });
+    assert!(matches!(
+        b.receive(&writer, 0).events[..],
+        [AgentEvent::TopicCreated {
+            topic: Px4Topic::VehicleStatus,
+            ..
+        }]
+    ));
 }
 
 #[test]
@@ -340,14 +414,7 @@ fn unacknowledged_replies_are_heartbeated_and_resent_when_nacked() {
     let r = a.receive(&nack, 0);
     assert_eq!(r.replies.len(), 1);
     assert_eq!(MessageHeader::decode(&r.replies[0]).unwrap().sequence, 6);
-    let ack = px4(STREAM_NONE, 0, |m| {
-        Reliability::AckNack {
-            first_unacked: 7,
-            nack: 0,
-            stream_id: 0x80,
-        }
-        .push(m)
-    });
+    let ack = px4_acks(7);
     a.receive(&ack, 0);
     assert_eq!(a.tick(), None);
 }

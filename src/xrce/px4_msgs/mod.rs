@@ -489,7 +489,22 @@ impl ActuatorMotors {
 }
 
 /// What changes between the PX4 versions the daemon speaks to: topic
-/// names (versioned from v1.16) and the size of `vehicle_status`.
+/// names (versioned from v1.16) and the size of `vehicle_status`. The
+/// table, from px4_msgs at each release (`docs/px4_xrce.md` §3, §5, §9):
+///
+/// | PX4 | `vehicle_status` | bytes | `vehicle_command_ack` |
+/// |---|---|---|---|
+/// | 1.15 | no suffix | 82 | no suffix |
+/// | 1.16 | `_v1` | 80 | no suffix |
+/// | 1.17 | `_v1` | 80 | no suffix |
+/// | main 2026-03 | `_v2` | 81 | `_v1` |
+/// | 1.18 (branch) | `_v4` | 83 | `_v1` |
+///
+/// The other four topics keep their names and layouts from 1.15 on
+/// (odometry 114 B, command 56, offboard_control_mode 15, motors 68);
+/// 1.14's bridge has neither `actuator_motors` nor the ack. The daemon
+/// reads only the 42-byte prefix of `vehicle_status`, common to all, and
+/// maps topics by the names PX4 creates, so it needs no version setting.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Px4Version {
     /// A name for logs and flags.
@@ -516,6 +531,21 @@ pub const PX4_V1_16: Px4Version = Px4Version {
     vehicle_command_ack_version: 0,
     vehicle_status_size: 80,
 };
+/// PX4 v1.17.0 (px4_msgs tag `v1.17.0`: `docs/px4_xrce.md` §9).
+pub const PX4_V1_17: Px4Version = Px4Version {
+    name: "1.17",
+    vehicle_status_version: 1,
+    vehicle_command_ack_version: 0,
+    vehicle_status_size: 80,
+};
+/// PX4 v1.18 as on its release branch (px4_msgs `release/1.18` of
+/// 2026-07-20; no final tag seen: `docs/px4_xrce.md` §9).
+pub const PX4_V1_18: Px4Version = Px4Version {
+    name: "1.18",
+    vehicle_status_version: 4,
+    vehicle_command_ack_version: 1,
+    vehicle_status_size: 83,
+};
 /// PX4 main of 2026-03 (commit e7200d5).
 pub const PX4_MAIN_2026_03: Px4Version = Px4Version {
     name: "main-2026-03",
@@ -523,6 +553,48 @@ pub const PX4_MAIN_2026_03: Px4Version = Px4Version {
     vehicle_command_ack_version: 1,
     vehicle_status_size: 81,
 };
+
+/// Longest namespace taken, bytes (PX4 caps a topic name at 128).
+pub const MAX_NAMESPACE: usize = 64;
+
+/// Whether `ns` can be a PX4 namespace (`uxrce_dds_client -n`): ROS 2 name
+/// tokens (letters, digits, `_`, a token not starting with a digit)
+/// joined by `/`, at most [`MAX_NAMESPACE`] bytes.
+pub fn check_namespace(ns: &str) -> Result<(), &'static str> {
+    if ns.is_empty() || ns.len() > MAX_NAMESPACE {
+        return Err("must be 1 to 64 bytes");
+    }
+    for token in ns.split('/') {
+        let mut chars = token.chars();
+        match chars.next() {
+            None => return Err("must not start or end with '/' nor hold '//'"),
+            Some(c) if c.is_ascii_digit() => {
+                return Err("a token (between '/') must not start with a digit");
+            }
+            _ => {}
+        }
+        if !token.chars().all(|c| c.is_ascii_alphanumeric() || c == '_') {
+            return Err("must hold only letters, digits, '_' and '/'");
+        }
+    }
+    Ok(())
+}
+
+impl Px4Version {
+    /// Every version the daemon knows, oldest first.
+    pub const ALL: [Px4Version; 5] = [PX4_V1_15, PX4_V1_16, PX4_V1_17, PX4_MAIN_2026_03, PX4_V1_18];
+
+    /// The version of that [`Px4Version::name`].
+    pub fn parse(name: &str) -> Result<Px4Version, String> {
+        Px4Version::ALL
+            .into_iter()
+            .find(|v| v.name == name)
+            .ok_or_else(|| {
+                let names: Vec<_> = Px4Version::ALL.iter().map(|v| v.name).collect();
+                format!("unknown PX4 version {name:?}: one of {}", names.join(", "))
+            })
+    }
+}
 
 /// The topics the daemon uses.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -653,9 +725,19 @@ impl Px4Topic {
 
     /// The topic a DDS name is, in any version and namespace.
     pub fn from_name(name: &str) -> Option<Px4Topic> {
+        Px4Topic::parse(name).map(|(t, _)| t)
+    }
+
+    /// The topic a DDS name is and the namespace it is under (`None`:
+    /// `rt/fmu/…`, PX4's default; `Some("uav_1")`: `rt/uav_1/fmu/…`).
+    pub fn parse(name: &str) -> Option<(Px4Topic, Option<&str>)> {
         let rest = name.strip_prefix("rt/")?;
-        let at = rest.find("fmu/")?;
-        let tail = &rest[at + 4..];
+        let (ns, tail) = if let Some(tail) = rest.strip_prefix("fmu/") {
+            (None, tail)
+        } else {
+            let at = rest.find("/fmu/")?;
+            (Some(&rest[..at]), &rest[at + 5..])
+        };
         let (dir, base) = tail.split_once('/')?;
         let base = match base.rsplit_once("_v") {
             Some((b, v)) if !v.is_empty() && v.bytes().all(|c| c.is_ascii_digit()) => b,
@@ -664,6 +746,7 @@ impl Px4Topic {
         Px4Topic::ALL
             .into_iter()
             .find(|t| t.parts().0 == dir && t.parts().1 == base)
+            .map(|t| (t, ns))
     }
 }
 

@@ -64,7 +64,7 @@ fn vehicle_status_has_one_prefix_and_a_size_per_version() {
         nav_state_user_intention: NAVIGATION_STATE_OFFBOARD,
         nav_state: NAVIGATION_STATE_OFFBOARD,
     };
-    for v in [PX4_V1_15, PX4_V1_16, PX4_MAIN_2026_03] {
+    for v in Px4Version::ALL {
         let mut b = Vec::new();
         s.encode(v.vehicle_status_size, &mut b);
         assert_eq!(b.len(), v.vehicle_status_size, "{}", v.name);
@@ -169,6 +169,36 @@ fn topic_names_follow_each_version_and_read_back() {
         Px4Topic::VehicleCommandAck.name(&PX4_MAIN_2026_03, None),
         "rt/fmu/out/vehicle_command_ack_v1"
     );
+    // From px4_msgs v1.17.0 and release/1.18 (docs/px4_xrce.md §9).
+    let names = |v: &Px4Version| {
+        (
+            Px4Topic::VehicleStatus.name(v, None),
+            Px4Topic::VehicleCommandAck.name(v, None),
+            v.vehicle_status_size,
+        )
+    };
+    assert_eq!(
+        names(&PX4_V1_17),
+        (
+            "rt/fmu/out/vehicle_status_v1".into(),
+            "rt/fmu/out/vehicle_command_ack".into(),
+            80
+        )
+    );
+    assert_eq!(
+        names(&PX4_V1_18),
+        (
+            "rt/fmu/out/vehicle_status_v4".into(),
+            "rt/fmu/out/vehicle_command_ack_v1".into(),
+            83
+        )
+    );
+    assert_eq!(Px4Version::parse("1.18"), Ok(PX4_V1_18));
+    assert!(
+        Px4Version::parse("1.14")
+            .unwrap_err()
+            .contains("1.15, 1.16")
+    );
     assert_eq!(
         Px4Topic::ActuatorMotors.name(&PX4_V1_16, Some("px4_1")),
         "rt/px4_1/fmu/in/actuator_motors"
@@ -177,7 +207,7 @@ fn topic_names_follow_each_version_and_read_back() {
         Px4Topic::VehicleOdometry.type_name(),
         "px4_msgs::msg::dds_::VehicleOdometry_"
     );
-    for v in [PX4_V1_15, PX4_V1_16, PX4_MAIN_2026_03] {
+    for v in Px4Version::ALL {
         for ns in [None, Some("uav_3")] {
             for t in Px4Topic::ALL {
                 assert_eq!(Px4Topic::from_name(&t.name(&v, ns)), Some(t));
@@ -191,6 +221,30 @@ fn topic_names_follow_each_version_and_read_back() {
         "rt/fmu/out/vehicle_status_vx",
     ] {
         assert_eq!(Px4Topic::from_name(other), None, "{other}");
+    }
+}
+
+#[test]
+fn a_topic_name_gives_its_namespace_and_bad_namespaces_are_named() {
+    let v = PX4_V1_16;
+    for ns in [None, Some("uav_3"), Some("fleet/px4_2")] {
+        for t in Px4Topic::ALL {
+            assert_eq!(Px4Topic::parse(&t.name(&v, ns)), Some((t, ns)));
+        }
+    }
+    assert_eq!(super::check_namespace("uav_1"), Ok(()));
+    assert_eq!(super::check_namespace("fleet/px4_2"), Ok(()));
+    for bad in [
+        "",
+        "/uav",
+        "uav/",
+        "a//b",
+        "1uav",
+        "uav-1",
+        "uav 1",
+        &"a".repeat(65),
+    ] {
+        assert!(super::check_namespace(bad).is_err(), "{bad:?}");
     }
 }
 

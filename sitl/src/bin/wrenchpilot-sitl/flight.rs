@@ -227,11 +227,25 @@ pub struct ServeArgs {
     /// RADIO_STATUS, ADSB_VEHICLE and COLLISION.
     #[arg(long)]
     signing_key: Option<PathBuf>,
+    /// uXRCE-DDS links: the PX4 release whose topic names and layouts the
+    /// plant's client uses (1.15, 1.16, 1.17, main-2026-03, 1.18).
+    #[arg(long, default_value = "1.16")]
+    px4_version: String,
+    /// uXRCE-DDS links: put the topics under this namespace, as
+    /// `uxrce_dds_client -n NS` does (`rt/NS/fmu/…`).
+    #[arg(long, value_name = "NS")]
+    namespace: Option<String>,
 }
 
 pub fn serve_cmd(args: &ServeArgs) -> Result<()> {
     let airframe = Airframe::load(&args.airframe)?;
     let address: LinkAddress = args.link.parse()?;
+    let px4_version = wrenchpilot::xrce::Px4Version::parse(&args.px4_version)
+        .map_err(|e| anyhow::anyhow!("--px4-version: {e}"))?;
+    if let Some(ns) = &args.namespace {
+        wrenchpilot::xrce::check_namespace(ns)
+            .map_err(|e| anyhow::anyhow!("--namespace {ns:?}: {e}"))?;
+    }
     let velocity_frame = match args.velocity_frame.as_str() {
         "body-frd" => MavFrame::MAV_FRAME_BODY_FRD,
         "local-ned" => MavFrame::MAV_FRAME_LOCAL_NED,
@@ -297,7 +311,8 @@ pub fn serve_cmd(args: &ServeArgs) -> Result<()> {
                 vehicle,
                 pacing,
                 s,
-                wrenchpilot::xrce::PX4_V1_16,
+                px4_version,
+                args.namespace.clone(),
                 stop_rx,
             ));
             tokio::signal::ctrl_c().await?;
