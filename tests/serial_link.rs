@@ -67,8 +67,7 @@ fn hover_over(scheme: &str) {
                 vehicle,
                 Pacing::Lockstep,
                 port,
-                wrenchpilot::xrce::PX4_V1_16,
-                None,
+                wrenchpilot_sitl::serve::Px4Client::default(),
                 stop_rx,
             ))
         } else {

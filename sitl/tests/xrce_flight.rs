@@ -72,14 +72,79 @@ fn the_pilots_switch_engages_over_xrce_and_the_daemon_never_arms() {
 }
 
 #[test]
-fn link_faults_are_refused_with_xrce_naming_why() {
-    let mut o = options(Transport::Xrce);
-    o.link_faults = Some(wrenchpilot_sitl::serve::LinkFaults::default());
-    let Err(e) = fly_blocking(&o) else {
-        panic!("flew with link faults over XRCE")
-    };
-    let e = e.to_string();
-    assert!(e.contains("not with --transport xrce"), "{e}");
+fn mavlink_only_link_faults_are_refused_with_xrce_naming_why() {
+    for (faults, says) in [
+        (
+            wrenchpilot_sitl::serve::LinkFaults {
+                attack: true,
+                ..Default::default()
+            },
+            "MAVLink frames",
+        ),
+        (
+            wrenchpilot_sitl::serve::LinkFaults {
+                corrupt: 0.01,
+                ..Default::default()
+            },
+            "no checksum of its own",
+        ),
+    ] {
+        let mut o = options(Transport::Xrce);
+        o.link_faults = Some(faults);
+        let Err(e) = fly_blocking(&o) else {
+            panic!("flew with {says} over XRCE")
+        };
+        let e = e.to_string();
+        assert!(
+            e.contains("not with --transport xrce") && e.contains(says),
+            "{e}"
+        );
+    }
+}
+
+#[test]
+fn a_fifth_of_the_datagrams_lost_each_way_from_the_first_is_recovered_without_a_failsafe() {
+    // From the first datagram: PX4's CREATEs on the reliable stream are
+    // lost too and come again by HEARTBEAT / ACKNACK; lost commands are
+    // sent again; in real time on 100 Hz odometry a stale state needs ten
+    // lost in a row, so state still arrives in time.
+    // Time sync off (PX4's UXRCE_DDS_SYNCT = 0): with it, PX4 waits 1 s
+    // for each lost TIMESTAMP of its 500 and starts only minutes later.
+    for seed in [7, 8] {
+        let mut o = options(Transport::Xrce);
+        o.scenario = Scenario::Hover;
+        o.duration_s = Some(3.0);
+        o.px4_time_sync = false;
+        o.pacing = wrenchpilot_sitl::serve::Pacing::RealTime;
+        o.link_faults = Some(wrenchpilot_sitl::serve::LinkFaults {
+            drop: 0.2,
+            seed,
+            ..Default::default()
+        });
+        let f = fly_blocking(&o).unwrap();
+        assert_eq!(
+            f.report.end,
+            EndReason::Completed,
+            "seed {seed}: {:?}",
+            f.report
+        );
+        assert!(f.report.handed_back, "seed {seed}: the hold got through");
+        let [to_daemon, to_vehicle] = f.proxy.expect("a proxy ran");
+        for (way, c) in [("to the daemon", to_daemon), ("to the vehicle", to_vehicle)] {
+            let lost = c.dropped as f64 / c.received as f64;
+            assert!(
+                (0.15..0.25).contains(&lost),
+                "seed {seed} {way}: {lost:.3} lost of {}",
+                c.received
+            );
+        }
+        assert!(
+            // The bound of the MAVLink link-fault hover (tests/link_faults.rs).
+            f.report.steady_state_error < 0.15,
+            "seed {seed}: {:.4} m",
+            f.report.steady_state_error
+        );
+    }
 }
 
 #[test]
@@ -144,15 +209,13 @@ fn a_namespaced_px4_flies_and_another_vehicles_namespace_is_never_flown() {
     assert!(f.report.handed_back);
 
     o.daemon.xrce_namespace = Some("uav_2".into());
-    let f = fly_blocking(&o).unwrap();
-    assert_eq!(
-        f.report.end,
-        EndReason::Failsafe(wrenchpilot::daemon::FailsafeReason::LinkLost),
-        "no vehicle_status under uav_2: silent, so the run ends: {:?}",
-        f.report
-    );
+    o.daemon.wait_vehicle_s = 2.0;
+    let e = match fly_blocking(&o) {
+        Err(e) => e.to_string(),
+        Ok(f) => panic!("uav_1 flown by uav_2's daemon: {:?}", f.report),
+    };
     assert!(
-        f.ticks.iter().all(|t| t.phase != Phase::Offboard),
-        "uav_1's topics flown by uav_2's daemon"
+        e.contains("no autopilot heard"),
+        "no vehicle_status under uav_2: no vehicle found: {e}"
     );
 }

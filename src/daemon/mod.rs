@@ -46,7 +46,7 @@ pub use reference::{
 };
 pub use replay::{ReplayReport, SupervisorReplay, replay, replay_supervisor, replay_with};
 pub use report::{EndReason, FailsafeReason, Percentiles, RunReport, SwapCounts, TIMING_SAMPLES};
-pub use run::{DaemonControl, ModelSwap, RunError, run, run_on_link};
+pub use run::{DaemonControl, ModelSwap, PX4_ODOMETRY_HZ, RunError, run, run_on_link};
 pub use step::{
     ControlStep, IntegralAction, MAX_INTEGRAL_DT_S, MAX_MOTORS, MAX_OBSERVED_ERROR_M,
     MAX_OBSERVED_HEADING_ERROR, MAX_OBSERVED_RATE, MAX_OBSERVED_SPEED, MotorCommand,

@@ -51,6 +51,11 @@ pub struct LinkCounters {
     pub refused_states: BTreeMap<String, u64>,
     /// Events the control loop was too slow to take.
     pub events_lost: u64,
+    /// uXRCE-DDS: PX4's odometry sample received → its `actuator_motors`
+    /// datagram sent, measured by the link task (both channel hops, the
+    /// step and the send included), µs; `None` on MAVLink links.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub wire_latency_us: Option<super::report::Percentiles>,
 }
 
 fn refusal_name(r: &StateRefusal) -> &'static str {

@@ -14,7 +14,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use tokio::sync::{mpsc, watch};
-use tracing::info;
+use tracing::{info, warn};
 
 use crate::Airframe;
 use crate::link::LinkAddress;
@@ -51,7 +51,10 @@ pub enum RunError {
     #[error(transparent)]
     Signing(#[from] crate::link::SigningError),
     /// No vehicle heartbeat in time.
-    #[error("no autopilot heartbeat on {address} within {seconds} s")]
+    #[error(
+        "no autopilot heard on {address} within {seconds} s (MAVLink: no PX4 HEARTBEAT; \
+         uXRCE-DDS: no vehicle_status)"
+    )]
     NoVehicle {
         /// The address.
         address: String,
@@ -107,6 +110,14 @@ pub async fn run(
         LinkAddress::XrceUdp(_) | LinkAddress::XrceSerial { .. } => {
             let (source, motors) = open_xrce(config, &address).await?;
             info!(link = %address, "uXRCE-DDS agent listening: waiting for PX4's session");
+            if config.rate_hz > PX4_ODOMETRY_HZ {
+                warn!(
+                    rate_hz = config.rate_hz,
+                    stale_ms = 1e3 * config.stale_periods / config.rate_hz,
+                    "PX4's bridge publishes vehicle_odometry at most at 100 Hz: staleness and \
+                     deadlines are measured in periods of rate_hz, so --rate 100 matches PX4"
+                );
+            }
             run_on_link(supervisor, source, motors, control, sink).await
         }
         _ => {
@@ -120,6 +131,10 @@ pub async fn run(
         seconds: config.wait_vehicle_s,
     })
 }
+
+/// The most PX4's uXRCE-DDS bridge publishes `vehicle_odometry` at, Hz
+/// (`docs/px4_xrce.md` §3.2).
+pub const PX4_ODOMETRY_HZ: f64 = 100.0;
 
 /// Drives `supervisor` with the inputs of `source`, its watchdog ticks,
 /// the caller's shutdown and swap requests, and applies its actions to

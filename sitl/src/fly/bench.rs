@@ -5,6 +5,10 @@
 //!   through a fresh step, every call timed (net path, then forced QP);
 //! - end-to-end latency: a real-time hover over loopback UDP at 250 Hz
 //!   (state frame received → setpoint frame sent), and missed deadlines;
+//! - the same over uXRCE-DDS: PX4's odometry sample received →
+//!   `actuator_motors` sent, timed by the daemon's link task, in a
+//!   real-time hover on 100 Hz odometry; hover and Lissajous error through
+//!   XRCE against MAVLink;
 //! - lockstep speed: offboard seconds flown per wall second, both MAVLink
 //!   ends included;
 //! - flight quality: hover steady-state and Lissajous tracking error (and
@@ -18,7 +22,7 @@ use std::time::{Duration, Instant};
 use wrenchpilot::Airframe;
 use wrenchpilot::daemon::{Percentiles, validate_bundle};
 
-use super::{FlyError, FlyOptions, Scenario, fly};
+use super::{FlyError, FlyOptions, Scenario, Transport, fly};
 use crate::bench::BenchRow;
 use crate::serve::Pacing;
 
@@ -104,6 +108,66 @@ pub fn flight_rows(repo: &Path, realtime_s: f64) -> Result<Vec<BenchRow>, FlyErr
         "ticks",
         0.0,
     ));
+
+    // The same over uXRCE-DDS: the plant plays PX4 1.16's client and
+    // publishes vehicle_odometry at PX4's 100 Hz; the link task times each
+    // sample received to its actuator_motors sent.
+    let mut o = FlyOptions::new(&af_path("quad_x"), &models("quad_x"), Scenario::Hover);
+    o.pacing = Pacing::RealTime;
+    o.duration_s = Some(realtime_s);
+    o.transport = Transport::Xrce;
+    let r = rt.block_on(fly(&o))?.report;
+    let wire = r.daemon.link.wire_latency_us.unwrap_or_default();
+    let cond = format!(
+        "real-time hover {realtime_s:.0} s, 100 Hz odometry, loopback UDP, {} samples",
+        wire.count
+    );
+    rows.push(BenchRow::at_most(
+        format!("uXRCE-DDS latency odometry received→actuator_motors sent median ({cond})"),
+        wire.p50,
+        "µs",
+        30.0,
+    ));
+    rows.push(BenchRow::at_most(
+        "uXRCE-DDS latency odometry received→actuator_motors sent p99 (same flight)",
+        wire.p99,
+        "µs",
+        100.0,
+    ));
+    rows.push(BenchRow::at_most(
+        "uXRCE-DDS missed deadlines (same flight)",
+        r.deadline_misses as f64,
+        "ticks",
+        0.0,
+    ));
+    // Flight quality through each link, lockstep: XRCE within 5 % of
+    // MAVLink.
+    for scenario in [Scenario::Hover, Scenario::Lissajous] {
+        let flown = |transport| {
+            let mut o = FlyOptions::new(&af_path("quad_x"), &models("quad_x"), scenario);
+            o.transport = transport;
+            rt.block_on(fly(&o)).map(|f| f.report)
+        };
+        let (m, x) = (flown(Transport::Mavlink)?, flown(Transport::Xrce)?);
+        let (what, a, b) = match scenario {
+            Scenario::Hover => (
+                "hover steady-state error",
+                m.steady_state_error,
+                x.steady_state_error,
+            ),
+            _ => (
+                "Lissajous mean tracking error",
+                m.tracking_error_mean,
+                x.tracking_error_mean,
+            ),
+        };
+        rows.push(BenchRow::at_most(
+            format!("quad_x {what} over uXRCE-DDS / over MAVLink ({b:.4} m / {a:.4} m; lockstep)"),
+            b / a,
+            "×",
+            1.05,
+        ));
+    }
 
     // Lockstep speed.
     let mut o = FlyOptions::new(&af_path("quad_x"), &models("quad_x"), Scenario::Hover);

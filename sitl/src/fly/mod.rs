@@ -174,6 +174,9 @@ pub struct FlyOptions {
     /// Over uXRCE-DDS: the namespace the plant's client puts its topics
     /// under (`uxrce_dds_client -n`).
     pub px4_namespace: Option<String>,
+    /// Over uXRCE-DDS: whether the plant's client syncs its clock first
+    /// (PX4's `UXRCE_DDS_SYNCT`).
+    pub px4_time_sync: bool,
 }
 
 impl FlyOptions {
@@ -202,6 +205,7 @@ impl FlyOptions {
             transport: Transport::Mavlink,
             px4_version: wrenchpilot::xrce::PX4_V1_16,
             px4_namespace: None,
+            px4_time_sync: true,
         }
     }
 }
@@ -314,12 +318,27 @@ pub async fn fly_with(
         Transport::Mavlink => format!("udpin:{daemon_addr}"),
         Transport::Xrce => format!("xrce-udp:{daemon_addr}"),
     });
-    if opts.transport == Transport::Xrce
-        && (opts.link_faults.is_some() || opts.vehicle_signing_key.is_some())
-    {
-        return Err(FlyError::Options(
-            "link faults and signing are MAVLink's: not with --transport xrce".into(),
-        ));
+    if opts.transport == Transport::Xrce {
+        if opts.vehicle_signing_key.is_some() {
+            return Err(FlyError::Options(
+                "signing is MAVLink's: not with --transport xrce".into(),
+            ));
+        }
+        if let Some(f) = &opts.link_faults {
+            if f.attack {
+                return Err(FlyError::Options(
+                    "the attacker forges MAVLink frames: not with --transport xrce".into(),
+                ));
+            }
+            if f.corrupt > 0.0 {
+                return Err(FlyError::Options(
+                    "corrupted datagrams: uXRCE-DDS over UDP has no checksum of its own and \
+                     relies on UDP's, which drops a damaged datagram before it arrives (model \
+                     that as a drop); not with --transport xrce"
+                        .into(),
+                ));
+            }
+        }
     }
     config.duration_s = Some(duration);
     config.trajectory = match opts.scenario {
@@ -330,7 +349,15 @@ pub async fn fly_with(
         Scenario::Step => Some(STEP_SETPOINT),
         _ => None,
     };
-    config.rate_hz = opts.vehicle.rate_hz;
+    config.rate_hz = match (opts.transport, opts.pacing) {
+        // PX4's bridge publishes vehicle_odometry at most at 100 Hz: the
+        // control rate (staleness and deadlines) is that rate.
+        (Transport::Xrce, Pacing::RealTime) => opts
+            .vehicle
+            .rate_hz
+            .min(wrenchpilot::daemon::PX4_ODOMETRY_HZ),
+        _ => opts.vehicle.rate_hz,
+    };
     if opts.pacing == Pacing::Lockstep {
         // In lockstep the vehicle's time stands still while either end is
         // descheduled, so wall-clock staleness says nothing about the
@@ -370,29 +397,30 @@ pub async fn fly_with(
     };
     let socket = tokio::net::UdpSocket::bind("127.0.0.1:0").await?;
     let (stop_vehicle, stop_rx) = watch::channel(false);
-    let (vehicle_task, proxy) = match opts.transport {
-        Transport::Xrce => {
-            let task = tokio::spawn(crate::serve::serve_xrce(
-                vehicle,
-                opts.pacing,
-                wrenchpilot::xrce::XrcePort::Udp {
-                    socket,
-                    peer: Some(daemon_addr),
-                },
-                opts.px4_version,
-                opts.px4_namespace.clone(),
-                stop_rx,
-            ));
-            (task, None)
-        }
+    // Datagrams go through the fault proxy when there is one, either way.
+    let proxy = match opts.link_faults {
+        Some(f) => Some(FaultProxy::start(daemon_addr, f).await?),
+        None => None,
+    };
+    let vehicle_sends_to = proxy.as_ref().map_or(daemon_addr, |p| p.vehicle_side);
+    let vehicle_task = match opts.transport {
+        Transport::Xrce => tokio::spawn(crate::serve::serve_xrce(
+            vehicle,
+            opts.pacing,
+            wrenchpilot::xrce::XrcePort::Udp {
+                socket,
+                peer: Some(vehicle_sends_to),
+            },
+            crate::serve::Px4Client {
+                version: opts.px4_version,
+                namespace: opts.px4_namespace.clone(),
+                time_sync: opts.px4_time_sync,
+            },
+            stop_rx,
+        )),
         Transport::Mavlink => {
-            let proxy = match opts.link_faults {
-                Some(f) => Some(FaultProxy::start(daemon_addr, f).await?),
-                None => None,
-            };
-            let vehicle_sends_to = proxy.as_ref().map_or(daemon_addr, |p| p.vehicle_side);
             let (rx, tx, peer) = udp_halves(Arc::new(socket), Some(Peer::Udp(vehicle_sends_to)));
-            let task = tokio::spawn(serve(
+            tokio::spawn(serve(
                 vehicle,
                 opts.pacing,
                 rx,
@@ -400,8 +428,7 @@ pub async fn fly_with(
                 peer,
                 vehicle_signing,
                 stop_rx,
-            ));
-            (task, proxy)
+            ))
         }
     };
     finish_flight(

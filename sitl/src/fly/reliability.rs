@@ -49,6 +49,19 @@ fn end_text(end: &EndReason) -> String {
     }
 }
 
+/// How a hover under link faults ended: the failsafe and how old the last
+/// state was, or the hover error.
+fn hover_outcome(r: &super::FlyReport) -> String {
+    match r.daemon.failsafe_after_ms {
+        Some(ms) => format!("{}, {ms:.0} ms after the last state", end_text(&r.end)),
+        None => format!(
+            "{}, hover error {:.3} m",
+            end_text(&r.end),
+            r.steady_state_error
+        ),
+    }
+}
+
 /// Whether no tick flew a state older than the one before: a late
 /// (reordered) or replayed datagram was never flown.
 pub fn in_order(f: &Flight) -> bool {
@@ -134,18 +147,82 @@ pub fn reliability_rows(repo: &Path) -> Result<Vec<ReliabilityRow>, FlyError> {
                 up.duplicated + down.duplicated,
                 up.corrupted + down.corrupted
             ),
-            outcome: match r.daemon.failsafe_after_ms {
-                Some(ms) => format!("{}, {ms:.0} ms after the last state", end_text(&r.end)),
-                None => format!(
-                    "{}, hover error {:.3} m",
-                    end_text(&r.end),
-                    r.steady_state_error
-                ),
-            },
+            outcome: hover_outcome(r),
             lost: format!(
                 "nothing flown out of order ({} late states dropped, {} corrupt frames dropped by CRC)",
                 r.daemon.out_of_order,
                 r.daemon.link.dropped.values().sum::<u64>()
+            ),
+            ok,
+        });
+    }
+
+    // The same link faults through uXRCE-DDS (the plant as PX4 1.16's
+    // client, 100 Hz odometry in real time; no corruption: over UDP the
+    // kernel's checksum drops a damaged datagram, and the attacker forges
+    // MAVLink), and a fifth lost each way from the very first
+    // datagram (PX4's reliable CREATEs recovered by HEARTBEAT / ACKNACK).
+    // Time sync off (UXRCE_DDS_SYNCT = 0): PX4 waits 1 s for each lost
+    // TIMESTAMP of its 500, so on a lossy link it starts minutes late.
+    for (name, faults, pacing, seconds) in [
+        (
+            "uXRCE-DDS link: 10 % loss, 0–5 ms jitter, 2 % duplicated, both ways (real time)",
+            LinkFaults {
+                drop: 0.10,
+                jitter_ms: 5.0,
+                duplicate: 0.02,
+                ..LinkFaults::default()
+            },
+            Pacing::RealTime,
+            10.0,
+        ),
+        (
+            "uXRCE-DDS link: 20 % loss both ways from the first datagram (real time)",
+            LinkFaults {
+                drop: 0.20,
+                ..LinkFaults::default()
+            },
+            Pacing::RealTime,
+            10.0,
+        ),
+        (
+            "uXRCE-DDS link: total loss from 2 s",
+            LinkFaults {
+                blackout_from_s: Some(2.0),
+                ..LinkFaults::default()
+            },
+            Pacing::RealTime,
+            600.0,
+        ),
+    ] {
+        let mut o = base(Scenario::Hover);
+        o.transport = super::Transport::Xrce;
+        o.px4_time_sync = false;
+        o.pacing = pacing;
+        o.duration_s = Some(seconds);
+        o.link_faults = Some(faults);
+        let f = rt.block_on(fly(&o))?;
+        let r = &f.report;
+        let [up, down] = f.proxy.unwrap_or_default();
+        let ok = match &r.end {
+            EndReason::Completed => faults.blackout_from_s.is_none() && r.steady_state_error < 0.08,
+            EndReason::Failsafe(FailsafeReason::StaleState | FailsafeReason::LinkLost) => {
+                faults.blackout_from_s.is_some()
+            }
+            _ => false,
+        } && in_order(&f);
+        rows.push(ReliabilityRow {
+            case: name.into(),
+            tried: format!(
+                "{} datagrams (dropped {}, duplicated {})",
+                up.received + down.received,
+                up.dropped + down.dropped,
+                up.duplicated + down.duplicated,
+            ),
+            outcome: hover_outcome(r),
+            lost: format!(
+                "nothing flown out of order ({} late states dropped, {} repeated states answered again)",
+                r.daemon.out_of_order, r.daemon.repeated_states
             ),
             ok,
         });

@@ -20,4 +20,4 @@ pub use vehicle::{
 };
 pub use xrce_bridge::{message_of, sample_of};
 pub use xrce_client::{ClientEvent, XrceClient};
-pub use xrce_server::{PLANT_CLIENT_KEY, serve_xrce};
+pub use xrce_server::{PLANT_CLIENT_KEY, Px4Client, serve_xrce};

@@ -19,7 +19,30 @@ use super::xrce_client::{ClientEvent, XrceClient};
 /// The shortest interval of PX4's bridged topics, µs (1.15 and 1.16 poll
 /// every uORB topic at 10 ms; main's `rate_limit` of `vehicle_odometry` is
 /// 100 Hz: `docs/px4_xrce.md` §3.2).
-pub const PX4_ODOMETRY_INTERVAL_US: f64 = 10_000.0;
+pub const PX4_ODOMETRY_INTERVAL_US: f64 = 1e6 / wrenchpilot::daemon::PX4_ODOMETRY_HZ;
+
+/// Which PX4 the plant's client plays.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Px4Client {
+    /// Its topic names and `vehicle_status` size.
+    pub version: Px4Version,
+    /// `uxrce_dds_client -n NS`.
+    pub namespace: Option<String>,
+    /// `UXRCE_DDS_SYNCT` (on: 500 TIMESTAMP round trips before the
+    /// entities).
+    pub time_sync: bool,
+}
+
+impl Default for Px4Client {
+    /// PX4 1.16's defaults.
+    fn default() -> Self {
+        Px4Client {
+            version: wrenchpilot::xrce::PX4_V1_16,
+            namespace: None,
+            time_sync: true,
+        }
+    }
+}
 
 /// How often `vehicle_status` is published without a change, s.
 pub const STATUS_PERIOD_S: f64 = 0.2;
@@ -42,11 +65,12 @@ pub async fn serve_xrce(
     mut vehicle: SimVehicle,
     pacing: Pacing,
     mut port: XrcePort,
-    version: Px4Version,
-    namespace: Option<String>,
+    px4: Px4Client,
     mut shutdown: watch::Receiver<bool>,
 ) -> SimVehicle {
-    let mut client = XrceClient::new(PLANT_CLIENT_KEY, version, namespace, &Px4Topic::ALL);
+    let version = px4.version;
+    let mut client = XrceClient::new(PLANT_CLIENT_KEY, version, px4.namespace, &Px4Topic::ALL)
+        .with_time_sync(px4.time_sync);
     let started = Instant::now();
     let mut timer = interval(vehicle.period());
     timer.set_missed_tick_behavior(MissedTickBehavior::Skip);

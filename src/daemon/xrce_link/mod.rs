@@ -39,6 +39,7 @@ use crate::xrce::{
 
 use super::config::DaemonConfig;
 use super::receive::LinkCounters;
+use super::report::{Percentiles, Window};
 use super::run::RunError;
 use super::supervisor::{Action, Input, Request, RequestKind, Severity, Stream};
 use super::vehicle_link::{MotorSink, StateSource};
@@ -52,6 +53,7 @@ pub struct XrceSource {
     inputs: mpsc::Receiver<Input>,
     open: bool,
     counters: Arc<Mutex<LinkCounters>>,
+    wire: Arc<Mutex<Window>>,
     task: JoinHandle<()>,
 }
 
@@ -89,6 +91,7 @@ pub async fn open_xrce(
     let (inputs_tx, inputs) = mpsc::channel(256);
     let (actions, actions_rx) = mpsc::channel(64);
     let counters = Arc::new(Mutex::new(LinkCounters::default()));
+    let wire = Arc::new(Mutex::new(Window::new()));
     let task = tokio::spawn(
         LinkTask {
             port,
@@ -100,6 +103,8 @@ pub async fn open_xrce(
             source_system: config.system_id,
             source_component: config.component_id as u16,
             counters: counters.clone(),
+            last_state: None,
+            wire: wire.clone(),
         }
         .run(actions_rx),
     );
@@ -109,6 +114,7 @@ pub async fn open_xrce(
             inputs,
             open: true,
             counters,
+            wire,
             task,
         },
         XrceSink { actions },
@@ -138,10 +144,14 @@ impl StateSource for XrceSource {
     }
 
     fn counters(&self) -> LinkCounters {
-        self.counters
+        let mut c = self
+            .counters
             .lock()
             .unwrap_or_else(|p| p.into_inner())
-            .clone()
+            .clone();
+        let wire = self.wire.lock().unwrap_or_else(|p| p.into_inner());
+        c.wire_latency_us = Some(Percentiles::of(&wire.values));
+        c
     }
 }
 
@@ -171,6 +181,10 @@ struct LinkTask {
     source_system: u8,
     source_component: u16,
     counters: Arc<Mutex<LinkCounters>>,
+    /// The last state handed on (its stamp, when its sample arrived).
+    last_state: Option<(u64, Instant)>,
+    /// Sample received → motors sent, s.
+    wire: Arc<Mutex<Window>>,
 }
 
 fn unix_ns() -> i64 {
@@ -256,10 +270,6 @@ impl LinkTask {
                 restarted,
             } => {
                 info!(key = ?client_key, restarted, peer = ?self.peer, "PX4's uXRCE-DDS session up");
-                if !self.found {
-                    self.found = true;
-                    self.input(Input::VehicleFound).await;
-                }
             }
             AgentEvent::SessionClosed => {
                 warn!("PX4 closed its uXRCE-DDS session");
@@ -280,7 +290,10 @@ impl LinkTask {
         match topic {
             Px4Topic::VehicleOdometry => match VehicleOdometry::decode(data) {
                 Ok(o) => match estimate_of(&o) {
-                    Ok(state) => self.input(Input::State { state, received }).await,
+                    Ok(state) => {
+                        self.last_state = Some((state.time_usec, received));
+                        self.input(Input::State { state, received }).await
+                    }
                     Err(r) => {
                         self.input(Input::Refused {
                             corrupt: r.corrupt(),
@@ -293,6 +306,14 @@ impl LinkTask {
             },
             Px4Topic::VehicleStatus => match VehicleStatus::decode(data) {
                 Ok(s) => {
+                    if !self.found {
+                        // Found when heard, as on MAVLink at the first
+                        // heartbeat: PX4 ≥ 1.15 syncs its clock for about
+                        // 5 s after the session is up, before its writers
+                        // exist (wait_vehicle_s bounds the wait).
+                        self.found = true;
+                        self.input(Input::VehicleFound).await;
+                    }
                     self.flies_offboard = s.flies_offboard();
                     self.input(Input::Heartbeat {
                         status: status_of(&s),
@@ -377,6 +398,12 @@ impl LinkTask {
                 }
                 .encode(&mut m);
                 self.publish(Px4Topic::ActuatorMotors, &m).await;
+                if let Some((stamp, received)) = self.last_state
+                    && stamp == time_usec
+                {
+                    let s = received.elapsed().as_secs_f64();
+                    self.wire.lock().unwrap_or_else(|p| p.into_inner()).push(s);
+                }
             }
             Action::Request(Request::Stream { message, .. }) => {
                 // PX4 streams its topics at its own rates; ESC telemetry is

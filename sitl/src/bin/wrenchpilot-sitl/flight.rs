@@ -311,8 +311,11 @@ pub fn serve_cmd(args: &ServeArgs) -> Result<()> {
                 vehicle,
                 pacing,
                 s,
-                px4_version,
-                args.namespace.clone(),
+                wrenchpilot_sitl::serve::Px4Client {
+                    version: px4_version,
+                    namespace: args.namespace.clone(),
+                    time_sync: true,
+                },
                 stop_rx,
             ));
             tokio::signal::ctrl_c().await?;

@@ -97,6 +97,9 @@ pub struct XrceClient {
     sync_good: u32,
     /// Sum of the agent-minus-client offsets of the good samples, ns.
     sync_offset_sum: i128,
+    /// Synchronise the clock before creating entities (PX4's
+    /// `UXRCE_DDS_SYNCT`, on by default).
+    time_sync: bool,
 }
 
 fn header(stream_id: u8, sequence: u16) -> Vec<u8> {
@@ -133,6 +136,7 @@ impl XrceClient {
             reliable_in: ReliableInput::default(),
             best_effort_seq: 0,
             last_best_effort_in: None,
+            time_sync: true,
             last_session_try: None,
             last_heartbeat: 0.0,
             last_ping: 0.0,
@@ -240,9 +244,19 @@ impl XrceClient {
         (events, out)
     }
 
+    /// With `on = false`, as PX4 with `UXRCE_DDS_SYNCT = 0`: entities are
+    /// created right after the session, without the time sync (whose 1 s
+    /// wait per lost TIMESTAMP makes PX4's start-up take minutes on a lossy
+    /// link).
+    pub fn with_time_sync(mut self, on: bool) -> Self {
+        self.time_sync = on;
+        self
+    }
+
     /// Starts over: ping, CREATE_CLIENT, every entity again.
     pub fn restart(&mut self) {
-        let fresh = XrceClient::new(self.key, self.version, self.namespace.clone(), &self.topics);
+        let fresh = XrceClient::new(self.key, self.version, self.namespace.clone(), &self.topics)
+            .with_time_sync(self.time_sync);
         *self = fresh;
     }
 
@@ -286,9 +300,13 @@ impl XrceClient {
                         if self.phase == Phase::Connecting
                             && decode_status_agent(s) == Ok(status::OK) =>
                     {
-                        self.phase = Phase::Syncing;
                         self.last_ping = t;
-                        out.push(self.timestamp(t));
+                        if self.time_sync {
+                            self.phase = Phase::Syncing;
+                            out.push(self.timestamp(t));
+                        } else {
+                            out.extend(self.create_entities());
+                        }
                     }
                     id::TIMESTAMP_REPLY if self.phase == Phase::Syncing => {
                         if let Ok(r) = TimestampReply::decode(s) {
