@@ -29,7 +29,7 @@ pub use message::{
     decode_timestamp, id, is_reliable, kind, push_get_info, push_info, push_status_agent,
     push_submessage, push_timestamp, status, submessages,
 };
-pub use port::XrcePort;
+pub use port::{XrcePort, XrceSender};
 pub use px4_msgs::{
     ACTUATOR_MOTORS_CONTROLS, ARMING_STATE_ARMED, ActuatorMotors, FRAME_NED, MAX_NAMESPACE,
     NAVIGATION_STATE_AUTO_LOITER, NAVIGATION_STATE_OFFBOARD, OffboardControlMode, PX4_MAIN_2026_03,

@@ -6,6 +6,7 @@
 use std::collections::VecDeque;
 use std::io;
 use std::net::SocketAddr;
+use std::sync::Arc;
 
 use tokio::net::UdpSocket;
 
@@ -17,8 +18,8 @@ use super::framing::{FrameDecoder, FramingDrops, encode_frame};
 pub enum XrcePort {
     /// UDP: replies go to the last sender (or the connected peer).
     Udp {
-        /// The socket.
-        socket: UdpSocket,
+        /// The socket (shared with the port's [`XrceSender`]s).
+        socket: Arc<UdpSocket>,
         /// Who sent the last message.
         peer: Option<SocketAddr>,
     },
@@ -37,7 +38,72 @@ pub enum XrcePort {
     },
 }
 
+/// The sending half of an [`XrcePort`], for a task other than the one
+/// that receives (the daemon's motor sink sends its setpoints itself).
+#[derive(Clone, Debug)]
+pub enum XrceSender {
+    /// The port's UDP socket.
+    Udp(Arc<UdpSocket>),
+    /// The serial line's writer and the frame addresses.
+    Serial {
+        /// The writer thread's queue.
+        writer: std::sync::mpsc::Sender<Vec<u8>>,
+        /// Our address.
+        local: u8,
+        /// The other end's.
+        remote: u8,
+    },
+}
+
+impl XrceSender {
+    /// Sends one message (UDP: to `to`; nowhere without one).
+    pub async fn send(&self, message: &[u8], to: Option<SocketAddr>) -> io::Result<()> {
+        match self {
+            XrceSender::Udp(socket) => match to {
+                Some(p) => socket.send_to(message, p).await.map(|_| ()),
+                None => Ok(()),
+            },
+            XrceSender::Serial {
+                writer,
+                local,
+                remote,
+            } => {
+                let mut frame = Vec::with_capacity(message.len() + 16);
+                encode_frame(*local, *remote, message, &mut frame);
+                writer
+                    .send(frame)
+                    .map_err(|_| io::Error::other("the serial writer stopped"))
+            }
+        }
+    }
+}
+
 impl XrcePort {
+    /// UDP on `socket`, replying to `peer` until a message arrives.
+    pub fn udp(socket: UdpSocket, peer: Option<SocketAddr>) -> Self {
+        XrcePort::Udp {
+            socket: Arc::new(socket),
+            peer,
+        }
+    }
+
+    /// A sender on the same transport.
+    pub fn sender(&self) -> XrceSender {
+        match self {
+            XrcePort::Udp { socket, .. } => XrceSender::Udp(socket.clone()),
+            XrcePort::Serial {
+                bytes,
+                local,
+                remote,
+                ..
+            } => XrceSender::Serial {
+                writer: bytes.writer.clone(),
+                local: *local,
+                remote: *remote,
+            },
+        }
+    }
+
     /// A serial line on `device` at `baud`, we being `local` and the other
     /// end `remote` (the agent is 0, PX4 1).
     pub fn serial(device: &str, baud: u32, local: u8, remote: u8) -> io::Result<Self> {
@@ -89,25 +155,11 @@ impl XrcePort {
 
     /// Sends one message (UDP: to `to`, else to the last sender).
     pub async fn send(&mut self, message: &[u8], to: Option<SocketAddr>) -> io::Result<()> {
-        match self {
-            XrcePort::Udp { socket, peer } => match to.or(*peer) {
-                Some(p) => socket.send_to(message, p).await.map(|_| ()),
-                None => Ok(()),
-            },
-            XrcePort::Serial {
-                bytes,
-                local,
-                remote,
-                ..
-            } => {
-                let mut frame = Vec::with_capacity(message.len() + 16);
-                encode_frame(*local, *remote, message, &mut frame);
-                bytes
-                    .writer
-                    .send(frame)
-                    .map_err(|_| io::Error::other("the serial writer stopped"))
-            }
-        }
+        let to = match self {
+            XrcePort::Udp { peer, .. } => to.or(*peer),
+            XrcePort::Serial { .. } => None,
+        };
+        self.sender().send(message, to).await
     }
 
     /// What the serial framing dropped (none on UDP).

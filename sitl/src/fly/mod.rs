@@ -407,10 +407,7 @@ pub async fn fly_with(
         Transport::Xrce => tokio::spawn(crate::serve::serve_xrce(
             vehicle,
             opts.pacing,
-            wrenchpilot::xrce::XrcePort::Udp {
-                socket,
-                peer: Some(vehicle_sends_to),
-            },
+            wrenchpilot::xrce::XrcePort::udp(socket, Some(vehicle_sends_to)),
             crate::serve::Px4Client {
                 version: opts.px4_version,
                 namespace: opts.px4_namespace.clone(),

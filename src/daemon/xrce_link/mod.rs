@@ -34,7 +34,7 @@ use crate::xrce::{
     ACTUATOR_MOTORS_CONTROLS, AGENT_ADDRESS, ActuatorMotors, Agent, AgentEvent,
     OffboardControlMode, PX4_ADDRESS, Px4Topic, VEHICLE_CMD_COMPONENT_ARM_DISARM,
     VEHICLE_CMD_DO_SET_MODE, VEHICLE_CMD_RESULT_ACCEPTED, VehicleCommand, VehicleCommandAck,
-    VehicleOdometry, VehicleStatus, XrcePort, estimate_of, status_of,
+    VehicleOdometry, VehicleStatus, XrcePort, XrceSender, estimate_of, status_of,
 };
 
 use super::config::DaemonConfig;
@@ -57,9 +57,39 @@ pub struct XrceSource {
     task: JoinHandle<()>,
 }
 
-/// The send side: actions handed to the link task.
+/// The send side: setpoints encoded and sent from the control loop's task
+/// itself (no hand-off on the hot path); commands handed to the link task.
 pub struct XrceSink {
     actions: mpsc::Sender<Action>,
+    shared: Arc<Mutex<Shared>>,
+    sender: XrceSender,
+    counters: Arc<Mutex<LinkCounters>>,
+    wire: Arc<Mutex<Window>>,
+    mode: Vec<u8>,
+    motors: Vec<u8>,
+}
+
+/// What the link task and the sink share: PX4's session and what PX4 last
+/// said. Locked only between awaits.
+struct Shared {
+    agent: Agent,
+    /// Where PX4 sends from (UDP).
+    peer: Option<SocketAddr>,
+    /// PX4's last `vehicle_status`: armed and in offboard.
+    flies_offboard: bool,
+    /// The last state handed on (its stamp, when its sample arrived).
+    last_state: Option<(u64, Instant)>,
+}
+
+fn locked<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+fn count(counters: &Mutex<LinkCounters>, what: &str) {
+    *locked(counters)
+        .dropped
+        .entry(what.to_string())
+        .or_default() += 1;
 }
 
 /// Opens the agent at `address` (`xrce-udp:` binds there, `xrce-serial:`
@@ -76,7 +106,7 @@ pub async fn open_xrce(
         LinkAddress::XrceUdp(bind) => {
             let socket = UdpSocket::bind(bind).await.map_err(link_error)?;
             let local = socket.local_addr().map_err(link_error)?;
-            (XrcePort::Udp { socket, peer: None }, Some(local))
+            (XrcePort::udp(socket, None), Some(local))
         }
         LinkAddress::XrceSerial { device, baud } => (
             XrcePort::serial(device, *baud, AGENT_ADDRESS, PX4_ADDRESS).map_err(link_error)?,
@@ -92,19 +122,22 @@ pub async fn open_xrce(
     let (actions, actions_rx) = mpsc::channel(64);
     let counters = Arc::new(Mutex::new(LinkCounters::default()));
     let wire = Arc::new(Mutex::new(Window::new()));
+    let shared = Arc::new(Mutex::new(Shared {
+        agent: Agent::with_namespace(config.xrce_namespace.clone()),
+        peer: None,
+        flies_offboard: false,
+        last_state: None,
+    }));
+    let sender = port.sender();
     let task = tokio::spawn(
         LinkTask {
             port,
-            agent: Agent::with_namespace(config.xrce_namespace.clone()),
-            peer: None,
+            shared: shared.clone(),
             inputs: inputs_tx,
             found: false,
-            flies_offboard: false,
             source_system: config.system_id,
             source_component: config.component_id as u16,
             counters: counters.clone(),
-            last_state: None,
-            wire: wire.clone(),
         }
         .run(actions_rx),
     );
@@ -113,11 +146,19 @@ pub async fn open_xrce(
             local,
             inputs,
             open: true,
-            counters,
-            wire,
+            counters: counters.clone(),
+            wire: wire.clone(),
             task,
         },
-        XrceSink { actions },
+        XrceSink {
+            actions,
+            shared,
+            sender,
+            counters,
+            wire,
+            mode: Vec::with_capacity(OffboardControlMode::SIZE),
+            motors: Vec::with_capacity(ActuatorMotors::SIZE),
+        },
     ))
 }
 
@@ -164,27 +205,86 @@ impl Drop for XrceSource {
 impl MotorSink for XrceSink {
     async fn apply(&mut self, actions: &[Action]) {
         for a in actions {
-            // The task is gone only when the source is: nothing to do.
-            let _ = self.actions.send(a.clone()).await;
+            match a {
+                Action::Motors {
+                    controls,
+                    time_usec,
+                } => self.motors(*time_usec, controls).await,
+                // The task is gone only when the source is: nothing to do.
+                other => {
+                    let _ = self.actions.send(other.clone()).await;
+                }
+            }
+        }
+    }
+}
+
+impl XrceSink {
+    /// `offboard_control_mode` (direct_actuator) every tick, and
+    /// `actuator_motors` answering the state stamped `time_usec` while PX4
+    /// says armed and offboard.
+    async fn motors(&mut self, time_usec: u64, controls: &[f32]) {
+        self.mode.clear();
+        OffboardControlMode::direct_actuator().encode(&mut self.mode);
+        let mut control = [f32::NAN; ACTUATOR_MOTORS_CONTROLS];
+        for (c, u) in control.iter_mut().zip(controls) {
+            *c = *u;
+        }
+        self.motors.clear();
+        ActuatorMotors {
+            timestamp: 0,
+            // The sample the command answers (PX4 moves it into its clock
+            // like every timestamp_sample).
+            timestamp_sample: time_usec,
+            reversible_flags: 0,
+            control,
+        }
+        .encode(&mut self.motors);
+        let (mode, motors, peer, answered) = {
+            let mut sh = locked(&self.shared);
+            let mode = sh.agent.publish(Px4Topic::OffboardControlMode, &self.mode);
+            // Streamed so PX4 may switch to offboard; the motors only
+            // once it has.
+            let motors = if sh.flies_offboard {
+                Some(sh.agent.publish(Px4Topic::ActuatorMotors, &self.motors))
+            } else {
+                None
+            };
+            let answered = sh
+                .last_state
+                .filter(|(stamp, _)| *stamp == time_usec)
+                .map(|(_, received)| received);
+            (mode, motors, sh.peer, answered)
+        };
+        let motors_sent = matches!(motors, Some(Some(_)));
+        for (topic, m) in [
+            (Px4Topic::OffboardControlMode, Some(mode)),
+            (Px4Topic::ActuatorMotors, motors),
+        ] {
+            match m {
+                Some(Some(m)) => {
+                    if let Err(e) = self.sender.send(&m, peer).await {
+                        warn!(error = %e, "XRCE send failed");
+                    }
+                }
+                Some(None) => count(&self.counters, &format!("unread_{topic:?}")),
+                None => {}
+            }
+        }
+        if motors_sent && let Some(received) = answered {
+            locked(&self.wire).push(received.elapsed().as_secs_f64());
         }
     }
 }
 
 struct LinkTask {
     port: XrcePort,
-    agent: Agent,
-    peer: Option<SocketAddr>,
+    shared: Arc<Mutex<Shared>>,
     inputs: mpsc::Sender<Input>,
     found: bool,
-    /// PX4's last `vehicle_status`: armed and in offboard.
-    flies_offboard: bool,
     source_system: u8,
     source_component: u16,
     counters: Arc<Mutex<LinkCounters>>,
-    /// The last state handed on (its stamp, when its sample arrived).
-    last_state: Option<(u64, Instant)>,
-    /// Sample received → motors sent, s.
-    wire: Arc<Mutex<Window>>,
 }
 
 fn unix_ns() -> i64 {
@@ -195,12 +295,12 @@ fn unix_ns() -> i64 {
 
 impl LinkTask {
     fn count(&self, what: &str) {
-        let mut c = self.counters.lock().unwrap_or_else(|p| p.into_inner());
-        *c.dropped.entry(what.to_string()).or_default() += 1;
+        count(&self.counters, what);
     }
 
     async fn send(&mut self, message: &[u8]) {
-        if let Err(e) = self.port.send(message, self.peer).await {
+        let peer = locked(&self.shared).peer;
+        if let Err(e) = self.port.send(message, peer).await {
             warn!(error = %e, "XRCE send failed");
         }
     }
@@ -232,7 +332,8 @@ impl LinkTask {
                     None => return,
                 },
                 _ = heartbeat.tick() => {
-                    if let Some(m) = self.agent.tick() {
+                    let m = locked(&self.shared).agent.tick();
+                    if let Some(m) = m {
                         self.send(&m).await;
                     }
                 }
@@ -241,16 +342,19 @@ impl LinkTask {
     }
 
     async fn datagram(&mut self, message: &[u8], from: Option<SocketAddr>, received: Instant) {
-        if from.is_some() && self.peer.is_some() && from != self.peer && self.agent.in_session() {
-            // One PX4 per daemon: another sender is not our vehicle.
-            let mut c = self.counters.lock().unwrap_or_else(|p| p.into_inner());
-            c.foreign += 1;
-            return;
-        }
-        if from.is_some() {
-            self.peer = from;
-        }
-        let r = self.agent.receive(message, unix_ns());
+        let r = {
+            let mut sh = locked(&self.shared);
+            if from.is_some() && sh.peer.is_some() && from != sh.peer && sh.agent.in_session() {
+                // One PX4 per daemon: another sender is not our vehicle.
+                drop(sh);
+                locked(&self.counters).foreign += 1;
+                return;
+            }
+            if from.is_some() {
+                sh.peer = from;
+            }
+            sh.agent.receive(message, unix_ns())
+        };
         {
             let mut c = self.counters.lock().unwrap_or_else(|p| p.into_inner());
             c.accepted += 1;
@@ -269,11 +373,12 @@ impl LinkTask {
                 client_key,
                 restarted,
             } => {
-                info!(key = ?client_key, restarted, peer = ?self.peer, "PX4's uXRCE-DDS session up");
+                let peer = locked(&self.shared).peer;
+                info!(key = ?client_key, restarted, ?peer, "PX4's uXRCE-DDS session up");
             }
             AgentEvent::SessionClosed => {
                 warn!("PX4 closed its uXRCE-DDS session");
-                self.flies_offboard = false;
+                locked(&self.shared).flies_offboard = false;
             }
             AgentEvent::TopicCreated { topic, name } => {
                 info!(?topic, %name, "PX4 topic bridged");
@@ -291,7 +396,7 @@ impl LinkTask {
             Px4Topic::VehicleOdometry => match VehicleOdometry::decode(data) {
                 Ok(o) => match estimate_of(&o) {
                     Ok(state) => {
-                        self.last_state = Some((state.time_usec, received));
+                        locked(&self.shared).last_state = Some((state.time_usec, received));
                         self.input(Input::State { state, received }).await
                     }
                     Err(r) => {
@@ -314,7 +419,7 @@ impl LinkTask {
                         self.found = true;
                         self.input(Input::VehicleFound).await;
                     }
-                    self.flies_offboard = s.flies_offboard();
+                    locked(&self.shared).flies_offboard = s.flies_offboard();
                     self.input(Input::Heartbeat {
                         status: status_of(&s),
                         received,
@@ -344,7 +449,8 @@ impl LinkTask {
     }
 
     async fn publish(&mut self, topic: Px4Topic, sample: &[u8]) {
-        match self.agent.publish(topic, sample) {
+        let m = locked(&self.shared).agent.publish(topic, sample);
+        match m {
             Some(m) => self.send(&m).await,
             None => self.count(&format!("unread_{topic:?}")),
         }
@@ -371,40 +477,8 @@ impl LinkTask {
 
     async fn action(&mut self, a: Action) {
         match a {
-            Action::Motors {
-                controls,
-                time_usec,
-            } => {
-                let mut mode = Vec::with_capacity(OffboardControlMode::SIZE);
-                OffboardControlMode::direct_actuator().encode(&mut mode);
-                self.publish(Px4Topic::OffboardControlMode, &mode).await;
-                if !self.flies_offboard {
-                    // Streamed so PX4 may switch to offboard; the motors
-                    // only once it has.
-                    return;
-                }
-                let mut control = [f32::NAN; ACTUATOR_MOTORS_CONTROLS];
-                for (c, u) in control.iter_mut().zip(controls) {
-                    *c = u;
-                }
-                let mut m = Vec::with_capacity(ActuatorMotors::SIZE);
-                ActuatorMotors {
-                    timestamp: 0,
-                    // The sample the command answers (PX4 moves it into
-                    // its clock like every timestamp_sample).
-                    timestamp_sample: time_usec,
-                    reversible_flags: 0,
-                    control,
-                }
-                .encode(&mut m);
-                self.publish(Px4Topic::ActuatorMotors, &m).await;
-                if let Some((stamp, received)) = self.last_state
-                    && stamp == time_usec
-                {
-                    let s = received.elapsed().as_secs_f64();
-                    self.wire.lock().unwrap_or_else(|p| p.into_inner()).push(s);
-                }
-            }
+            // The sink sends setpoints itself.
+            Action::Motors { .. } => {}
             Action::Request(Request::Stream { message, .. }) => {
                 // PX4 streams its topics at its own rates; ESC telemetry is
                 // not bridged.
@@ -429,7 +503,7 @@ impl LinkTask {
                 let c = self.command(VEHICLE_CMD_DO_SET_MODE, [1.0, main as f32, sub as f32]);
                 self.publish(Px4Topic::VehicleCommand, &c).await;
                 if m != Px4Mode::Offboard {
-                    self.flies_offboard = false;
+                    locked(&self.shared).flies_offboard = false;
                 }
             }
             Action::Notify(severity, text) => match severity {

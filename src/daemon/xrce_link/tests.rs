@@ -183,7 +183,6 @@ fn px4_over_xrce_udp_feeds_the_supervisor_and_gets_motors_only_in_offboard() {
         px4.send(&cc).await;
         let got = px4.drain(60).await;
         assert_eq!(got.len(), 1, "STATUS_AGENT");
-        assert!(matches!(next(&mut source).await, Input::VehicleFound));
 
         let participant = Create {
             request: px4.req(ObjectId([0x00, 0x11])),
@@ -201,8 +200,11 @@ fn px4_over_xrce_udp_feeds_the_supervisor_and_gets_motors_only_in_offboard() {
         px4.endpoint(MOTORS, Px4Topic::ActuatorMotors).await;
         px4.endpoint(COMMAND, Px4Topic::VehicleCommand).await;
 
-        // Armed in position mode: a heartbeat's status.
+        // Armed in position mode: a heartbeat's status. The vehicle is
+        // found when it is heard, not at the session (PX4 syncs its clock
+        // for seconds in between).
         px4.status(2).await;
+        assert!(matches!(next(&mut source).await, Input::VehicleFound));
         match next(&mut source).await {
             Input::Heartbeat { status, .. } => assert_eq!(
                 status,

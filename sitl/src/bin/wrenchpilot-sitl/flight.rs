@@ -286,10 +286,10 @@ pub fn serve_cmd(args: &ServeArgs) -> Result<()> {
     runtime.block_on(async move {
         let xrce = match &address {
             // PX4's uxrce_dds_client: to the agent (the daemon).
-            LinkAddress::XrceUdp(agent) => Some(wrenchpilot::xrce::XrcePort::Udp {
-                socket: tokio::net::UdpSocket::bind("0.0.0.0:0").await?,
-                peer: Some(*agent),
-            }),
+            LinkAddress::XrceUdp(agent) => Some(wrenchpilot::xrce::XrcePort::udp(
+                tokio::net::UdpSocket::bind("0.0.0.0:0").await?,
+                Some(*agent),
+            )),
             LinkAddress::XrceSerial { device, baud } => Some(
                 wrenchpilot::xrce::XrcePort::serial(
                     device,
