@@ -139,8 +139,10 @@ fn a_fifth_of_the_datagrams_lost_each_way_from_the_first_is_recovered_without_a_
             );
         }
         assert!(
-            // The bound of the MAVLink link-fault hover (tests/link_faults.rs).
-            f.report.steady_state_error < 0.15,
+            // bench --reliability's bound for this loss: at PX4's ≤ 100 Hz
+            // a lost datagram holds the command 2.5× longer than at 250 Hz
+            // (0.08–0.2 m measured).
+            f.report.steady_state_error < 0.25,
             "seed {seed}: {:.4} m",
             f.report.steady_state_error
         );

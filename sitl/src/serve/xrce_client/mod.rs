@@ -8,7 +8,8 @@
 //! reliable stream (replace mode), READ_DATA for each reader (DATA on the
 //! best-effort stream); samples out as WRITE_DATA on the best-effort
 //! stream; HEARTBEAT while its reliable messages are unacknowledged,
-//! ACKNACK for the agent's, an in-session ping every 500 ms. No I/O and no
+//! ACKNACK for the agent's, an in-session ping once a second while the
+//! agent is silent (PX4 ≥ 1.15; 1.14 pinged every 500 ms). No I/O and no
 //! clock: the caller passes the time (seconds) and moves the bytes.
 
 use std::borrow::Cow;
@@ -24,8 +25,10 @@ use wrenchpilot::xrce::{
 
 /// How often CREATE_CLIENT is resent until the agent answers, s.
 pub const SESSION_RETRY_S: f64 = 1.0;
-/// How often the client pings in its session, s.
-pub const PING_PERIOD_S: f64 = 0.5;
+/// How often the client pings in its session, s, while nothing arrives
+/// from the agent (PX4 ≥ 1.15 pings only while its RX or TX rate is zero,
+/// once a second: `docs/px4_xrce.md` §1.4).
+pub const PING_PERIOD_S: f64 = 1.0;
 /// Pings without an answer after which it starts over.
 pub const PING_MISSES: u32 = 3;
 /// How often it heartbeats unacknowledged reliable messages, s.
@@ -92,6 +95,8 @@ pub struct XrceClient {
     last_heartbeat: f64,
     last_ping: f64,
     pings_unanswered: u32,
+    /// When the agent was last heard, s (client clock).
+    last_rx: f64,
     last_sync_sent: f64,
     sync_timeouts: u32,
     sync_good: u32,
@@ -141,6 +146,7 @@ impl XrceClient {
             last_heartbeat: 0.0,
             last_ping: 0.0,
             pings_unanswered: 0,
+            last_rx: 0.0,
             last_sync_sent: 0.0,
             sync_timeouts: 0,
             sync_good: 0,
@@ -218,6 +224,10 @@ impl XrceClient {
                     out.push(self.timestamp(t));
                 }
             }
+            Phase::Creating | Phase::Ready if t - self.last_rx < PING_PERIOD_S => {
+                // The agent is heard: no pings (PX4 ≥ 1.15).
+                self.pings_unanswered = 0;
+            }
             Phase::Creating | Phase::Ready => {
                 if t - self.last_ping >= PING_PERIOD_S {
                     self.last_ping = t;
@@ -262,6 +272,7 @@ impl XrceClient {
 
     /// Takes one message from the agent.
     pub fn receive(&mut self, message: &[u8], t: f64) -> (Vec<ClientEvent>, Vec<Vec<u8>>) {
+        self.last_rx = t;
         let mut events = Vec::new();
         let mut out = Vec::new();
         let Ok(h) = MessageHeader::decode(message) else {

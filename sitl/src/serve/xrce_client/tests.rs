@@ -150,13 +150,14 @@ fn an_agent_that_goes_away_is_noticed_and_a_new_one_is_found() {
     let mut agent = Agent::new();
     pump(&mut client, &mut agent, 1.0, 0.0, &mut rng, 0.0);
     assert!(client.is_ready());
-    // The agent is gone: nothing comes back.
-    let (heard, _) = pump(&mut client, &mut agent, 3.0, 1.0, &mut rng, 1.0);
+    // The agent is gone: nothing comes back. Pings start after 1 s of
+    // silence, one a second; the third unanswered ends the session.
+    let (heard, _) = pump(&mut client, &mut agent, 6.0, 1.0, &mut rng, 1.0);
     assert!(heard.contains(&ClientEvent::AgentLost), "{heard:?}");
     assert!(!client.is_ready());
     // A fresh agent (the daemon restarted): the client sets up again.
     let mut agent = Agent::new();
-    pump(&mut client, &mut agent, 3.0, 0.0, &mut rng, 4.0);
+    pump(&mut client, &mut agent, 3.0, 0.0, &mut rng, 7.0);
     assert_eq!(client.sync_samples(), SYNC_SAMPLES, "synced again");
     assert!(client.is_ready());
     sample_round_trip(&mut client, &mut agent);
