@@ -56,11 +56,12 @@ pub enum XrceSender {
 }
 
 impl XrceSender {
-    /// Sends one message (UDP: to `to`; nowhere without one).
-    pub async fn send(&self, message: &[u8], to: Option<SocketAddr>) -> io::Result<()> {
+    /// Sends one message without waiting (UDP: to `to`; nowhere without
+    /// one); a full socket buffer is an error (`WouldBlock`).
+    pub fn try_send(&self, message: &[u8], to: Option<SocketAddr>) -> io::Result<()> {
         match self {
             XrceSender::Udp(socket) => match to {
-                Some(p) => socket.send_to(message, p).await.map(|_| ()),
+                Some(p) => socket.try_send_to(message, p).map(|_| ()),
                 None => Ok(()),
             },
             XrceSender::Serial {
@@ -74,6 +75,18 @@ impl XrceSender {
                     .send(frame)
                     .map_err(|_| io::Error::other("the serial writer stopped"))
             }
+        }
+    }
+
+    /// Sends one message (UDP: to `to`; nowhere without one).
+    pub async fn send(&self, message: &[u8], to: Option<SocketAddr>) -> io::Result<()> {
+        match self {
+            XrceSender::Udp(socket) => match to {
+                Some(p) => socket.send_to(message, p).await.map(|_| ()),
+                None => Ok(()),
+            },
+            // The writer thread's queue never waits.
+            XrceSender::Serial { .. } => self.try_send(message, to),
         }
     }
 }

@@ -1,9 +1,11 @@
 //! The uXRCE-DDS vehicle link (stock PX4 ≥ 1.15): the daemon is the XRCE
 //! agent PX4's `uxrce_dds_client` connects to, over UDP, with no agent, DDS
-//! stack or ROS 2 beside it. One task owns the socket and the
-//! [`Agent`](crate::xrce::Agent); [`XrceSource`] hands the supervisor its
-//! inputs from PX4's samples, [`XrceSink`] turns its actions into PX4's
-//! topics:
+//! stack or ROS 2 beside it. No task of its own: [`XrceSource`] receives
+//! in the control loop's task and hands the supervisor its inputs from
+//! PX4's samples, [`XrceSink`] turns its actions into PX4's topics and
+//! sends them there and then (non-blocking sends), both through one
+//! [`Agent`](crate::xrce::Agent) session, so a state and its setpoint
+//! cross no task boundary:
 //!
 //! - `vehicle_odometry` → states (NED/FRD → ENU/FLU); `vehicle_status` →
 //!   the status a heartbeat carries on MAVLink; `vehicle_command_ack` →
@@ -24,9 +26,10 @@ use std::net::SocketAddr;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
+use std::collections::VecDeque;
+
 use tokio::net::UdpSocket;
-use tokio::sync::mpsc;
-use tokio::task::JoinHandle;
+use tokio::time::{Interval, MissedTickBehavior};
 use tracing::{info, warn};
 
 use crate::link::{LinkAddress, Px4Mode};
@@ -47,53 +50,54 @@ use super::vehicle_link::{MotorSink, StateSource};
 /// How often the agent heartbeats its unacknowledged replies.
 pub const XRCE_HEARTBEAT_PERIOD: Duration = Duration::from_millis(200);
 
+/// Inputs waiting for the supervisor, at most (more are counted as lost).
+const PENDING_INPUTS: usize = 256;
+
 /// The receive side: inputs made from PX4's samples.
 pub struct XrceSource {
     local: Option<SocketAddr>,
-    inputs: mpsc::Receiver<Input>,
+    port: XrcePort,
+    buf: Vec<u8>,
+    heartbeat: Interval,
+    link: Arc<Mutex<Link>>,
     open: bool,
     counters: Arc<Mutex<LinkCounters>>,
     wire: Arc<Mutex<Window>>,
-    task: JoinHandle<()>,
 }
 
-/// The send side: setpoints encoded and sent from the control loop's task
-/// itself (no hand-off on the hot path); commands handed to the link task.
+/// The send side: the supervisor's actions as PX4's topics.
 pub struct XrceSink {
-    actions: mpsc::Sender<Action>,
-    shared: Arc<Mutex<Shared>>,
-    sender: XrceSender,
-    counters: Arc<Mutex<LinkCounters>>,
-    wire: Arc<Mutex<Window>>,
-    mode: Vec<u8>,
-    motors: Vec<u8>,
+    link: Arc<Mutex<Link>>,
 }
 
-/// What the link task and the sink share: PX4's session and what PX4 last
-/// said. Locked only between awaits.
-struct Shared {
+/// PX4's session as the source and the sink share it. Every method is
+/// synchronous: the lock is never held across an await.
+struct Link {
     agent: Agent,
+    sender: XrceSender,
     /// Where PX4 sends from (UDP).
     peer: Option<SocketAddr>,
+    found: bool,
     /// PX4's last `vehicle_status`: armed and in offboard.
     flies_offboard: bool,
     /// The last state handed on (its stamp, when its sample arrived).
     last_state: Option<(u64, Instant)>,
+    pending: VecDeque<Input>,
+    source_system: u8,
+    source_component: u16,
+    counters: Arc<Mutex<LinkCounters>>,
+    /// Sample received → motors sent, s.
+    wire: Arc<Mutex<Window>>,
+    mode: Vec<u8>,
+    motors: Vec<u8>,
 }
 
 fn locked<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|p| p.into_inner())
 }
 
-fn count(counters: &Mutex<LinkCounters>, what: &str) {
-    *locked(counters)
-        .dropped
-        .entry(what.to_string())
-        .or_default() += 1;
-}
-
 /// Opens the agent at `address` (`xrce-udp:` binds there, `xrce-serial:`
-/// opens the device) and starts its task.
+/// opens the device).
 pub async fn open_xrce(
     config: &DaemonConfig,
     address: &LinkAddress,
@@ -118,47 +122,37 @@ pub async fn open_xrce(
             ))));
         }
     };
-    let (inputs_tx, inputs) = mpsc::channel(256);
-    let (actions, actions_rx) = mpsc::channel(64);
     let counters = Arc::new(Mutex::new(LinkCounters::default()));
     let wire = Arc::new(Mutex::new(Window::new()));
-    let shared = Arc::new(Mutex::new(Shared {
+    let link = Arc::new(Mutex::new(Link {
         agent: Agent::with_namespace(config.xrce_namespace.clone()),
+        sender: port.sender(),
         peer: None,
+        found: false,
         flies_offboard: false,
         last_state: None,
+        pending: VecDeque::with_capacity(PENDING_INPUTS),
+        source_system: config.system_id,
+        source_component: config.component_id as u16,
+        counters: counters.clone(),
+        wire: wire.clone(),
+        mode: Vec::with_capacity(OffboardControlMode::SIZE),
+        motors: Vec::with_capacity(ActuatorMotors::SIZE),
     }));
-    let sender = port.sender();
-    let task = tokio::spawn(
-        LinkTask {
-            port,
-            shared: shared.clone(),
-            inputs: inputs_tx,
-            found: false,
-            source_system: config.system_id,
-            source_component: config.component_id as u16,
-            counters: counters.clone(),
-        }
-        .run(actions_rx),
-    );
+    let mut heartbeat = tokio::time::interval(XRCE_HEARTBEAT_PERIOD);
+    heartbeat.set_missed_tick_behavior(MissedTickBehavior::Skip);
     Ok((
         XrceSource {
             local,
-            inputs,
+            port,
+            buf: vec![0u8; 65536],
+            heartbeat,
+            link: link.clone(),
             open: true,
-            counters: counters.clone(),
-            wire: wire.clone(),
-            task,
-        },
-        XrceSink {
-            actions,
-            shared,
-            sender,
             counters,
             wire,
-            mode: Vec::with_capacity(OffboardControlMode::SIZE),
-            motors: Vec::with_capacity(ActuatorMotors::SIZE),
         },
+        XrceSink { link },
     ))
 }
 
@@ -172,119 +166,46 @@ impl XrceSource {
 
 impl StateSource for XrceSource {
     async fn next(&mut self) -> Input {
-        if !self.open {
-            return std::future::pending().await;
-        }
-        match self.inputs.recv().await {
-            Some(i) => i,
-            None => {
-                self.open = false;
-                Input::LinkClosed
+        loop {
+            if let Some(i) = locked(&self.link).pending.pop_front() {
+                return i;
+            }
+            if !self.open {
+                return std::future::pending().await;
+            }
+            // Cancel-safe: the port keeps what arrived, and all that
+            // follows a completed receive is synchronous.
+            tokio::select! {
+                got = self.port.recv(&mut self.buf) => match got {
+                    Ok((n, from)) => {
+                        let received = Instant::now();
+                        locked(&self.link).datagram(&self.buf[..n], from, received);
+                    }
+                    Err(e) => {
+                        self.open = false;
+                        warn!(error = %e, "uXRCE-DDS link failed");
+                        return Input::LinkFailed(e.to_string());
+                    }
+                },
+                _ = self.heartbeat.tick() => locked(&self.link).heartbeat(),
             }
         }
     }
 
     fn counters(&self) -> LinkCounters {
-        let mut c = self
-            .counters
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .clone();
-        let wire = self.wire.lock().unwrap_or_else(|p| p.into_inner());
-        c.wire_latency_us = Some(Percentiles::of(&wire.values));
+        let mut c = locked(&self.counters).clone();
+        c.wire_latency_us = Some(Percentiles::of(&locked(&self.wire).values));
         c
-    }
-}
-
-impl Drop for XrceSource {
-    fn drop(&mut self) {
-        self.task.abort();
     }
 }
 
 impl MotorSink for XrceSink {
     async fn apply(&mut self, actions: &[Action]) {
+        let mut link = locked(&self.link);
         for a in actions {
-            match a {
-                Action::Motors {
-                    controls,
-                    time_usec,
-                } => self.motors(*time_usec, controls).await,
-                // The task is gone only when the source is: nothing to do.
-                other => {
-                    let _ = self.actions.send(other.clone()).await;
-                }
-            }
+            link.action(a);
         }
     }
-}
-
-impl XrceSink {
-    /// `offboard_control_mode` (direct_actuator) every tick, and
-    /// `actuator_motors` answering the state stamped `time_usec` while PX4
-    /// says armed and offboard.
-    async fn motors(&mut self, time_usec: u64, controls: &[f32]) {
-        self.mode.clear();
-        OffboardControlMode::direct_actuator().encode(&mut self.mode);
-        let mut control = [f32::NAN; ACTUATOR_MOTORS_CONTROLS];
-        for (c, u) in control.iter_mut().zip(controls) {
-            *c = *u;
-        }
-        self.motors.clear();
-        ActuatorMotors {
-            timestamp: 0,
-            // The sample the command answers (PX4 moves it into its clock
-            // like every timestamp_sample).
-            timestamp_sample: time_usec,
-            reversible_flags: 0,
-            control,
-        }
-        .encode(&mut self.motors);
-        let (mode, motors, peer, answered) = {
-            let mut sh = locked(&self.shared);
-            let mode = sh.agent.publish(Px4Topic::OffboardControlMode, &self.mode);
-            // Streamed so PX4 may switch to offboard; the motors only
-            // once it has.
-            let motors = if sh.flies_offboard {
-                Some(sh.agent.publish(Px4Topic::ActuatorMotors, &self.motors))
-            } else {
-                None
-            };
-            let answered = sh
-                .last_state
-                .filter(|(stamp, _)| *stamp == time_usec)
-                .map(|(_, received)| received);
-            (mode, motors, sh.peer, answered)
-        };
-        let motors_sent = matches!(motors, Some(Some(_)));
-        for (topic, m) in [
-            (Px4Topic::OffboardControlMode, Some(mode)),
-            (Px4Topic::ActuatorMotors, motors),
-        ] {
-            match m {
-                Some(Some(m)) => {
-                    if let Err(e) = self.sender.send(&m, peer).await {
-                        warn!(error = %e, "XRCE send failed");
-                    }
-                }
-                Some(None) => count(&self.counters, &format!("unread_{topic:?}")),
-                None => {}
-            }
-        }
-        if motors_sent && let Some(received) = answered {
-            locked(&self.wire).push(received.elapsed().as_secs_f64());
-        }
-    }
-}
-
-struct LinkTask {
-    port: XrcePort,
-    shared: Arc<Mutex<Shared>>,
-    inputs: mpsc::Sender<Input>,
-    found: bool,
-    source_system: u8,
-    source_component: u16,
-    counters: Arc<Mutex<LinkCounters>>,
 }
 
 fn unix_ns() -> i64 {
@@ -293,92 +214,68 @@ fn unix_ns() -> i64 {
         .map_or(0, |d| d.as_nanos() as i64)
 }
 
-impl LinkTask {
+impl Link {
     fn count(&self, what: &str) {
-        count(&self.counters, what);
+        *locked(&self.counters)
+            .dropped
+            .entry(what.to_string())
+            .or_default() += 1;
     }
 
-    async fn send(&mut self, message: &[u8]) {
-        let peer = locked(&self.shared).peer;
-        if let Err(e) = self.port.send(message, peer).await {
+    /// Sends without waiting (a full socket buffer drops the message, and
+    /// counts it: XRCE's reliable stream sends it again, a sample is
+    /// superseded by the next).
+    fn send(&self, message: &[u8]) {
+        if let Err(e) = self.sender.try_send(message, self.peer) {
+            self.count("send_failed");
             warn!(error = %e, "XRCE send failed");
         }
     }
 
-    async fn input(&self, i: Input) {
-        if self.inputs.try_send(i).is_err() {
-            let mut c = self.counters.lock().unwrap_or_else(|p| p.into_inner());
-            c.events_lost += 1;
+    fn input(&mut self, i: Input) {
+        if self.pending.len() >= PENDING_INPUTS {
+            locked(&self.counters).events_lost += 1;
+        } else {
+            self.pending.push_back(i);
         }
     }
 
-    async fn run(mut self, mut actions: mpsc::Receiver<Action>) {
-        let mut buf = vec![0u8; 65536];
-        let mut heartbeat = tokio::time::interval(XRCE_HEARTBEAT_PERIOD);
-        loop {
-            tokio::select! {
-                got = self.port.recv(&mut buf) => match got {
-                    Ok((n, from)) => {
-                        let received = Instant::now();
-                        self.datagram(&buf[..n], from, received).await;
-                    }
-                    Err(e) => {
-                        self.input(Input::LinkFailed(e.to_string())).await;
-                        return;
-                    }
-                },
-                a = actions.recv() => match a {
-                    Some(a) => self.action(a).await,
-                    None => return,
-                },
-                _ = heartbeat.tick() => {
-                    let m = locked(&self.shared).agent.tick();
-                    if let Some(m) = m {
-                        self.send(&m).await;
-                    }
-                }
-            }
+    fn heartbeat(&mut self) {
+        if let Some(m) = self.agent.tick() {
+            self.send(&m);
         }
     }
 
-    async fn datagram(&mut self, message: &[u8], from: Option<SocketAddr>, received: Instant) {
-        let r = {
-            let mut sh = locked(&self.shared);
-            if from.is_some() && sh.peer.is_some() && from != sh.peer && sh.agent.in_session() {
-                // One PX4 per daemon: another sender is not our vehicle.
-                drop(sh);
-                locked(&self.counters).foreign += 1;
-                return;
-            }
-            if from.is_some() {
-                sh.peer = from;
-            }
-            sh.agent.receive(message, unix_ns())
-        };
-        {
-            let mut c = self.counters.lock().unwrap_or_else(|p| p.into_inner());
-            c.accepted += 1;
+    fn datagram(&mut self, message: &[u8], from: Option<SocketAddr>, received: Instant) {
+        if from.is_some() && self.peer.is_some() && from != self.peer && self.agent.in_session() {
+            // One PX4 per daemon: another sender is not our vehicle.
+            locked(&self.counters).foreign += 1;
+            return;
         }
+        if from.is_some() {
+            self.peer = from;
+        }
+        let r = self.agent.receive(message, unix_ns());
+        locked(&self.counters).accepted += 1;
         for m in &r.replies {
-            self.send(m).await;
+            self.send(m);
         }
         for e in r.events {
-            self.event(e, received).await;
+            self.event(e, received);
         }
     }
 
-    async fn event(&mut self, e: AgentEvent, received: Instant) {
+    fn event(&mut self, e: AgentEvent, received: Instant) {
         match e {
             AgentEvent::SessionUp {
                 client_key,
                 restarted,
             } => {
-                let peer = locked(&self.shared).peer;
-                info!(key = ?client_key, restarted, ?peer, "PX4's uXRCE-DDS session up");
+                info!(key = ?client_key, restarted, peer = ?self.peer, "PX4's uXRCE-DDS session up");
             }
             AgentEvent::SessionClosed => {
                 warn!("PX4 closed its uXRCE-DDS session");
-                locked(&self.shared).flies_offboard = false;
+                self.flies_offboard = false;
             }
             AgentEvent::TopicCreated { topic, name } => {
                 info!(?topic, %name, "PX4 topic bridged");
@@ -387,25 +284,22 @@ impl LinkTask {
                 warn!(%name, "PX4 topic under another namespace than xrce_namespace: not flown");
             }
             AgentEvent::ReaderReady(topic) => info!(?topic, "PX4 reads"),
-            AgentEvent::Sample { topic, data } => self.sample(topic, &data, received).await,
+            AgentEvent::Sample { topic, data } => self.sample(topic, &data, received),
         }
     }
 
-    async fn sample(&mut self, topic: Px4Topic, data: &[u8], received: Instant) {
+    fn sample(&mut self, topic: Px4Topic, data: &[u8], received: Instant) {
         match topic {
             Px4Topic::VehicleOdometry => match VehicleOdometry::decode(data) {
                 Ok(o) => match estimate_of(&o) {
                     Ok(state) => {
-                        locked(&self.shared).last_state = Some((state.time_usec, received));
-                        self.input(Input::State { state, received }).await
+                        self.last_state = Some((state.time_usec, received));
+                        self.input(Input::State { state, received });
                     }
-                    Err(r) => {
-                        self.input(Input::Refused {
-                            corrupt: r.corrupt(),
-                            reason: r.to_string(),
-                        })
-                        .await
-                    }
+                    Err(r) => self.input(Input::Refused {
+                        corrupt: r.corrupt(),
+                        reason: r.to_string(),
+                    }),
                 },
                 Err(_) => self.count("short_vehicle_odometry"),
             },
@@ -417,14 +311,13 @@ impl LinkTask {
                         // 5 s after the session is up, before its writers
                         // exist (wait_vehicle_s bounds the wait).
                         self.found = true;
-                        self.input(Input::VehicleFound).await;
+                        self.input(Input::VehicleFound);
                     }
-                    locked(&self.shared).flies_offboard = s.flies_offboard();
+                    self.flies_offboard = s.flies_offboard();
                     self.input(Input::Heartbeat {
                         status: status_of(&s),
                         received,
-                    })
-                    .await;
+                    });
                 }
                 Err(_) => self.count("short_vehicle_status"),
             },
@@ -439,8 +332,7 @@ impl LinkTask {
                         request,
                         accepted: a.result == VEHICLE_CMD_RESULT_ACCEPTED,
                         result: a.result_name(),
-                    })
-                    .await;
+                    });
                 }
                 Err(_) => self.count("short_vehicle_command_ack"),
             },
@@ -448,11 +340,16 @@ impl LinkTask {
         }
     }
 
-    async fn publish(&mut self, topic: Px4Topic, sample: &[u8]) {
-        let m = locked(&self.shared).agent.publish(topic, sample);
-        match m {
-            Some(m) => self.send(&m).await,
-            None => self.count(&format!("unread_{topic:?}")),
+    fn publish(&mut self, topic: Px4Topic, sample: &[u8]) -> bool {
+        match self.agent.publish(topic, sample) {
+            Some(m) => {
+                self.send(&m);
+                true
+            }
+            None => {
+                self.count(&format!("unread_{topic:?}"));
+                false
+            }
         }
     }
 
@@ -475,14 +372,56 @@ impl LinkTask {
         out
     }
 
-    async fn action(&mut self, a: Action) {
+    /// `actuator_motors` answering the state stamped `time_usec` while PX4
+    /// says armed and offboard, then `offboard_control_mode`
+    /// (direct_actuator) every tick: the motors first, so the setpoint
+    /// does not wait behind the mode's send (PX4 only needs the mode
+    /// streamed).
+    fn motors(&mut self, time_usec: u64, controls: &[f32]) {
+        if self.flies_offboard {
+            let mut control = [f32::NAN; ACTUATOR_MOTORS_CONTROLS];
+            for (c, u) in control.iter_mut().zip(controls) {
+                *c = *u;
+            }
+            let mut motors = std::mem::take(&mut self.motors);
+            motors.clear();
+            ActuatorMotors {
+                timestamp: 0,
+                // The sample the command answers (PX4 moves it into its
+                // clock like every timestamp_sample).
+                timestamp_sample: time_usec,
+                reversible_flags: 0,
+                control,
+            }
+            .encode(&mut motors);
+            let sent = self.publish(Px4Topic::ActuatorMotors, &motors);
+            self.motors = motors;
+            if sent
+                && let Some((stamp, received)) = self.last_state
+                && stamp == time_usec
+            {
+                locked(&self.wire).push(received.elapsed().as_secs_f64());
+            }
+        }
+        // Streamed before offboard too, so PX4 may switch to it; the
+        // motors only once it has.
+        let mut mode = std::mem::take(&mut self.mode);
+        mode.clear();
+        OffboardControlMode::direct_actuator().encode(&mut mode);
+        self.publish(Px4Topic::OffboardControlMode, &mode);
+        self.mode = mode;
+    }
+
+    fn action(&mut self, a: &Action) {
         match a {
-            // The sink sends setpoints itself.
-            Action::Motors { .. } => {}
+            Action::Motors {
+                controls,
+                time_usec,
+            } => self.motors(*time_usec, controls),
             Action::Request(Request::Stream { message, .. }) => {
                 // PX4 streams its topics at its own rates; ESC telemetry is
                 // not bridged.
-                let accepted = message != Stream::Esc;
+                let accepted = *message != Stream::Esc;
                 self.input(Input::Ack {
                     request: RequestKind::Stream,
                     accepted,
@@ -491,19 +430,18 @@ impl LinkTask {
                     } else {
                         "not bridged over uXRCE-DDS".into()
                     },
-                })
-                .await;
+                });
             }
             Action::Request(Request::Arm) => {
                 let c = self.command(VEHICLE_CMD_COMPONENT_ARM_DISARM, [1.0, 0.0, 0.0]);
-                self.publish(Px4Topic::VehicleCommand, &c).await;
+                self.publish(Px4Topic::VehicleCommand, &c);
             }
             Action::Request(Request::Mode(m)) => {
                 let (main, sub) = m.main_sub();
                 let c = self.command(VEHICLE_CMD_DO_SET_MODE, [1.0, main as f32, sub as f32]);
-                self.publish(Px4Topic::VehicleCommand, &c).await;
-                if m != Px4Mode::Offboard {
-                    locked(&self.shared).flies_offboard = false;
+                self.publish(Px4Topic::VehicleCommand, &c);
+                if *m != Px4Mode::Offboard {
+                    self.flies_offboard = false;
                 }
             }
             Action::Notify(severity, text) => match severity {

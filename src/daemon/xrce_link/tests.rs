@@ -135,10 +135,31 @@ fn data(got: &[Vec<u8>]) -> Vec<(u16, Vec<u8>)> {
     out
 }
 
-async fn next(source: &mut XrceSource) -> Input {
-    tokio::time::timeout(Duration::from_secs(2), source.next())
+async fn next(inputs: &mut tokio::sync::mpsc::UnboundedReceiver<Input>) -> Input {
+    tokio::time::timeout(Duration::from_secs(2), inputs.recv())
         .await
         .expect("an input within 2 s")
+        .expect("the source is polled")
+}
+
+/// Polls `source` as the run loop does, in a task of its own, so PX4's
+/// side of the test can wait for the agent's replies; gives the source
+/// back when `stop` turns true.
+fn poll_in_background(
+    mut source: XrceSource,
+    inputs: tokio::sync::mpsc::UnboundedSender<Input>,
+    mut stop: tokio::sync::watch::Receiver<bool>,
+) -> tokio::task::JoinHandle<XrceSource> {
+    tokio::spawn(async move {
+        loop {
+            tokio::select! {
+                _ = stop.changed() => return source,
+                i = source.next() => {
+                    let _ = inputs.send(i);
+                }
+            }
+        }
+    })
 }
 
 const OFFBOARD_MODE: u16 = 0x800 + 9;
@@ -153,11 +174,15 @@ fn px4_over_xrce_udp_feeds_the_supervisor_and_gets_motors_only_in_offboard() {
         .unwrap();
     rt.block_on(async {
         let config = DaemonConfig::default();
-        let (mut source, mut sink) = open_xrce(&config, &"xrce-udp:127.0.0.1:0".parse().unwrap())
+        let (xrce, mut sink) = open_xrce(&config, &"xrce-udp:127.0.0.1:0".parse().unwrap())
             .await
             .unwrap();
         let socket = UdpSocket::bind("127.0.0.1:0").await.unwrap();
-        socket.connect(source.local_addr().unwrap()).await.unwrap();
+        socket.connect(xrce.local_addr().unwrap()).await.unwrap();
+        // The inputs, as the run loop would take them.
+        let (inputs_tx, mut source) = tokio::sync::mpsc::unbounded_channel();
+        let (stop, stopped) = tokio::sync::watch::channel(false);
+        let polling = poll_in_background(xrce, inputs_tx, stopped);
         let mut px4 = Px4 {
             socket,
             reliable_seq: 0,
@@ -254,9 +279,10 @@ fn px4_over_xrce_udp_feeds_the_supervisor_and_gets_motors_only_in_offboard() {
         let got = data(&px4.drain(60).await);
         assert_eq!(
             got.iter().map(|(k, _)| *k).collect::<Vec<_>>(),
-            [OFFBOARD_MODE, MOTORS]
+            [MOTORS, OFFBOARD_MODE],
+            "the motors first, then the mode"
         );
-        let m = ActuatorMotors::decode(&got[1].1).unwrap();
+        let m = ActuatorMotors::decode(&got[0].1).unwrap();
         assert_eq!(m.control[..4], [0.5, 0.25, 0.75, 1.0]);
         assert!(
             m.control[4..].iter().all(|c| c.is_nan()),
@@ -308,6 +334,8 @@ fn px4_over_xrce_udp_feeds_the_supervisor_and_gets_motors_only_in_offboard() {
                 ..
             }
         ));
+        let _ = stop.send(true);
+        let source = polling.await.unwrap();
         assert!(source.counters().accepted > 10);
     });
 }
