@@ -15,7 +15,7 @@ use wrenchpilot::daemon::{
 };
 
 use super::{Flight, FlyError, FlyOptions, Scenario, fly, tamper};
-use crate::serve::{FaultPlan, LinkFaults, Pacing, PilotPlan};
+use crate::serve::{FaultPlan, LinkFaults, Pacing, PilotPlan, ProxyCounts};
 
 /// One row of the table.
 #[derive(Clone, Debug, Serialize)]
@@ -47,6 +47,20 @@ fn end_text(end: &EndReason) -> String {
         EndReason::ModeChanged(m) => format!("pilot took over ({m})"),
         EndReason::CommandFailed(c) => format!("command failed: {c}"),
     }
+}
+
+/// What the fault proxy did both ways (`corrupting`: it may flip bytes).
+fn datagrams_tried(up: ProxyCounts, down: ProxyCounts, corrupting: bool) -> String {
+    let mut t = format!(
+        "{} datagrams (dropped {}, duplicated {}",
+        up.received + down.received,
+        up.dropped + down.dropped,
+        up.duplicated + down.duplicated,
+    );
+    if corrupting {
+        t += &format!(", corrupted {}", up.corrupted + down.corrupted);
+    }
+    t + ")"
 }
 
 /// How a hover under link faults ended: the failsafe and how old the last
@@ -140,13 +154,7 @@ pub fn reliability_rows(repo: &Path) -> Result<Vec<ReliabilityRow>, FlyError> {
         } && in_order(&f);
         rows.push(ReliabilityRow {
             case: name.into(),
-            tried: format!(
-                "{} datagrams (dropped {}, duplicated {}, corrupted {})",
-                up.received + down.received,
-                up.dropped + down.dropped,
-                up.duplicated + down.duplicated,
-                up.corrupted + down.corrupted
-            ),
+            tried: datagrams_tried(up, down, true),
             outcome: hover_outcome(r),
             lost: format!(
                 "nothing flown out of order ({} late states dropped, {} corrupt frames dropped by CRC)",
@@ -220,12 +228,7 @@ pub fn reliability_rows(repo: &Path) -> Result<Vec<ReliabilityRow>, FlyError> {
         } && in_order(&f);
         rows.push(ReliabilityRow {
             case: name.into(),
-            tried: format!(
-                "{} datagrams (dropped {}, duplicated {})",
-                up.received + down.received,
-                up.dropped + down.dropped,
-                up.duplicated + down.duplicated,
-            ),
+            tried: datagrams_tried(up, down, false),
             outcome: hover_outcome(r),
             lost: format!(
                 "nothing flown out of order ({} late states dropped, {} repeated states answered again)",

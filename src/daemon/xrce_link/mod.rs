@@ -61,8 +61,6 @@ pub struct XrceSource {
     heartbeat: Interval,
     link: Arc<Mutex<Link>>,
     open: bool,
-    counters: Arc<Mutex<LinkCounters>>,
-    wire: Arc<Mutex<Window>>,
 }
 
 /// The send side: the supervisor's actions as PX4's topics.
@@ -85,9 +83,9 @@ struct Link {
     pending: VecDeque<Input>,
     source_system: u8,
     source_component: u16,
-    counters: Arc<Mutex<LinkCounters>>,
+    counters: LinkCounters,
     /// Sample received → motors sent, s.
-    wire: Arc<Mutex<Window>>,
+    wire: Window,
     mode: Vec<u8>,
     motors: Vec<u8>,
 }
@@ -122,8 +120,6 @@ pub async fn open_xrce(
             ))));
         }
     };
-    let counters = Arc::new(Mutex::new(LinkCounters::default()));
-    let wire = Arc::new(Mutex::new(Window::new()));
     let link = Arc::new(Mutex::new(Link {
         agent: Agent::with_namespace(config.xrce_namespace.clone()),
         sender: port.sender(),
@@ -134,8 +130,8 @@ pub async fn open_xrce(
         pending: VecDeque::with_capacity(PENDING_INPUTS),
         source_system: config.system_id,
         source_component: config.component_id as u16,
-        counters: counters.clone(),
-        wire: wire.clone(),
+        counters: LinkCounters::default(),
+        wire: Window::new(),
         mode: Vec::with_capacity(OffboardControlMode::SIZE),
         motors: Vec::with_capacity(ActuatorMotors::SIZE),
     }));
@@ -149,8 +145,6 @@ pub async fn open_xrce(
             heartbeat,
             link: link.clone(),
             open: true,
-            counters,
-            wire,
         },
         XrceSink { link },
     ))
@@ -193,8 +187,9 @@ impl StateSource for XrceSource {
     }
 
     fn counters(&self) -> LinkCounters {
-        let mut c = locked(&self.counters).clone();
-        c.wire_latency_us = Some(Percentiles::of(&locked(&self.wire).values));
+        let link = locked(&self.link);
+        let mut c = link.counters.clone();
+        c.wire_latency_us = Some(Percentiles::of(&link.wire.values));
         c
     }
 }
@@ -215,17 +210,14 @@ fn unix_ns() -> i64 {
 }
 
 impl Link {
-    fn count(&self, what: &str) {
-        *locked(&self.counters)
-            .dropped
-            .entry(what.to_string())
-            .or_default() += 1;
+    fn count(&mut self, what: &str) {
+        *self.counters.dropped.entry(what.to_string()).or_default() += 1;
     }
 
     /// Sends without waiting (a full socket buffer drops the message, and
     /// counts it: XRCE's reliable stream sends it again, a sample is
     /// superseded by the next).
-    fn send(&self, message: &[u8]) {
+    fn send(&mut self, message: &[u8]) {
         if let Err(e) = self.sender.try_send(message, self.peer) {
             self.count("send_failed");
             warn!(error = %e, "XRCE send failed");
@@ -234,7 +226,7 @@ impl Link {
 
     fn input(&mut self, i: Input) {
         if self.pending.len() >= PENDING_INPUTS {
-            locked(&self.counters).events_lost += 1;
+            self.counters.events_lost += 1;
         } else {
             self.pending.push_back(i);
         }
@@ -249,14 +241,14 @@ impl Link {
     fn datagram(&mut self, message: &[u8], from: Option<SocketAddr>, received: Instant) {
         if from.is_some() && self.peer.is_some() && from != self.peer && self.agent.in_session() {
             // One PX4 per daemon: another sender is not our vehicle.
-            locked(&self.counters).foreign += 1;
+            self.counters.foreign += 1;
             return;
         }
         if from.is_some() {
             self.peer = from;
         }
         let r = self.agent.receive(message, unix_ns());
-        locked(&self.counters).accepted += 1;
+        self.counters.accepted += 1;
         for m in &r.replies {
             self.send(m);
         }
@@ -400,7 +392,7 @@ impl Link {
                 && let Some((stamp, received)) = self.last_state
                 && stamp == time_usec
             {
-                locked(&self.wire).push(received.elapsed().as_secs_f64());
+                self.wire.push(received.elapsed().as_secs_f64());
             }
         }
         // Streamed before offboard too, so PX4 may switch to it; the
