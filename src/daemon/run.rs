@@ -191,7 +191,11 @@ pub async fn run_on_link<S: StateSource, M: MotorSink>(
             _ = watchdog.tick() => Input::Tick,
             input = source.next() => input,
         };
-        motors.apply(supervisor.process(input, sink)).await;
+        // The setpoint first; the sink records the tick after it is sent.
+        motors
+            .apply(supervisor.decide(input, sink.wants_journal()))
+            .await;
+        supervisor.flush(sink);
         if supervisor.is_done() {
             if supervisor.vehicle_missing() {
                 return None;

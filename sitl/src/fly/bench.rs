@@ -7,8 +7,9 @@
 //!   (state frame received → setpoint frame sent), and missed deadlines;
 //! - the same over uXRCE-DDS: PX4's odometry sample received →
 //!   `actuator_motors` sent, timed by the daemon's link task, in a
-//!   real-time hover on 100 Hz odometry; hover and Lissajous error through
-//!   XRCE against MAVLink;
+//!   real-time hover on 100 Hz odometry, with where its time goes and
+//!   this machine's floor (one loopback send after 10 ms idle); hover and
+//!   Lissajous error through XRCE against MAVLink;
 //! - lockstep speed: offboard seconds flown per wall second, both MAVLink
 //!   ends included;
 //! - flight quality: hover steady-state and Lissajous tracking error (and
@@ -140,6 +141,34 @@ pub fn flight_rows(repo: &Path, realtime_s: f64) -> Result<Vec<BenchRow>, FlyErr
         "ticks",
         0.0,
     ));
+    // Where that time goes, and this machine's floor under it.
+    rows.push(BenchRow::new(
+        "uXRCE-DDS flight: control step compute median (same flight; reference)",
+        r.compute_us.p50,
+        "µs",
+        None,
+    ));
+    rows.push(BenchRow::new(
+        "uXRCE-DDS flight: odometry received → step done median (same flight; reference)",
+        r.latency_us.p50,
+        "µs",
+        None,
+    ));
+    let cold = cold_udp_send_us(Duration::from_millis(10), 200)?;
+    rows.push(BenchRow::new(
+        "one loopback UDP send of an actuator_motors datagram, the first after 10 ms idle \
+         (PX4's odometry period), median of 200: this machine's floor (reference)",
+        cold,
+        "µs",
+        None,
+    ));
+    let warm = cold_udp_send_us(Duration::ZERO, 2000)?;
+    rows.push(BenchRow::new(
+        "the same send back to back, median of 2000 (reference)",
+        warm,
+        "µs",
+        None,
+    ));
     // Flight quality through each link, lockstep: XRCE within 5 % of
     // MAVLink.
     for scenario in [Scenario::Hover, Scenario::Lissajous] {
@@ -243,3 +272,28 @@ pub fn flight_rows(repo: &Path, realtime_s: f64) -> Result<Vec<BenchRow>, FlyErr
 
 /// The headings the flight quality is measured at, degrees ENU.
 pub const HEADINGS_DEG: [f64; 8] = [0.0, 45.0, 90.0, 135.0, 180.0, -135.0, -90.0, -45.0];
+
+/// The median time, µs, of one `sendto` of an `actuator_motors`-sized
+/// datagram (the daemon's own message and size) to a loopback socket,
+/// each after `idle` without network work: what the kernel alone costs a
+/// setpoint sent once per sample, with nothing of ours in it.
+fn cold_udp_send_us(idle: Duration, count: usize) -> Result<f64, FlyError> {
+    let to = std::net::UdpSocket::bind("127.0.0.1:0")?;
+    let from = std::net::UdpSocket::bind("127.0.0.1:0")?;
+    let peer = to.local_addr()?;
+    // Message header with the client key (8), DATA submessage header (4),
+    // its object request (4), the sample.
+    let datagram = [0u8; 16 + wrenchpilot::xrce::ActuatorMotors::SIZE];
+    let mut sink = [0u8; 256];
+    let mut times = Vec::with_capacity(count);
+    for _ in 0..count {
+        if !idle.is_zero() {
+            std::thread::sleep(idle);
+        }
+        let t0 = Instant::now();
+        from.send_to(&datagram, peer)?;
+        times.push(t0.elapsed().as_secs_f64());
+        to.recv(&mut sink)?;
+    }
+    Ok(Percentiles::of(&times).p50)
+}

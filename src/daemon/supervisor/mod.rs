@@ -45,7 +45,7 @@ mod protocol;
 #[cfg(test)]
 mod tests;
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use nalgebra::Vector3;
@@ -91,6 +91,15 @@ struct Pending {
     attempts: u32,
 }
 
+/// What one decision leaves for the tick sink, given it by
+/// [`Supervisor::flush`].
+#[derive(Default)]
+struct Unrecorded {
+    tick: Option<TickRecord>,
+    swapped: Option<PathBuf>,
+    journal: Option<InputRecord>,
+}
+
 /// The flight supervisor: owns the control step and everything the flight
 /// knows; see the module documentation for what it does.
 pub struct Supervisor<'c> {
@@ -102,6 +111,8 @@ pub struct Supervisor<'c> {
     actions: Vec<Action>,
     /// Clock reads of the input being processed (for the journal).
     reads: Vec<Instant>,
+    /// What the last decision left for the tick sink.
+    unrecorded: Unrecorded,
     started: Instant,
     stale_after: Duration,
     deadline: f64,
@@ -186,6 +197,7 @@ impl<'c> Supervisor<'c> {
             guard_before: GuardCounts::default(),
             actions: Vec::with_capacity(8),
             reads: Vec::with_capacity(8),
+            unrecorded: Unrecorded::default(),
             started,
             stale_after: period.mul_f64(config.stale_periods),
             deadline: config.deadline_s(),
@@ -294,17 +306,32 @@ impl<'c> Supervisor<'c> {
     }
 
     /// Takes one input; returns what the link is to do, in order. Ticks
-    /// flown are given to `sink`.
+    /// flown are given to `sink`. (The daemon's loop uses [`decide`] and
+    /// [`flush`] instead, so the sink's work comes after the send.)
+    ///
+    /// [`decide`]: Self::decide
+    /// [`flush`]: Self::flush
     pub fn process(&mut self, input: Input, sink: &mut dyn TickSink) -> &[Action] {
+        self.decide(input, sink.wants_journal());
+        self.flush(sink);
+        &self.actions
+    }
+
+    /// Takes one input; returns what the link is to do, in order. What the
+    /// input leaves for a tick sink (the tick flown, a swap, the journal
+    /// entry when `journal`) waits for [`flush`](Self::flush): recording
+    /// never stands between a state and its setpoint.
+    pub fn decide(&mut self, input: Input, journal: bool) -> &[Action] {
         self.actions.clear();
         self.reads.clear();
-        let record = sink
-            .wants_journal()
-            .then(|| InputRecord::of(&input, self.started));
+        self.unrecorded = Unrecorded {
+            journal: journal.then(|| InputRecord::of(&input, self.started)),
+            ..Unrecorded::default()
+        };
         match input {
             Input::VehicleFound => self.vehicle_found(),
             Input::Heartbeat { status, received } => self.heartbeat(status, received),
-            Input::State { state, received } => self.state(state, received, sink),
+            Input::State { state, received } => self.state(state, received),
             Input::Refused { corrupt, reason } => {
                 if corrupt && self.phase.is_watched() {
                     self.failsafe(FailsafeReason::NonFiniteState(reason));
@@ -324,11 +351,25 @@ impl<'c> Supervisor<'c> {
             Input::Tick => self.watchdog(),
             Input::Shutdown => self.shutdown(),
             Input::Swap { bundle, validated } => match validated {
-                Ok(step) => self.swap(&bundle, *step, sink),
+                Ok(step) => self.swap(bundle, *step),
                 Err(e) => self.swap_refused(&bundle, e),
             },
         }
-        if let Some(input) = record {
+        &self.actions
+    }
+
+    /// Gives `sink` what the last [`decide`](Self::decide) left for it: the
+    /// tick flown, the model swapped in, the journal entry. Once per
+    /// decision, after its actions are applied.
+    pub fn flush(&mut self, sink: &mut dyn TickSink) {
+        let u = std::mem::take(&mut self.unrecorded);
+        if let Some(tick) = &u.tick {
+            sink.record(tick);
+        }
+        if let Some(bundle) = &u.swapped {
+            sink.model_swapped(self.model, bundle);
+        }
+        if let Some(input) = u.journal {
             sink.journal(JournalEntry {
                 input,
                 clock_ns: self
@@ -339,7 +380,6 @@ impl<'c> Supervisor<'c> {
                 actions: self.actions.iter().map(ActionRecord::of).collect(),
             });
         }
-        &self.actions
     }
 
     /// The time now, kept for the journal.
@@ -627,7 +667,7 @@ impl<'c> Supervisor<'c> {
         true
     }
 
-    fn state(&mut self, s: VehicleEstimate, at: Instant, sink: &mut dyn TickSink) {
+    fn state(&mut self, s: VehicleEstimate, at: Instant) {
         if !self.clock_ok(&s, at) {
             return;
         }
@@ -742,7 +782,7 @@ impl<'c> Supervisor<'c> {
                 self.last_fallback_log = Some(end);
             }
         }
-        sink.record(&TickRecord {
+        self.unrecorded.tick = Some(TickRecord {
             phase: self.phase,
             t,
             state: s,
@@ -858,7 +898,7 @@ impl<'c> Supervisor<'c> {
 
     /// A validated bundle replaces the running step between two ticks; the
     /// daemon's settings and the motors declared failed carry over.
-    fn swap(&mut self, bundle: &Path, mut step: ControlStep, sink: &mut dyn TickSink) {
+    fn swap(&mut self, bundle: PathBuf, mut step: ControlStep) {
         configure(&mut step, self.config);
         for &m in self.step.failed_motors() {
             if let Err(e) = step.fail_motor(m) {
@@ -881,7 +921,7 @@ impl<'c> Supervisor<'c> {
             Severity::Notice,
             format!("wrenchpilot: model swapped to {name}"),
         );
-        sink.model_swapped(self.model, bundle);
+        self.unrecorded.swapped = Some(bundle);
     }
 
     fn swap_refused(&mut self, bundle: &Path, error: String) {
