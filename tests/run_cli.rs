@@ -167,13 +167,15 @@ fn a_timed_flight_engaged_by_the_pilot_completes_and_hands_back() {
 
 #[test]
 fn sighup_swaps_the_bundle_and_sigterm_hands_control_back_before_exiting() {
-    // SIGHUP first: the bundle is validated again and swapped in.
+    // SIGHUP first: the bundle is validated again and swapped in. The
+    // validation runs at nice 19 (never before a tick): on a loaded
+    // machine with a debug build it takes seconds, hence the margin.
     let o = flight(
         VehicleConfig::default(),
         &["--duration", "100000", "--engage", "auto"],
         &[
             (Duration::from_millis(1000), "HUP"),
-            (Duration::from_millis(4000), "TERM"),
+            (Duration::from_millis(8000), "TERM"),
         ],
     );
     assert_eq!(o.code, Some(0), "{}", o.stdout);
