@@ -997,6 +997,48 @@ fn a_swap_replaces_the_step_between_ticks_and_a_refusal_keeps_it() {
 }
 
 #[test]
+fn decide_hands_back_the_setpoint_and_flush_records_it_after() {
+    // The daemon's loop: the actions are applied between the two calls,
+    // so nothing of the sink stands between a state and its setpoint.
+    let config = auto_config();
+    let mut rig = Rig::new(&config);
+    rig.auto_engaged();
+    rig.period();
+    let (ticks, entries) = (rig.sink.ticks.len(), rig.sink.journal.len());
+    rig.clock.advance(PERIOD);
+    rig.stamp += PERIOD.as_micros() as u64;
+    let state = resting(rig.stamp, Vector3::zeros(), 0.0);
+    let received = rig.clock.now();
+    let actions = rig
+        .sup
+        .decide(Input::State { state, received }, true)
+        .to_vec();
+    assert_eq!(motors(&actions), 1);
+    assert_eq!(
+        rig.sink.ticks.len(),
+        ticks,
+        "nothing recorded before the flush"
+    );
+    assert_eq!(rig.sink.journal.len(), entries);
+    rig.sup.flush(&mut rig.sink);
+    assert_eq!(rig.sink.ticks.len(), ticks + 1);
+    assert_eq!(rig.sink.ticks.last().unwrap().state.time_usec, rig.stamp);
+    let entry = rig.sink.journal.last().unwrap();
+    assert_eq!(rig.sink.journal.len(), entries + 1);
+    assert_eq!(entry.actions.len(), actions.len());
+    // Flushed once: a second flush gives nothing more.
+    rig.sup.flush(&mut rig.sink);
+    assert_eq!(
+        (rig.sink.ticks.len(), rig.sink.journal.len()),
+        (ticks + 1, entries + 1)
+    );
+    // The journal of the split calls replays as that of process does.
+    rig.feed(Input::Tick);
+    rig.finish();
+    rig.replays_exactly();
+}
+
+#[test]
 fn a_slow_vehicle_clock_is_backstopped_by_the_companions() {
     let config = auto_config();
     let mut rig = Rig::new(&config);
