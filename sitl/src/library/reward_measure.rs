@@ -12,8 +12,14 @@ use crate::env::{EnvConfig, EnvError, FrozenAllocation, InitDistribution, Reward
 use crate::plant::Fidelity;
 use crate::train::ppo::Learner;
 
-/// Environments flown per library policy.
-pub const M_R_ENVS: usize = 256;
+/// Environments flown per library policy. 64: on the shipped library
+/// the rankings of quad_random and hex_random at 64 environments put the
+/// same entries first, in the same order, as at 256 (the scores moved by
+/// at most 2 %, places swapped only among entries within 1 % of each
+/// other), at a quarter of the cost; at 32 the quad's second and third
+/// swapped (`library select --measure r --envs N`, 2026-12-21). The cost
+/// counts against every jump-start.
+pub const M_R_ENVS: usize = 64;
 /// Steps of the episode, at the training's 100 Hz (5 s: the training's
 /// episode length).
 pub const M_R_STEPS: usize = 500;

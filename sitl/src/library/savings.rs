@@ -22,6 +22,7 @@ use wrenchpilot::policy::LibrarySelection;
 
 use super::build::{IndexRow, LIBRARY_FILE, LibraryIndex};
 use super::entry::{EntrySettings, det_success_curve, fit_allocation, run_options};
+use super::reward_measure::RewardMeasureSettings;
 use super::select::{Measure, SelectError, select_among};
 use crate::train::ppo::{setup, train};
 
@@ -274,20 +275,26 @@ pub fn savings(
                             Variant::Cross => r.rotors != rotors,
                             Variant::Random => unreachable!(),
                         };
-                        let sel =
-                            match select_among(library, &airframe, &alloc_dir, Measure::R, &keep) {
-                                Ok(sel) => sel,
-                                Err(e @ SelectError::Empty(..)) => {
-                                    progress(SavingsProgress::Skipped(
-                                        &name,
-                                        vname,
-                                        seed,
-                                        e.to_string(),
-                                    ));
-                                    continue;
-                                }
-                                Err(e) => return Err(run_err(e.to_string())),
-                            };
+                        let sel = match select_among(
+                            library,
+                            &airframe,
+                            &alloc_dir,
+                            Measure::R,
+                            &RewardMeasureSettings::default(),
+                            &keep,
+                        ) {
+                            Ok(sel) => sel,
+                            Err(e @ SelectError::Empty(..)) => {
+                                progress(SavingsProgress::Skipped(
+                                    &name,
+                                    vname,
+                                    seed,
+                                    e.to_string(),
+                                ));
+                                continue;
+                            }
+                            Err(e) => return Err(run_err(e.to_string())),
+                        };
                         let top = &sel.ranking[0];
                         Some((top.entry.clone(), sel.interactions, top.score))
                     }

@@ -133,7 +133,14 @@ pub fn select(
     alloc_dir: &Path,
     measure: Measure,
 ) -> Result<Selection, SelectError> {
-    select_among(library, airframe, alloc_dir, measure, &|_| true)
+    select_among(
+        library,
+        airframe,
+        alloc_dir,
+        measure,
+        &RewardMeasureSettings::default(),
+        &|_| true,
+    )
 }
 
 /// The checkpoint of entry `name` a jump-start uses: that of the seed
@@ -160,12 +167,14 @@ pub(super) fn best_seed(record: &EntryRecord) -> Option<u64> {
 }
 
 /// [`select`] over the entries of the index that `keep` accepts (the
-/// others are left out, not listed as skipped).
+/// others are left out, not listed as skipped), `m_r` flown as
+/// `m_r_settings` say.
 pub fn select_among(
     library: &Path,
     airframe: &Airframe,
     alloc_dir: &Path,
     measure: Measure,
+    m_r_settings: &RewardMeasureSettings,
     keep: &dyn Fn(&IndexRow) -> bool,
 ) -> Result<Selection, SelectError> {
     let start = Instant::now();
@@ -246,7 +255,7 @@ pub fn select_among(
                     airframe,
                     alloc.clone(),
                     reward.clone(),
-                    &RewardMeasureSettings::default(),
+                    m_r_settings,
                 )
                 .map_err(|e| entry_err(e.to_string()))?;
                 interactions += m.interactions;

@@ -183,6 +183,12 @@ pub struct SelectArgs {
     /// The measure.
     #[arg(long, value_enum, default_value = "r")]
     measure: wrenchpilot_sitl::library::Measure,
+    /// Environments m_r flies each entry's policy in (fixed seeded initial
+    /// states; what `train --library` and `library savings` use is the
+    /// default).
+    #[arg(long, default_value_t = wrenchpilot_sitl::library::M_R_ENVS,
+          value_parser = wrenchpilot::arg_range::size(1, 65_536))]
+    envs: usize,
     /// Print JSON.
     #[arg(long)]
     json: bool,
@@ -522,9 +528,19 @@ fn select_cmd(args: &SelectArgs, repo: &Path) -> Result<()> {
         args.measure.name()
     ));
     spinner.enable_steady_tick(std::time::Duration::from_millis(200));
-    let selection =
-        wrenchpilot_sitl::library::select(&args.library, &airframe, &alloc, args.measure)
-            .with_context(|| format!("selecting for {}", args.airframe.display()))?;
+    let m_r_settings = wrenchpilot_sitl::library::RewardMeasureSettings {
+        n_envs: args.envs,
+        ..Default::default()
+    };
+    let selection = wrenchpilot_sitl::library::select_among(
+        &args.library,
+        &airframe,
+        &alloc,
+        args.measure,
+        &m_r_settings,
+        &|_| true,
+    )
+    .with_context(|| format!("selecting for {}", args.airframe.display()))?;
     spinner.finish_and_clear();
     if args.json {
         println!("{}", serde_json::to_string_pretty(&selection)?);
