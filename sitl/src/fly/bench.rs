@@ -8,7 +8,7 @@
 //! - the same over uXRCE-DDS: PX4's odometry sample received →
 //!   `actuator_motors` sent, timed by the daemon's link task, in a
 //!   real-time hover on 100 Hz odometry, with where its time goes and
-//!   this machine's floor (one loopback send after 10 ms idle); hover and
+//!   this machine's floor (a loopback echo with nothing in between); hover and
 //!   Lissajous error through XRCE against MAVLink;
 //! - lockstep speed: offboard seconds flown per wall second, both MAVLink
 //!   ends included;
@@ -154,17 +154,18 @@ pub fn flight_rows(repo: &Path, realtime_s: f64) -> Result<Vec<BenchRow>, FlyErr
         "µs",
         None,
     ));
-    let cold = cold_udp_send_us(Duration::from_millis(10), 200)?;
+    let floor = udp_echo_floor_us(Duration::from_millis(10), 200)?;
     rows.push(BenchRow::new(
-        "one loopback UDP send of an actuator_motors datagram, the first after 10 ms idle \
-         (PX4's odometry period), median of 200: this machine's floor (reference)",
-        cold,
+        "loopback UDP echo, nothing in between: an odometry-sized datagram from another thread \
+         every 10 ms (PX4's odometry period), received → an actuator_motors-sized reply sent, \
+         median of 200: this machine's floor under the uXRCE-DDS latency (reference)",
+        floor,
         "µs",
         None,
     ));
-    let warm = cold_udp_send_us(Duration::ZERO, 2000)?;
+    let warm = udp_echo_floor_us(Duration::ZERO, 2000)?;
     rows.push(BenchRow::new(
-        "the same send back to back, median of 2000 (reference)",
+        "the same echo back to back, median of 2000 (reference)",
         warm,
         "µs",
         None,
@@ -273,27 +274,45 @@ pub fn flight_rows(repo: &Path, realtime_s: f64) -> Result<Vec<BenchRow>, FlyErr
 /// The headings the flight quality is measured at, degrees ENU.
 pub const HEADINGS_DEG: [f64; 8] = [0.0, 45.0, 90.0, 135.0, 180.0, -135.0, -90.0, -45.0];
 
-/// The median time, µs, of one `sendto` of an `actuator_motors`-sized
-/// datagram (the daemon's own message and size) to a loopback socket,
-/// each after `idle` without network work: what the kernel alone costs a
-/// setpoint sent once per sample, with nothing of ours in it.
-fn cold_udp_send_us(idle: Duration, count: usize) -> Result<f64, FlyError> {
-    let to = std::net::UdpSocket::bind("127.0.0.1:0")?;
-    let from = std::net::UdpSocket::bind("127.0.0.1:0")?;
-    let peer = to.local_addr()?;
-    // Message header with the client key (8), DATA submessage header (4),
-    // its object request (4), the sample.
-    let datagram = [0u8; 16 + wrenchpilot::xrce::ActuatorMotors::SIZE];
-    let mut sink = [0u8; 256];
+/// The median time, µs, from a datagram received to the reply sent when
+/// nothing happens in between: another thread plays PX4 and sends an
+/// odometry-sized datagram after each `idle` (PX4's odometry period, or
+/// none: back to back), this thread blocks in `recv_from` as the daemon's
+/// loop does and answers with an `actuator_motors`-sized one at once. It
+/// is this machine's kernel alone on the path the XRCE latency times.
+/// Sizes: message header without a client key (4, PX4's session 0x81),
+/// submessage header (4), object request (4), the sample.
+fn udp_echo_floor_us(idle: Duration, count: usize) -> Result<f64, FlyError> {
+    use std::net::UdpSocket;
+    use wrenchpilot::xrce::{ActuatorMotors, VehicleOdometry};
+    let daemon = UdpSocket::bind("127.0.0.1:0")?;
+    let vehicle = UdpSocket::bind("127.0.0.1:0")?;
+    let timeout = Some(Duration::from_secs(1));
+    daemon.set_read_timeout(timeout)?;
+    vehicle.set_read_timeout(timeout)?;
+    let to_daemon = daemon.local_addr()?;
+    let px4 = std::thread::spawn(move || -> std::io::Result<()> {
+        let odometry = [0u8; 12 + VehicleOdometry::SIZE];
+        let mut reply = [0u8; 256];
+        for _ in 0..count {
+            if !idle.is_zero() {
+                std::thread::sleep(idle);
+            }
+            vehicle.send_to(&odometry, to_daemon)?;
+            vehicle.recv(&mut reply)?;
+        }
+        Ok(())
+    });
+    let motors = [0u8; 12 + ActuatorMotors::SIZE];
+    let mut buf = [0u8; 256];
     let mut times = Vec::with_capacity(count);
     for _ in 0..count {
-        if !idle.is_zero() {
-            std::thread::sleep(idle);
-        }
-        let t0 = Instant::now();
-        from.send_to(&datagram, peer)?;
-        times.push(t0.elapsed().as_secs_f64());
-        to.recv(&mut sink)?;
+        let (_, from) = daemon.recv_from(&mut buf)?;
+        let received = Instant::now();
+        daemon.send_to(&motors, from)?;
+        times.push(received.elapsed().as_secs_f64());
     }
+    px4.join()
+        .map_err(|_| std::io::Error::other("the vehicle thread panicked"))??;
     Ok(Percentiles::of(&times).p50)
 }

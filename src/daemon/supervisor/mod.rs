@@ -100,6 +100,12 @@ struct Unrecorded {
     journal: Option<InputRecord>,
 }
 
+impl Unrecorded {
+    fn is_empty(&self) -> bool {
+        self.tick.is_none() && self.swapped.is_none() && self.journal.is_none()
+    }
+}
+
 /// The flight supervisor: owns the control step and everything the flight
 /// knows; see the module documentation for what it does.
 pub struct Supervisor<'c> {
@@ -322,6 +328,10 @@ impl<'c> Supervisor<'c> {
     /// entry when `journal`) waits for [`flush`](Self::flush): recording
     /// never stands between a state and its setpoint.
     pub fn decide(&mut self, input: Input, journal: bool) -> &[Action] {
+        debug_assert!(
+            self.unrecorded.is_empty(),
+            "decide called again before flush: a tick record would be lost"
+        );
         self.actions.clear();
         self.reads.clear();
         self.unrecorded = Unrecorded {
