@@ -37,9 +37,29 @@ fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
+/// When [`flight_until`] sends a signal.
+enum Until {
+    /// This long after the previous one (or the start).
+    After(Duration),
+    /// Once the daemon's log shows this text (at most [`LOG_DEADLINE`]).
+    Logged(&'static str),
+}
+
+/// How long a [`Until::Logged`] line may take.
+const LOG_DEADLINE: Duration = Duration::from_secs(120);
+
 /// Starts the vehicle, then the daemon process with `extra` flags; sends
 /// each signal after its wait.
 fn flight(vehicle: VehicleConfig, extra: &[&str], signals: &[(Duration, &str)]) -> Outcome {
+    let signals: Vec<_> = signals
+        .iter()
+        .map(|(wait, signal)| (Until::After(*wait), *signal))
+        .collect();
+    flight_until(vehicle, extra, &signals)
+}
+
+/// [`flight`], each signal sent when its [`Until`] says.
+fn flight_until(vehicle: VehicleConfig, extra: &[&str], signals: &[(Until, &str)]) -> Outcome {
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -108,15 +128,47 @@ fn flight(vehicle: VehicleConfig, extra: &[&str], signals: &[(Duration, &str)]) 
         "--json",
     ];
     args.extend_from_slice(extra);
-    let child = Command::new(env!("CARGO_BIN_EXE_wrenchpilot"))
+    let mut child = Command::new(env!("CARGO_BIN_EXE_wrenchpilot"))
         .args(&args)
         .current_dir(root())
+        // Info lines too: a signal may wait for one.
+        .env("RUST_LOG", "info")
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    for (wait, signal) in signals {
-        std::thread::sleep(*wait);
+    // The log, read as it comes (a signal may wait for a line of it).
+    let log = Arc::new(std::sync::Mutex::new(String::new()));
+    let reader = {
+        let log = log.clone();
+        let mut stderr = child.stderr.take().unwrap();
+        std::thread::spawn(move || {
+            let mut chunk = [0u8; 4096];
+            while let Ok(n) = std::io::Read::read(&mut stderr, &mut chunk) {
+                if n == 0 {
+                    break;
+                }
+                log.lock()
+                    .unwrap()
+                    .push_str(&String::from_utf8_lossy(&chunk[..n]));
+            }
+        })
+    };
+    for (until, signal) in signals {
+        match until {
+            Until::After(wait) => std::thread::sleep(*wait),
+            Until::Logged(text) => {
+                let start = std::time::Instant::now();
+                while !log.lock().unwrap().contains(text) {
+                    assert!(
+                        start.elapsed() < LOG_DEADLINE,
+                        "`{text}` not logged within {LOG_DEADLINE:?}:\n{}",
+                        log.lock().unwrap()
+                    );
+                    std::thread::sleep(Duration::from_millis(20));
+                }
+            }
+        }
         let ok = Command::new("kill")
             .args([&format!("-{signal}"), &child.id().to_string()])
             .status()
@@ -125,10 +177,11 @@ fn flight(vehicle: VehicleConfig, extra: &[&str], signals: &[(Duration, &str)]) 
         assert!(ok);
     }
     let out = child.wait_with_output().unwrap();
+    reader.join().unwrap();
     std::fs::remove_file(&config).ok();
     let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
     if !out.status.success() {
-        eprintln!("{}", String::from_utf8_lossy(&out.stderr));
+        eprintln!("{}", log.lock().unwrap());
     }
     let _ = stop.send(true);
     let vehicle = rt.block_on(task).unwrap();
@@ -167,21 +220,22 @@ fn a_timed_flight_engaged_by_the_pilot_completes_and_hands_back() {
 
 #[test]
 fn sighup_swaps_the_bundle_and_sigterm_hands_control_back_before_exiting() {
-    // SIGHUP first: the bundle is validated again and swapped in. The
-    // validation runs at nice 19 (never before a tick): on a loaded
-    // machine with a debug build it takes seconds, hence the margin.
-    let o = flight(
+    // In control, SIGHUP: the bundle is validated again and swapped in.
+    // The validation runs at nice 19 (never before a tick): on a loaded
+    // machine with a debug build it takes seconds, so each signal waits
+    // for what it follows to be logged, not for a time.
+    let o = flight_until(
         VehicleConfig::default(),
         &["--duration", "100000", "--engage", "auto"],
         &[
-            (Duration::from_millis(1000), "HUP"),
-            (Duration::from_millis(8000), "TERM"),
+            (Until::Logged("offboard engaged"), "HUP"),
+            (Until::Logged("model swapped in"), "TERM"),
         ],
     );
     assert_eq!(o.code, Some(0), "{}", o.stdout);
     let v = json(&o);
     assert_eq!(v["end"]["kind"], "shutdown", "{v}");
-    assert_eq!(v["handed_back"], true);
+    assert_eq!(v["handed_back"], true, "{v}");
     assert_eq!(v["swaps"]["accepted"], 1, "{v}");
     assert_eq!(o.vehicle.mode(), Px4Mode::Hold);
 }
