@@ -88,6 +88,8 @@ struct Link {
     wire: Window,
     mode: Vec<u8>,
     motors: Vec<u8>,
+    /// The message being sent (its capacity reused tick after tick).
+    message: Vec<u8>,
 }
 
 fn locked<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
@@ -134,6 +136,7 @@ pub async fn open_xrce(
         wire: Window::new(),
         mode: Vec::with_capacity(OffboardControlMode::SIZE),
         motors: Vec::with_capacity(ActuatorMotors::SIZE),
+        message: Vec::with_capacity(256),
     }));
     let mut heartbeat = tokio::time::interval(XRCE_HEARTBEAT_PERIOD);
     heartbeat.set_missed_tick_behavior(MissedTickBehavior::Skip);
@@ -333,16 +336,15 @@ impl Link {
     }
 
     fn publish(&mut self, topic: Px4Topic, sample: &[u8]) -> bool {
-        match self.agent.publish(topic, sample) {
-            Some(m) => {
-                self.send(&m);
-                true
-            }
-            None => {
-                self.count(&format!("unread_{topic:?}"));
-                false
-            }
+        let mut message = std::mem::take(&mut self.message);
+        let read = self.agent.publish_into(topic, sample, &mut message);
+        if read {
+            self.send(&message);
+        } else {
+            self.count(&format!("unread_{topic:?}"));
         }
+        self.message = message;
+        read
     }
 
     fn command(&self, command: u32, params: [f32; 3]) -> Vec<u8> {

@@ -528,23 +528,43 @@ impl Agent {
     /// The message carrying `sample` to PX4's reader of `topic`, or `None`
     /// when PX4 does not read it (no session, no reader, no READ_DATA).
     pub fn publish(&mut self, topic: Px4Topic, sample: &[u8]) -> Option<Vec<u8>> {
-        let reader = *self.readers.get(&topic)?;
-        let mut body = vec![0; 4];
-        Sample {
+        let mut out = Vec::new();
+        self.publish_into(topic, sample, &mut out).then_some(out)
+    }
+
+    /// [`publish`](Self::publish) into `out` (cleared first, its capacity
+    /// reused: a sample on a best-effort stream, as PX4 reads
+    /// `actuator_motors`, allocates nothing); `false` when PX4 does not
+    /// read `topic`.
+    pub fn publish_into(&mut self, topic: Px4Topic, sample: &[u8], out: &mut Vec<u8>) -> bool {
+        out.clear();
+        let Some(reader) = self.readers.get(&topic).copied() else {
+            return false;
+        };
+        let data = Sample {
             request: reader.request,
             data: sample,
-        }
-        .push(&mut body, id::DATA);
-        let body = body.split_off(4);
+        };
         if is_reliable(reader.stream) {
+            // The stream keeps the body to send it again.
+            let mut body = vec![0; 4];
+            data.push(&mut body, id::DATA);
+            let body = body.split_off(4);
             let mut r = Received::default();
             self.reliable_reply(body, &mut r);
-            r.replies.into_iter().next()
+            match r.replies.first() {
+                Some(m) => {
+                    out.extend_from_slice(m);
+                    true
+                }
+                None => false,
+            }
         } else {
             let seq = self.next_best_effort();
-            let mut m = self.header(reader.stream, seq);
-            m.extend_from_slice(&body);
-            Some(m)
+            let client = self.client.expect("a reader exists in a session");
+            encode_client_header(client, reader.stream, seq, out);
+            data.push(out, id::DATA);
+            true
         }
     }
 
@@ -561,14 +581,19 @@ impl Agent {
 /// A message header in `c`'s session.
 fn client_header(c: Client, stream_id: u8, sequence: u16) -> Vec<u8> {
     let mut out = Vec::with_capacity(64);
+    encode_client_header(c, stream_id, sequence, &mut out);
+    out
+}
+
+/// Appends a message header in `c`'s session to `out`.
+fn encode_client_header(c: Client, stream_id: u8, sequence: u16, out: &mut Vec<u8>) {
     MessageHeader {
         session_id: c.session_id,
         stream_id,
         sequence,
         client_key: (c.session_id < 0x80).then_some(c.key),
     }
-    .encode(&mut out);
-    out
+    .encode(out);
 }
 
 #[cfg(test)]
