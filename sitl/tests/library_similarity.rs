@@ -193,6 +193,20 @@ fn m_r_ranks_the_airframes_own_policy_above_another_airframes() {
 /// A library made by hand from the shipped checkpoints: `own` (quad_x),
 /// `hex` (hex_x) and `dropped` (no seed reached the goal).
 fn hand_made_library(dir: &Path) {
+    hand_made_library_of(
+        dir,
+        &[
+            ("own", "quad_x", "quad_x", true),
+            ("hex", "hex_x", "hex_x", true),
+            ("dropped", "quad_x", "quad_x", false),
+        ],
+    );
+}
+
+/// A library of entries (name, airframe, the bundle whose controller
+/// checkpoint it holds, learned or discarded); each holds its airframe's
+/// shipped unconstrained allocation net.
+fn hand_made_library_of(dir: &Path, entries: &[(&str, &str, &str, bool)]) {
     use wrenchpilot_sitl::library::{
         BuildSettings, ENTRY_FILE, ENTRY_FORMAT_VERSION, EntryRecord, EntrySettings, IndexRow,
         LIBRARY_FILE, LIBRARY_FORMAT_VERSION, LibraryIndex, SeedRecord,
@@ -200,11 +214,7 @@ fn hand_made_library(dir: &Path) {
     let _ = std::fs::remove_dir_all(dir);
     let settings = EntrySettings::library();
     let mut rows = Vec::new();
-    for (name, frame, bundle, learned) in [
-        ("own", "quad_x", "quad_x", true),
-        ("hex", "hex_x", "hex_x", true),
-        ("dropped", "quad_x", "quad_x", false),
-    ] {
+    for &(name, frame, bundle, learned) in entries {
         let e = dir.join("entries").join(name);
         let ck = e.join("seed-0/controller_checkpoint");
         std::fs::create_dir_all(&ck).unwrap();
@@ -218,7 +228,7 @@ fn hand_made_library(dir: &Path) {
         std::fs::create_dir_all(e.join("alloc")).unwrap();
         for f in ["allocation.toml", "allocation.onnx"] {
             std::fs::copy(
-                root().join("models").join(bundle).join(f),
+                root().join("models").join(frame).join(f),
                 e.join("alloc").join(f),
             )
             .unwrap();
@@ -311,6 +321,112 @@ fn select_ranks_a_hand_made_library_by_each_measure() {
             }
         }
     }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn m_r_screening_flies_the_best_few_in_full_and_ranks_as_the_full_measure_does() {
+    use wrenchpilot_sitl::library::{RankingSettings, RewardMeasureSettings, select_among};
+    let dir = std::env::temp_dir().join(format!("wp-select-screen-{}", std::process::id()));
+    // Six learned entries: three policies of quad_x (two of them the same
+    // checkpoint), two of hex_x, one of hex_random.
+    hand_made_library_of(
+        &dir,
+        &[
+            ("own", "quad_x", "quad_x", true),
+            ("own_copy", "quad_x", "quad_x", true),
+            ("constrained", "quad_x", "quad_x_constrained", true),
+            ("hex", "hex_x", "hex_x", true),
+            ("hex_copy", "hex_x", "hex_x", true),
+            ("hex_random", "hex_random", "hex_random", true),
+        ],
+    );
+    let quad = airframe("quad_x");
+    let alloc = root().join("models/quad_x");
+    let m_r = RewardMeasureSettings {
+        n_envs: 16,
+        steps: 200,
+        ..RewardMeasureSettings::default()
+    };
+    let full = select_among(
+        &dir,
+        &quad,
+        &alloc,
+        Measure::R,
+        &RankingSettings::unscreened(m_r),
+        &|_| true,
+    )
+    .unwrap();
+    assert!(full.ranking.iter().all(|r| r.envs == Some(16)));
+    let screened_settings = RankingSettings {
+        m_r,
+        screen_envs: 4,
+        finalists: 3,
+    };
+    // 6·4 + 3·16 = 72 episodes against 6·16 = 96.
+    assert!(screened_settings.screens(6));
+    let screened = select_among(&dir, &quad, &alloc, Measure::R, &screened_settings, &|_| {
+        true
+    })
+    .unwrap();
+    let envs: Vec<_> = screened.ranking.iter().map(|r| r.envs).collect();
+    assert_eq!(
+        envs,
+        [Some(16), Some(16), Some(16), Some(4), Some(4), Some(4)]
+    );
+    // The finalists' scores are the full measure's, to the bit (the same
+    // seeded episodes), and in its order.
+    for r in &screened.ranking[..3] {
+        let f = full.ranking.iter().find(|f| f.entry == r.entry).unwrap();
+        assert_eq!(r.score, f.score, "{}", r.entry);
+    }
+    let scores: Vec<f64> = screened.ranking.iter().map(|r| r.score).collect();
+    assert!(scores[..3].windows(2).all(|w| w[0] >= w[1]), "{scores:?}");
+    assert!(scores[3..].windows(2).all(|w| w[0] >= w[1]), "{scores:?}");
+    // The finalists are quad_x's three policies, and the choice is the
+    // full measure's, for less.
+    let mut finalists: Vec<&str> = screened.ranking[..3]
+        .iter()
+        .map(|r| r.entry.as_str())
+        .collect();
+    finalists.sort();
+    assert_eq!(finalists, ["constrained", "own", "own_copy"]);
+    assert_eq!(screened.ranking[0].entry, full.ranking[0].entry);
+    assert!(
+        screened.interactions < full.interactions,
+        "{} against {}",
+        screened.interactions,
+        full.interactions
+    );
+    // Where screening would not be cheaper it is skipped.
+    assert!(!screened_settings.screens(3));
+    assert!(!RankingSettings::unscreened(m_r).screens(1000));
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_library_jump_start_scores_its_own_rotor_count_unless_told_otherwise() {
+    use wrenchpilot_sitl::train::ppo::{self, TrainOptions};
+    let dir = std::env::temp_dir().join(format!("wp-jump-rotors-{}", std::process::id()));
+    hand_made_library_of(
+        &dir,
+        &[
+            ("hex", "hex_x", "hex_x", true),
+            ("dropped", "quad_x", "quad_x", false),
+        ],
+    );
+    let mut opts = TrainOptions::new(root().join("params/airframes/quad_x.toml"), dir.join("run"));
+    opts.n_envs = 16;
+    opts.reward = RewardKind::PositionOnly;
+    opts.library = Some(dir.clone());
+    let err = ppo::setup(&opts).err().expect("no quad entry").to_string();
+    assert!(
+        err.contains("4 rotors") && err.contains("--library-any-rotor-count"),
+        "{err}"
+    );
+    opts.library_any_rotor_count = true;
+    let s = ppo::setup(&opts).unwrap();
+    assert_eq!(s.selection.expect("a selection").entry, "hex");
     std::fs::remove_dir_all(&dir).ok();
 }
 

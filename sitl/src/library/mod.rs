@@ -38,7 +38,10 @@ pub use savings::{
     SavingsError, SavingsProgress, SavingsRow, SavingsRun, SavingsSettings, Variant, plot_savings,
     savings, summarize, write_savings,
 };
-pub use select::{Measure, Ranked, SelectError, Selection, entry_checkpoint, select, select_among};
+pub use select::{
+    M_R_FINALISTS, M_R_SCREEN_ENVS, Measure, Ranked, RankingSettings, SelectError, Selection,
+    entry_checkpoint, select, select_among,
+};
 pub use similarity::{
     SimilarityError, WD_SAMPLES, acceleration_map, admissible_accelerations, augmented_parameters,
     m_c, m_wd, optimal_assignment, rotor_rotation, wasserstein,

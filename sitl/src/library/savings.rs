@@ -22,8 +22,7 @@ use wrenchpilot::policy::LibrarySelection;
 
 use super::build::{IndexRow, LIBRARY_FILE, LibraryIndex};
 use super::entry::{EntrySettings, det_success_curve, fit_allocation, run_options};
-use super::reward_measure::RewardMeasureSettings;
-use super::select::{Measure, SelectError, select_among};
+use super::select::{Measure, RankingSettings, SelectError, select_among};
 use crate::train::ppo::{setup, train};
 
 /// A way of picking the initial entry.
@@ -280,7 +279,7 @@ pub fn savings(
                             &airframe,
                             &alloc_dir,
                             Measure::R,
-                            &RewardMeasureSettings::default(),
+                            &RankingSettings::default(),
                             &keep,
                         ) {
                             Ok(sel) => sel,

@@ -59,6 +59,11 @@ pub struct Ranked {
     pub seed: u64,
     /// That checkpoint.
     pub checkpoint: PathBuf,
+    /// `m_r`: the environments its score was flown in (the full number
+    /// for the finalists, the screening's for the others); `None` for the
+    /// other measures.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub envs: Option<usize>,
 }
 
 /// The ranking and its price.
@@ -126,7 +131,8 @@ pub(super) fn library_reward() -> Result<RewardWeights, SelectError> {
 
 /// Scores every learned entry of the library in `library` against
 /// `airframe` by `measure`; `m_r` flies the entries' policies through the
-/// new airframe's unconstrained allocation net in `alloc_dir`.
+/// new airframe's unconstrained allocation net in `alloc_dir`, screened
+/// as [`RankingSettings::default`] says.
 pub fn select(
     library: &Path,
     airframe: &Airframe,
@@ -138,7 +144,7 @@ pub fn select(
         airframe,
         alloc_dir,
         measure,
-        &RewardMeasureSettings::default(),
+        &RankingSettings::default(),
         &|_| true,
     )
 }
@@ -166,24 +172,104 @@ pub(super) fn best_seed(record: &EntryRecord) -> Option<u64> {
         .map(|(_, seed)| seed)
 }
 
+/// How `m_r` ranks a library. Every entry is first flown in
+/// `screen_envs` environments (screening), then the `finalists` best of
+/// them again in `m_r.n_envs` (the full measure, which decides): the price
+/// of a ranking grows with the library at the screening's rate, not the
+/// full measure's. Screening is skipped where it would not be cheaper
+/// (`screen_envs` 0, or `entries · screen_envs + finalists · n_envs` not
+/// below `entries · n_envs`: a library of few entries).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RankingSettings {
+    /// The full measure.
+    pub m_r: RewardMeasureSettings,
+    /// Environments of the screening flight.
+    pub screen_envs: usize,
+    /// Entries flown in full after screening (at least 1).
+    pub finalists: usize,
+}
+
+/// Environments of `m_r`'s screening flight. 8: on the shipped library the
+/// three entries that score best at 64 environments are among the best
+/// four at 8, for quad_random and for hex_random (`library select
+/// --measure r --envs 8`, 2026-12-21: quad the same three, hex_random's
+/// first, second and third of 64 placed first, third and fourth).
+pub const M_R_SCREEN_ENVS: usize = 8;
+/// Entries flown in full after screening.
+pub const M_R_FINALISTS: usize = 4;
+
+impl Default for RankingSettings {
+    fn default() -> Self {
+        RankingSettings {
+            m_r: RewardMeasureSettings::default(),
+            screen_envs: M_R_SCREEN_ENVS,
+            finalists: M_R_FINALISTS,
+        }
+    }
+}
+
+impl RankingSettings {
+    /// Every entry flown in full, no screening.
+    pub fn unscreened(m_r: RewardMeasureSettings) -> Self {
+        RankingSettings {
+            m_r,
+            screen_envs: 0,
+            finalists: usize::MAX,
+        }
+    }
+
+    /// Whether ranking `entries` screens first: only where that flies
+    /// fewer episodes than flying every entry in full.
+    pub fn screens(&self, entries: usize) -> bool {
+        let (n, s, f) = (
+            entries as u128,
+            self.screen_envs as u128,
+            self.m_r.n_envs as u128,
+        );
+        let k = self.finalists.max(1) as u128;
+        s > 0 && k < n && n * s + k * f < n * f
+    }
+}
+
+/// An entry that can be scored.
+struct Candidate {
+    name: String,
+    rotors: usize,
+    seed: u64,
+    checkpoint: PathBuf,
+}
+
 /// [`select`] over the entries of the index that `keep` accepts (the
-/// others are left out, not listed as skipped), `m_r` flown as
-/// `m_r_settings` say.
+/// others are left out, not listed as skipped), `m_r` flown as `ranking`
+/// says.
 pub fn select_among(
     library: &Path,
     airframe: &Airframe,
     alloc_dir: &Path,
     measure: Measure,
-    m_r_settings: &RewardMeasureSettings,
+    ranking_settings: &RankingSettings,
     keep: &dyn Fn(&IndexRow) -> bool,
 ) -> Result<Selection, SelectError> {
     let start = Instant::now();
     let index: LibraryIndex = read_toml(&library.join(LIBRARY_FILE))?;
-    let mut allocation = None;
-    let reward = library_reward()?;
+    let alloc_err = |message: String| SelectError::File {
+        path: alloc_dir.to_path_buf(),
+        message,
+    };
+    // m_r flies every policy through the new airframe's own net.
+    let allocation = match measure {
+        Measure::R => {
+            let net = NetAllocator::load(alloc_dir, AllocationKind::Unconstrained, airframe)
+                .map_err(|e| alloc_err(e.to_string()))?;
+            let frozen =
+                FrozenAllocation::from_onnx(net.net()).map_err(|e| alloc_err(e.to_string()))?;
+            Some((frozen, net.meta().box_version))
+        }
+        _ => None,
+    };
     let mut ranking = Vec::new();
+    let mut candidates = Vec::new();
     let mut skipped = Vec::new();
-    let mut interactions = 0u64;
     for row in index.entries.iter().filter(|r| keep(r)) {
         let dir = library.join("entries").join(&row.name);
         let record: EntryRecord = read_toml(&dir.join(ENTRY_FILE))?;
@@ -200,35 +286,17 @@ pub fn select_among(
         };
         let theirs =
             Airframe::load(&dir.join("airframe.toml")).map_err(|e| entry_err(e.to_string()))?;
-        let checkpoint_dir = dir.join(format!("seed-{seed}")).join(CONTROLLER_CHECKPOINT);
-        let score = match measure {
-            Measure::C => match m_c(airframe, &theirs) {
+        let checkpoint = dir.join(format!("seed-{seed}")).join(CONTROLLER_CHECKPOINT);
+        let score = match (measure, &allocation) {
+            (Measure::C, _) => match m_c(airframe, &theirs) {
                 Ok(d) => d,
                 Err(e) => {
                     skipped.push((row.name.clone(), e.to_string()));
                     continue;
                 }
             },
-            Measure::Wd => m_wd(airframe, &theirs, 1).map_err(|e| entry_err(e.to_string()))?,
-            Measure::R => {
-                let (alloc, version) = match &allocation {
-                    Some(a) => a,
-                    None => {
-                        let net =
-                            NetAllocator::load(alloc_dir, AllocationKind::Unconstrained, airframe)
-                                .map_err(|e| SelectError::File {
-                                    path: alloc_dir.to_path_buf(),
-                                    message: e.to_string(),
-                                })?;
-                        let frozen = FrozenAllocation::from_onnx(net.net()).map_err(|e| {
-                            SelectError::File {
-                                path: alloc_dir.to_path_buf(),
-                                message: e.to_string(),
-                            }
-                        })?;
-                        allocation.insert((frozen, net.meta().box_version))
-                    }
-                };
+            (Measure::Wd, _) => m_wd(airframe, &theirs, 1).map_err(|e| entry_err(e.to_string()))?,
+            (Measure::R, Some((_, version))) => {
                 // A policy commands box coordinates: flown through a net of
                 // another box construction its commands mean other wrenches.
                 let meta_path =
@@ -248,27 +316,78 @@ pub fn select_among(
                     ));
                     continue;
                 }
-                let (learner, _) = checkpoint::load(&checkpoint_dir, &PpoConfig::default())
-                    .map_err(|e| entry_err(e.to_string()))?;
-                let m = m_r(
-                    &learner,
-                    airframe,
-                    alloc.clone(),
-                    reward.clone(),
-                    m_r_settings,
-                )
-                .map_err(|e| entry_err(e.to_string()))?;
-                interactions += m.interactions;
-                m.mean_return
+                candidates.push(Candidate {
+                    name: row.name.clone(),
+                    rotors: row.rotors,
+                    seed,
+                    checkpoint,
+                });
+                continue;
             }
+            (Measure::R, None) => unreachable!("m_r's allocation is loaded above"),
         };
         ranking.push(Ranked {
             entry: row.name.clone(),
             rotors: row.rotors,
             score,
             seed,
-            checkpoint: checkpoint_dir,
+            checkpoint,
+            envs: None,
         });
+    }
+    let mut interactions = 0u64;
+    if let Some((alloc, _)) = &allocation {
+        let reward = library_reward()?;
+        let mut fly = |c: &Candidate, n_envs: usize| -> Result<Ranked, SelectError> {
+            let entry_err = |message: String| SelectError::Entry {
+                entry: c.name.clone(),
+                message,
+            };
+            let (learner, _) = checkpoint::load(&c.checkpoint, &PpoConfig::default())
+                .map_err(|e| entry_err(e.to_string()))?;
+            let settings = RewardMeasureSettings {
+                n_envs,
+                ..ranking_settings.m_r
+            };
+            let m = m_r(&learner, airframe, alloc.clone(), reward.clone(), &settings)
+                .map_err(|e| entry_err(e.to_string()))?;
+            interactions += m.interactions;
+            Ok(Ranked {
+                entry: c.name.clone(),
+                rotors: c.rotors,
+                score: m.mean_return,
+                seed: c.seed,
+                checkpoint: c.checkpoint.clone(),
+                envs: Some(n_envs),
+            })
+        };
+        let full = ranking_settings.m_r.n_envs;
+        if ranking_settings.screens(candidates.len()) {
+            let mut screened = candidates
+                .iter()
+                .map(|c| fly(c, ranking_settings.screen_envs))
+                .collect::<Result<Vec<_>, _>>()?;
+            sort_ranking(&mut screened, measure);
+            let rest = screened.split_off(ranking_settings.finalists.max(1));
+            for s in &screened {
+                let c = candidates
+                    .iter()
+                    .find(|c| c.name == s.entry)
+                    .expect("a screened entry is a candidate");
+                ranking.push(fly(c, full)?);
+            }
+            sort_ranking(&mut ranking, measure);
+            // The screened-out follow the finalists, in their screening's
+            // order.
+            ranking.extend(rest);
+        } else {
+            for c in &candidates {
+                ranking.push(fly(c, full)?);
+            }
+            sort_ranking(&mut ranking, measure);
+        }
+    } else {
+        sort_ranking(&mut ranking, measure);
     }
     if ranking.is_empty() {
         let why = skipped
@@ -276,6 +395,17 @@ pub fn select_among(
             .map_or(String::new(), |(name, why)| format!(" ({name}: {why})"));
         return Err(SelectError::Empty(library.to_path_buf(), why));
     }
+    Ok(Selection {
+        measure: measure.name(),
+        ranking,
+        skipped,
+        interactions,
+        wall_s: start.elapsed().as_secs_f64(),
+    })
+}
+
+/// Best first.
+fn sort_ranking(ranking: &mut [Ranked], measure: Measure) {
     ranking.sort_by(|a, b| {
         let o = a.score.total_cmp(&b.score);
         if measure.higher_is_better() {
@@ -284,11 +414,4 @@ pub fn select_among(
             o
         }
     });
-    Ok(Selection {
-        measure: measure.name(),
-        ranking,
-        skipped,
-        interactions,
-        wall_s: start.elapsed().as_secs_f64(),
-    })
 }

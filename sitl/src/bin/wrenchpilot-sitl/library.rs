@@ -183,12 +183,25 @@ pub struct SelectArgs {
     /// The measure.
     #[arg(long, value_enum, default_value = "r")]
     measure: wrenchpilot_sitl::library::Measure,
-    /// Environments m_r flies each entry's policy in (fixed seeded initial
-    /// states; what `train --library` and `library savings` use is the
-    /// default).
+    /// Environments m_r flies each finalist's policy in (fixed seeded
+    /// initial states; what `train --library` and `library savings` use is
+    /// the default).
     #[arg(long, default_value_t = wrenchpilot_sitl::library::M_R_ENVS,
           value_parser = wrenchpilot::arg_range::size(1, 65_536))]
     envs: usize,
+    /// Environments of m_r's screening flight of every entry, before the
+    /// best `--finalists` are flown in `--envs` (0: no screening, every
+    /// entry in `--envs`).
+    #[arg(long, default_value_t = wrenchpilot_sitl::library::M_R_SCREEN_ENVS,
+          value_parser = wrenchpilot::arg_range::size(0, 65_536))]
+    screen_envs: usize,
+    /// Entries flown in `--envs` after screening.
+    #[arg(long, default_value_t = wrenchpilot_sitl::library::M_R_FINALISTS,
+          value_parser = wrenchpilot::arg_range::size(1, 1_000_000))]
+    finalists: usize,
+    /// Score only the entries with this many rotors.
+    #[arg(long, value_parser = wrenchpilot::arg_range::size(1, 64))]
+    rotors: Option<usize>,
     /// Print JSON.
     #[arg(long)]
     json: bool,
@@ -528,17 +541,21 @@ fn select_cmd(args: &SelectArgs, repo: &Path) -> Result<()> {
         args.measure.name()
     ));
     spinner.enable_steady_tick(std::time::Duration::from_millis(200));
-    let m_r_settings = wrenchpilot_sitl::library::RewardMeasureSettings {
-        n_envs: args.envs,
-        ..Default::default()
+    let ranking = wrenchpilot_sitl::library::RankingSettings {
+        m_r: wrenchpilot_sitl::library::RewardMeasureSettings {
+            n_envs: args.envs,
+            ..Default::default()
+        },
+        screen_envs: args.screen_envs,
+        finalists: args.finalists,
     };
     let selection = wrenchpilot_sitl::library::select_among(
         &args.library,
         &airframe,
         &alloc,
         args.measure,
-        &m_r_settings,
-        &|_| true,
+        &ranking,
+        &|row| args.rotors.is_none_or(|n| row.rotors == n),
     )
     .with_context(|| format!("selecting for {}", args.airframe.display()))?;
     spinner.finish_and_clear();
@@ -562,9 +579,12 @@ fn select_cmd(args: &SelectArgs, repo: &Path) -> Result<()> {
         selection.wall_s
     )?;
     for (k, r) in selection.ranking.iter().enumerate() {
+        let envs = r
+            .envs
+            .map_or(String::new(), |n| format!("  ({n} environments)"));
         writeln!(
             out,
-            "{:>3}. {:<24} {} rotors  {:>12.4}  seed {}",
+            "{:>3}. {:<24} {} rotors  {:>12.4}  seed {}{envs}",
             k + 1,
             r.entry,
             r.rotors,

@@ -47,6 +47,11 @@ pub struct TrainOptions {
     /// `init_from`; the interactions spent scoring count as the run's
     /// first (its curve starts there, `max_steps` includes them).
     pub library: Option<PathBuf>,
+    /// Score the library's entries of every rotor count, not only the
+    /// airframe's own (the paper keeps one library per rotor count; here
+    /// a quadrotor jump-started from m_r's hexarotor choice took 3.55 M
+    /// interactions against 1.44 M from its best quad: README, library).
+    pub library_any_rotor_count: bool,
     /// Seed.
     pub seed: u64,
     /// Stop after this many environment interactions.
@@ -189,6 +194,7 @@ impl TrainOptions {
             randomization: None,
             init_from: None,
             library: None,
+            library_any_rotor_count: false,
             resume: None,
             seed: 0,
             max_steps: 20_000_000,
@@ -309,10 +315,26 @@ pub fn setup(opts: &TrainOptions) -> Result<Setup, TrainError> {
             });
         }
         Some(library) => {
-            let sel = step(
-                "library selection",
-                crate::library::select(library, &airframe, &alloc_dir, crate::library::Measure::R),
-            )?;
+            let rotors = airframe.rotor_count();
+            let any = opts.library_any_rotor_count;
+            let sel = crate::library::select_among(
+                library,
+                &airframe,
+                &alloc_dir,
+                crate::library::Measure::R,
+                &crate::library::RankingSettings::default(),
+                &|row| any || row.rotors == rotors,
+            )
+            .map_err(|e| TrainError::Step {
+                step: "library selection",
+                message: match e {
+                    crate::library::SelectError::Empty(..) if !any => format!(
+                        "{e}: none with {rotors} rotors (--library-any-rotor-count scores the \
+                         entries of every rotor count)"
+                    ),
+                    e => e.to_string(),
+                },
+            })?;
             let top = &sel.ranking[0];
             tracing::info!(
                 entry = %top.entry, score = top.score, interactions = sel.interactions,
