@@ -154,8 +154,9 @@ fn learner(bundle: &str) -> wrenchpilot_sitl::train::ppo::Learner {
     checkpoint::load(&dir, &PpoConfig::default()).unwrap().0
 }
 
-#[test]
-fn m_r_ranks_the_airframes_own_policy_above_another_airframes() {
+/// quad_x, its shipped unconstrained allocation net and the library's
+/// position-only reward.
+fn quad_net_reward() -> (Airframe, NetAllocator, wrenchpilot_sitl::env::RewardWeights) {
     let quad = airframe("quad_x");
     let net = NetAllocator::load(
         &root().join("models/quad_x"),
@@ -163,11 +164,17 @@ fn m_r_ranks_the_airframes_own_policy_above_another_airframes() {
         &quad,
     )
     .unwrap();
-    let alloc = FrozenAllocation::from_onnx(net.net()).unwrap();
     let reward = RewardTable::shipped()
         .unwrap()
         .get(RewardKind::PositionOnly)
         .clone();
+    (quad, net, reward)
+}
+
+#[test]
+fn m_r_ranks_the_airframes_own_policy_above_another_airframes() {
+    let (quad, net, reward) = quad_net_reward();
+    let alloc = FrozenAllocation::from_onnx(net.net()).unwrap();
     let settings = RewardMeasureSettings {
         n_envs: 64,
         ..RewardMeasureSettings::default()
@@ -374,15 +381,27 @@ fn m_r_screening_flies_the_best_few_in_full_and_ranks_as_the_full_measure_does()
         envs,
         [Some(16), Some(16), Some(16), Some(4), Some(4), Some(4)]
     );
-    // The finalists' scores are the full measure's, to the bit (the same
-    // seeded episodes), and in its order.
+    assert_eq!(screened.screen_envs, Some(4));
+    assert_eq!(full.screen_envs, None);
+    // The finalists are flown anew in full (their scores are the
+    // unscreened ones), the others keep their screening's.
     for r in &screened.ranking[..3] {
         let f = full.ranking.iter().find(|f| f.entry == r.entry).unwrap();
         assert_eq!(r.score, f.score, "{}", r.entry);
     }
-    let scores: Vec<f64> = screened.ranking.iter().map(|r| r.score).collect();
-    assert!(scores[..3].windows(2).all(|w| w[0] >= w[1]), "{scores:?}");
-    assert!(scores[3..].windows(2).all(|w| w[0] >= w[1]), "{scores:?}");
+    let cheap = select_among(
+        &dir,
+        &quad,
+        &alloc,
+        Measure::R,
+        &RankingSettings::unscreened(RewardMeasureSettings { n_envs: 4, ..m_r }),
+        &|_| true,
+    )
+    .unwrap();
+    for r in &screened.ranking[3..] {
+        let c = cheap.ranking.iter().find(|c| c.entry == r.entry).unwrap();
+        assert_eq!(r.score, c.score, "{}", r.entry);
+    }
     // The finalists are quad_x's three policies, and the choice is the
     // full measure's, for less.
     let mut finalists: Vec<&str> = screened.ranking[..3]
@@ -398,10 +417,73 @@ fn m_r_screening_flies_the_best_few_in_full_and_ranks_as_the_full_measure_does()
         screened.interactions,
         full.interactions
     );
-    // Where screening would not be cheaper it is skipped.
+    // One finalist: the screening's best, flown in full, then the rest.
+    let one = select_among(
+        &dir,
+        &quad,
+        &alloc,
+        Measure::R,
+        &RankingSettings {
+            finalists: 1,
+            ..screened_settings
+        },
+        &|_| true,
+    )
+    .unwrap();
+    let envs: Vec<_> = one.ranking.iter().map(|r| r.envs).collect();
+    assert_eq!(envs[..2], [Some(16), Some(4)]);
+    // As many finalists as entries: no screening, every entry in full.
+    let all = select_among(
+        &dir,
+        &quad,
+        &alloc,
+        Measure::R,
+        &RankingSettings {
+            finalists: 6,
+            ..screened_settings
+        },
+        &|_| true,
+    )
+    .unwrap();
+    assert_eq!(all.screen_envs, None);
+    assert_eq!(all.interactions, full.interactions);
+    // Where screening would not fly fewer episodes it is skipped: the
+    // defaults (8 environments, 4 finalists of 64) screen five entries,
+    // not four.
     assert!(!screened_settings.screens(3));
     assert!(!RankingSettings::unscreened(m_r).screens(1000));
+    let defaults = RankingSettings::default();
+    assert!(defaults.screens(5) && !defaults.screens(4));
+    assert!(
+        !RankingSettings {
+            screen_envs: 64,
+            ..defaults
+        }
+        .screens(100)
+    );
     std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn m_r_s_first_environments_start_where_a_smaller_flight_s_do() {
+    // Screening in 8 environments flies the first 8 initial states of the
+    // full measure's 64 (README, library select).
+    use wrenchpilot::policy::ObservationFrame;
+    use wrenchpilot_sitl::env::{EnvConfig, InitDistribution, VecEnv};
+    use wrenchpilot_sitl::library::M_R_SEED;
+    use wrenchpilot_sitl::plant::Fidelity;
+    let (quad, net, reward) = quad_net_reward();
+    let observations = |n: usize| {
+        let mut cfg = EnvConfig::new(n, Fidelity::Low, reward.clone(), M_R_SEED);
+        cfg.stagger = false;
+        cfg.observation = ObservationFrame::Heading;
+        cfg.init = InitDistribution::for_frame(ObservationFrame::Heading);
+        let env = VecEnv::new(&quad, FrozenAllocation::from_onnx(net.net()).unwrap(), cfg).unwrap();
+        env.observations().to_vec()
+    };
+    let (small, large) = (observations(8), observations(64));
+    assert_eq!(small[..], large[..small.len()]);
+    assert_ne!(large[..small.len()], large[small.len()..2 * small.len()]);
 }
 
 #[test]
@@ -421,12 +503,16 @@ fn a_library_jump_start_scores_its_own_rotor_count_unless_told_otherwise() {
     opts.library = Some(dir.clone());
     let err = ppo::setup(&opts).err().expect("no quad entry").to_string();
     assert!(
-        err.contains("4 rotors") && err.contains("--library-any-rotor-count"),
+        err.contains("only the entries with 4 rotors")
+            && err.contains("--library-any-rotor-count")
+            && err.contains("dropped: discarded"),
         "{err}"
     );
     opts.library_any_rotor_count = true;
     let s = ppo::setup(&opts).unwrap();
-    assert_eq!(s.selection.expect("a selection").entry, "hex");
+    let sel = s.selection.expect("a selection");
+    assert_eq!(sel.entry, "hex");
+    assert_eq!((sel.rotors, sel.m_r_envs), (None, Some(64)));
     std::fs::remove_dir_all(&dir).ok();
 }
 

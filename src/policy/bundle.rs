@@ -91,6 +91,18 @@ pub struct LibrarySelection {
     pub interactions: u64,
     /// Wall time of scoring, s.
     pub wall_s: f64,
+    /// The rotor count the scored entries were restricted to (absent:
+    /// every rotor count, or not recorded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rotors: Option<usize>,
+    /// `m_r`: the environments each finalist was flown in (absent: not
+    /// recorded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub m_r_envs: Option<usize>,
+    /// `m_r`: the environments of the screening flight of every entry
+    /// (absent: not screened, or not recorded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub screen_envs: Option<usize>,
 }
 
 /// `bundle.toml`.

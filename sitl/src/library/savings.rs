@@ -265,7 +265,7 @@ pub fn savings(
                             ));
                             continue;
                         };
-                        Some((row.name.clone(), 0u64, f64::NAN))
+                        Some((row.name.clone(), 0u64, f64::NAN, None, None))
                     }
                     Some(v) => {
                         let keep = |r: &IndexRow| match v {
@@ -295,19 +295,25 @@ pub fn savings(
                             Err(e) => return Err(run_err(e.to_string())),
                         };
                         let top = &sel.ranking[0];
-                        Some((top.entry.clone(), sel.interactions, top.score))
+                        Some((
+                            top.entry.clone(),
+                            sel.interactions,
+                            top.score,
+                            sel.m_r_envs,
+                            sel.screen_envs,
+                        ))
                     }
                 };
                 let run_dir = dir.join(format!("{vname}-seed-{seed}"));
                 let mut opts = run_options(af_path, run_dir, &alloc_dir, seed, &settings.training);
-                if let Some((entry, _, _)) = &selection {
+                if let Some((entry, ..)) = &selection {
                     opts.init_from = Some(
                         super::select::entry_checkpoint(library, entry)
                             .map_err(|e| run_err(e.to_string()))?,
                     );
                 }
                 let mut s = setup(&opts).map_err(|e| run_err(e.to_string()))?;
-                if let Some((entry, interactions, score)) = &selection {
+                if let Some((entry, interactions, score, m_r_envs, screen_envs)) = &selection {
                     s.ppo.learner.env_steps = *interactions;
                     s.selection = Some(LibrarySelection {
                         library: library.display().to_string(),
@@ -321,6 +327,10 @@ pub fn savings(
                         score: *score,
                         interactions: *interactions,
                         wall_s: 0.0,
+                        rotors: matches!(variant, Some(Variant::Full | Variant::Sparse))
+                            .then_some(rotors),
+                        m_r_envs: *m_r_envs,
+                        screen_envs: *screen_envs,
                     });
                 }
                 let outcome = train(&mut s, &opts, |_| {}).map_err(|e| run_err(e.to_string()))?;

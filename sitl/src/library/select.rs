@@ -78,6 +78,13 @@ pub struct Selection {
     pub skipped: Vec<(String, String)>,
     /// Environment interactions spent scoring (`m_r` only).
     pub interactions: u64,
+    /// `m_r`: the environments the finalists (every entry, unscreened)
+    /// were flown in.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub m_r_envs: Option<usize>,
+    /// `m_r`: the environments of the screening flight, when there was one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub screen_envs: Option<usize>,
     /// Wall time, s.
     pub wall_s: f64,
 }
@@ -176,9 +183,13 @@ pub(super) fn best_seed(record: &EntryRecord) -> Option<u64> {
 /// `screen_envs` environments (screening), then the `finalists` best of
 /// them again in `m_r.n_envs` (the full measure, which decides): the price
 /// of a ranking grows with the library at the screening's rate, not the
-/// full measure's. Screening is skipped where it would not be cheaper
-/// (`screen_envs` 0, or `entries · screen_envs + finalists · n_envs` not
-/// below `entries · n_envs`: a library of few entries).
+/// full measure's. Screening is skipped where it would not fly fewer
+/// episodes (`screen_envs` 0, or `entries · screen_envs + finalists ·
+/// n_envs` not below `entries · n_envs`: a library of four entries or
+/// fewer with the defaults). Episodes, not interactions: where an entry
+/// left out by the screening crashes early in the full flight, screening
+/// can cost a few more interactions than flying every entry in full
+/// (quad_random among the shipped quads: 133.4 k against 132.7 k).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RankingSettings {
     /// The full measure.
@@ -336,6 +347,7 @@ pub fn select_among(
         });
     }
     let mut interactions = 0u64;
+    let mut screen_envs = None;
     if let Some((alloc, _)) = &allocation {
         let reward = library_reward()?;
         let mut fly = |c: &Candidate, n_envs: usize| -> Result<Ranked, SelectError> {
@@ -363,6 +375,7 @@ pub fn select_among(
         };
         let full = ranking_settings.m_r.n_envs;
         if ranking_settings.screens(candidates.len()) {
+            screen_envs = Some(ranking_settings.screen_envs);
             let mut screened = candidates
                 .iter()
                 .map(|c| fly(c, ranking_settings.screen_envs))
@@ -400,6 +413,8 @@ pub fn select_among(
         ranking,
         skipped,
         interactions,
+        m_r_envs: allocation.as_ref().map(|_| ranking_settings.m_r.n_envs),
+        screen_envs,
         wall_s: start.elapsed().as_secs_f64(),
     })
 }

@@ -191,7 +191,8 @@ pub struct SelectArgs {
     envs: usize,
     /// Environments of m_r's screening flight of every entry, before the
     /// best `--finalists` are flown in `--envs` (0: no screening, every
-    /// entry in `--envs`).
+    /// entry in `--envs`). Screening happens only where it flies fewer
+    /// episodes than no screening (not for `wd` or `c`).
     #[arg(long, default_value_t = wrenchpilot_sitl::library::M_R_SCREEN_ENVS,
           value_parser = wrenchpilot::arg_range::size(0, 65_536))]
     screen_envs: usize,
@@ -557,7 +558,13 @@ fn select_cmd(args: &SelectArgs, repo: &Path) -> Result<()> {
         &ranking,
         &|row| args.rotors.is_none_or(|n| row.rotors == n),
     )
-    .with_context(|| format!("selecting for {}", args.airframe.display()))?;
+    .with_context(|| match args.rotors {
+        Some(n) => format!(
+            "selecting for {} among the entries with {n} rotors (--rotors)",
+            args.airframe.display()
+        ),
+        None => format!("selecting for {}", args.airframe.display()),
+    })?;
     spinner.finish_and_clear();
     if args.json {
         println!("{}", serde_json::to_string_pretty(&selection)?);

@@ -49,8 +49,9 @@ pub struct TrainOptions {
     pub library: Option<PathBuf>,
     /// Score the library's entries of every rotor count, not only the
     /// airframe's own (the paper keeps one library per rotor count; here
-    /// a quadrotor jump-started from m_r's hexarotor choice took 3.55 M
-    /// interactions against 1.44 M from its best quad: README, library).
+    /// quad_random jump-started from m_r's hexarotor choice took a median
+    /// 3.55 M interactions, scored unscreened, against 1.44 M from m_r's
+    /// choice among the quads: README, library).
     pub library_any_rotor_count: bool,
     /// Seed.
     pub seed: u64,
@@ -329,8 +330,8 @@ pub fn setup(opts: &TrainOptions) -> Result<Setup, TrainError> {
                 step: "library selection",
                 message: match e {
                     crate::library::SelectError::Empty(..) if !any => format!(
-                        "{e}: none with {rotors} rotors (--library-any-rotor-count scores the \
-                         entries of every rotor count)"
+                        "{e}; only the entries with {rotors} rotors were considered \
+                         (--library-any-rotor-count scores every rotor count)"
                     ),
                     e => e.to_string(),
                 },
@@ -348,6 +349,9 @@ pub fn setup(opts: &TrainOptions) -> Result<Setup, TrainError> {
                 score: top.score,
                 interactions: sel.interactions,
                 wall_s: sel.wall_s,
+                rotors: (!any).then_some(rotors),
+                m_r_envs: sel.m_r_envs,
+                screen_envs: sel.screen_envs,
             })
         }
     };
