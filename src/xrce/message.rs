@@ -203,33 +203,65 @@ impl<'a> Submessage<'a> {
 /// The submessages of `message` after its header, in order; the first
 /// malformed one ends the list with its error.
 pub fn submessages(message: &[u8]) -> Result<(MessageHeader, Vec<Submessage<'_>>), MessageError> {
+    let (header, iter) = submessage_iter(message)?;
+    Ok((header, iter.collect::<Result<_, _>>()?))
+}
+
+/// The header of `message` and an iterator over its submessages, in
+/// order, without collecting them (nothing is allocated): it yields the
+/// first malformed one's error, then ends.
+pub fn submessage_iter(
+    message: &[u8],
+) -> Result<(MessageHeader, SubmessageIter<'_>), MessageError> {
     let header = MessageHeader::decode(message)?;
-    let mut at = header.len();
-    let mut subs = Vec::new();
-    loop {
-        at = at.div_ceil(4) * 4;
-        if at + 4 > message.len() {
-            return Ok((header, subs));
+    let at = header.len();
+    Ok((
+        header,
+        SubmessageIter {
+            message,
+            at,
+            failed: false,
+        },
+    ))
+}
+
+/// The submessages of a message ([`submessage_iter`]).
+#[derive(Clone, Debug)]
+pub struct SubmessageIter<'a> {
+    message: &'a [u8],
+    at: usize,
+    failed: bool,
+}
+
+impl<'a> Iterator for SubmessageIter<'a> {
+    type Item = Result<Submessage<'a>, MessageError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        let message = self.message;
+        let at = self.at.div_ceil(4) * 4;
+        if self.failed || at + 4 > message.len() {
+            return None;
         }
         let id = message[at];
         let flags = message[at + 1];
         let len = u16::from_le_bytes([message[at + 2], message[at + 3]]) as usize;
         let start = at + 4;
         if start + len > message.len() {
-            return Err(MessageError::SubmessageLength {
+            self.failed = true;
+            return Some(Err(MessageError::SubmessageLength {
                 id,
                 at,
                 len,
                 have: message.len() - start,
-            });
+            }));
         }
-        subs.push(Submessage {
+        self.at = start + len;
+        Some(Ok(Submessage {
             id,
             flags,
             payload: &message[start..start + len],
             offset: start,
-        });
-        at = start + len;
+        }))
     }
 }
 

@@ -24,10 +24,10 @@ pub use message::{
     BaseObjectRequest, COOKIE, Create, CreateClient, FLAG_LAST_FRAGMENT, FLAG_LITTLE_ENDIAN,
     FLAG_REPLACE, FLAG_REUSE, MessageError, MessageHeader, ObjectId, PX4_SESSION_ID, ReadData,
     Reliability, Representation, SESSION_NONE_WITH_KEY, SESSION_NONE_WITHOUT_KEY,
-    STREAM_BEST_EFFORT, STREAM_NONE, STREAM_RELIABLE, Sample, Status, Submessage, TimestampReply,
-    VENDOR_EPROSIMA, VERSION, XrceTime, decode_info, decode_request, decode_status_agent,
-    decode_timestamp, id, is_reliable, kind, push_get_info, push_info, push_status_agent,
-    push_submessage, push_timestamp, status, submessages,
+    STREAM_BEST_EFFORT, STREAM_NONE, STREAM_RELIABLE, Sample, Status, Submessage, SubmessageIter,
+    TimestampReply, VENDOR_EPROSIMA, VERSION, XrceTime, decode_info, decode_request,
+    decode_status_agent, decode_timestamp, id, is_reliable, kind, push_get_info, push_info,
+    push_status_agent, push_submessage, push_timestamp, status, submessage_iter, submessages,
 };
 pub use port::{XrcePort, XrceSender};
 pub use px4_msgs::{

@@ -35,7 +35,7 @@ use tracing::{info, warn};
 use crate::link::{LinkAddress, Px4Mode};
 use crate::xrce::{
     ACTUATOR_MOTORS_CONTROLS, AGENT_ADDRESS, ActuatorMotors, Agent, AgentEvent,
-    OffboardControlMode, PX4_ADDRESS, Px4Topic, VEHICLE_CMD_COMPONENT_ARM_DISARM,
+    OffboardControlMode, PX4_ADDRESS, Px4Topic, Received, VEHICLE_CMD_COMPONENT_ARM_DISARM,
     VEHICLE_CMD_DO_SET_MODE, VEHICLE_CMD_RESULT_ACCEPTED, VehicleCommand, VehicleCommandAck,
     VehicleOdometry, VehicleStatus, XrcePort, XrceSender, estimate_of, status_of,
 };
@@ -90,6 +90,8 @@ struct Link {
     motors: Vec<u8>,
     /// The message being sent (its capacity reused tick after tick).
     message: Vec<u8>,
+    /// What the agent made of the last datagram (its buffers reused).
+    received: Received,
 }
 
 fn locked<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
@@ -137,6 +139,7 @@ pub async fn open_xrce(
         mode: Vec::with_capacity(OffboardControlMode::SIZE),
         motors: Vec::with_capacity(ActuatorMotors::SIZE),
         message: Vec::with_capacity(256),
+        received: Received::default(),
     }));
     let mut heartbeat = tokio::time::interval(XRCE_HEARTBEAT_PERIOD);
     heartbeat.set_missed_tick_behavior(MissedTickBehavior::Skip);
@@ -250,23 +253,25 @@ impl Link {
         if from.is_some() {
             self.peer = from;
         }
-        let r = self.agent.receive(message, unix_ns());
+        let mut r = std::mem::take(&mut self.received);
+        self.agent.receive_into(message, unix_ns(), &mut r);
         self.counters.accepted += 1;
         for m in &r.replies {
             self.send(m);
         }
-        for e in r.events {
+        for e in &r.events {
             self.event(e, received);
         }
+        self.received = r;
     }
 
-    fn event(&mut self, e: AgentEvent, received: Instant) {
+    fn event(&mut self, e: &AgentEvent, received: Instant) {
         match e {
             AgentEvent::SessionUp {
                 client_key,
                 restarted,
             } => {
-                info!(key = ?client_key, restarted, peer = ?self.peer, "PX4's uXRCE-DDS session up");
+                info!(key = ?client_key, restarted = *restarted, peer = ?self.peer, "PX4's uXRCE-DDS session up");
             }
             AgentEvent::SessionClosed => {
                 warn!("PX4 closed its uXRCE-DDS session");
@@ -279,7 +284,7 @@ impl Link {
                 warn!(%name, "PX4 topic under another namespace than xrce_namespace: not flown");
             }
             AgentEvent::ReaderReady(topic) => info!(?topic, "PX4 reads"),
-            AgentEvent::Sample { topic, data } => self.sample(topic, &data, received),
+            AgentEvent::Sample { topic, data } => self.sample(*topic, data, received),
         }
     }
 

@@ -13,7 +13,7 @@ use super::message::{
     BaseObjectRequest, Create, CreateClient, MessageError, MessageHeader, ObjectId, ReadData,
     Reliability, Representation, STREAM_BEST_EFFORT, STREAM_NONE, STREAM_RELIABLE, Sample, Status,
     Submessage, TimestampReply, XrceTime, decode_request, decode_timestamp, id, is_reliable, kind,
-    push_info, push_status_agent, status, submessages,
+    push_info, push_status_agent, status, submessage_iter, submessages,
 };
 use super::px4_msgs::Px4Topic;
 use super::streams::{BestEffortInput, ReliableInput, ReliableOutput};
@@ -107,13 +107,36 @@ pub struct Agent {
     namespace: Option<String>,
 }
 
-/// What [`Agent::receive`] returns.
+/// What [`Agent::receive`] returns, and [`Agent::receive_into`] fills.
 #[derive(Debug, Default)]
 pub struct Received {
     /// What happened.
     pub events: Vec<AgentEvent>,
     /// Messages to send back, in order.
     pub replies: Vec<Vec<u8>>,
+    /// Byte buffers of samples already handed on, kept for the next ones.
+    spare: Vec<Vec<u8>>,
+}
+
+impl Received {
+    /// Empties it for the next message, keeping its buffers: the events'
+    /// and the samples' bytes (so a sample that fits in one already used
+    /// allocates nothing).
+    pub fn clear(&mut self) {
+        for e in self.events.drain(..) {
+            if let AgentEvent::Sample { mut data, .. } = e {
+                data.clear();
+                self.spare.push(data);
+            }
+        }
+        self.replies.clear();
+    }
+
+    fn push_sample(&mut self, topic: Px4Topic, bytes: &[u8]) {
+        let mut data = self.spare.pop().unwrap_or_default();
+        data.extend_from_slice(bytes);
+        self.events.push(AgentEvent::Sample { topic, data });
+    }
 }
 
 impl Agent {
@@ -164,18 +187,28 @@ impl Agent {
     /// (for TIMESTAMP_REPLY).
     pub fn receive(&mut self, message: &[u8], agent_time_ns: i64) -> Received {
         let mut r = Received::default();
-        let (header, subs) = match submessages(message) {
-            Ok(x) => x,
-            Err(_) => {
+        self.receive_into(message, agent_time_ns, &mut r);
+        r
+    }
+
+    /// [`Agent::receive`] into `r` (cleared first, its buffers reused): a
+    /// best-effort sample, what PX4 streams its topics as, then allocates
+    /// nothing once `r` has held one as long.
+    pub fn receive_into(&mut self, message: &[u8], agent_time_ns: i64, r: &mut Received) {
+        r.clear();
+        let (header, subs) = match submessage_iter(message) {
+            Ok(x) if x.1.clone().all(|s| s.is_ok()) => x,
+            _ => {
                 self.counters.malformed += 1;
-                return r;
+                return;
             }
         };
+        let subs = || subs.clone().flatten();
         if header.session_id == 0x00 || header.session_id == 0x80 {
-            for s in &subs {
-                self.sessionless(message, &header, s, &mut r);
+            for s in subs() {
+                self.sessionless(message, &header, &s, r);
             }
-            return r;
+            return;
         }
         let ours = self.client.is_some_and(|c| {
             c.session_id == header.session_id
@@ -184,19 +217,19 @@ impl Agent {
         if !ours {
             self.counters.foreign += 1;
             // A client we lost (an agent restart): say so to its pings.
-            for s in subs.iter().filter(|s| s.id == id::GET_INFO) {
-                if let Ok(req) = decode_request(s) {
+            for s in subs().filter(|s| s.id == id::GET_INFO) {
+                if let Ok(req) = decode_request(&s) {
                     let mut m = message[..header.len()].to_vec();
                     push_info(&mut m, &req, false);
                     r.replies.push(m);
                 }
             }
-            return r;
+            return;
         }
         match header.stream_id {
             STREAM_NONE => {
-                for s in &subs {
-                    self.submessage(s, header.stream_id, agent_time_ns, &mut r);
+                for s in subs() {
+                    self.submessage(&s, header.stream_id, agent_time_ns, r);
                 }
             }
             sid if is_reliable(sid) => {
@@ -205,23 +238,22 @@ impl Agent {
                     match submessages(&m) {
                         Ok((_, subs)) => {
                             for s in &subs {
-                                self.submessage(s, sid, agent_time_ns, &mut r);
+                                self.submessage(s, sid, agent_time_ns, r);
                             }
                         }
                         Err(_) => self.counters.malformed += 1,
                     }
                 }
-                self.send_acknack(sid, &mut r);
+                self.send_acknack(sid, r);
             }
             sid => {
                 if self.best_effort_in.accept(header.sequence) {
-                    for s in &subs {
-                        self.submessage(s, sid, agent_time_ns, &mut r);
+                    for s in subs() {
+                        self.submessage(&s, sid, agent_time_ns, r);
                     }
                 }
             }
         }
-        r
     }
 
     fn send_acknack(&mut self, stream_id: u8, r: &mut Received) {
@@ -353,10 +385,7 @@ impl Agent {
                 id::WRITE_DATA => {
                     let sample = Sample::decode(s)?;
                     match self.topic_of(sample.request.object_id) {
-                        Some(topic) => r.events.push(AgentEvent::Sample {
-                            topic,
-                            data: sample.data.to_vec(),
-                        }),
+                        Some(topic) => r.push_sample(topic, sample.data),
                         None => self.counters.other_samples += 1,
                     }
                 }
