@@ -250,6 +250,19 @@ pub fn savings(
                     message,
                 };
                 // The entry, and what choosing it cost.
+                // What each run starts from, as `train --library` records it.
+                let chosen = |entry: &str, measure: &str, score, interactions| LibrarySelection {
+                    library: library.display().to_string(),
+                    measure: measure.into(),
+                    entry: entry.into(),
+                    score,
+                    interactions,
+                    wall_s: 0.0,
+                    rotors: matches!(variant, Some(Variant::Full | Variant::Sparse))
+                        .then_some(rotors),
+                    m_r_envs: None,
+                    screen_envs: None,
+                };
                 let selection = match variant {
                     None => None,
                     Some(Variant::Random) => {
@@ -265,7 +278,7 @@ pub fn savings(
                             ));
                             continue;
                         };
-                        Some((row.name.clone(), 0u64, f64::NAN, None, None))
+                        Some(chosen(&row.name, "random", f64::NAN, 0))
                     }
                     Some(v) => {
                         let keep = |r: &IndexRow| match v {
@@ -295,43 +308,25 @@ pub fn savings(
                             Err(e) => return Err(run_err(e.to_string())),
                         };
                         let top = &sel.ranking[0];
-                        Some((
-                            top.entry.clone(),
-                            sel.interactions,
-                            top.score,
-                            sel.m_r_envs,
-                            sel.screen_envs,
-                        ))
+                        Some(LibrarySelection {
+                            m_r_envs: sel.m_r_envs,
+                            screen_envs: sel.screen_envs,
+                            ..chosen(&top.entry, "r", top.score, sel.interactions)
+                        })
                     }
                 };
                 let run_dir = dir.join(format!("{vname}-seed-{seed}"));
                 let mut opts = run_options(af_path, run_dir, &alloc_dir, seed, &settings.training);
-                if let Some((entry, ..)) = &selection {
+                if let Some(sel) = &selection {
                     opts.init_from = Some(
-                        super::select::entry_checkpoint(library, entry)
+                        super::select::entry_checkpoint(library, &sel.entry)
                             .map_err(|e| run_err(e.to_string()))?,
                     );
                 }
                 let mut s = setup(&opts).map_err(|e| run_err(e.to_string()))?;
-                if let Some((entry, interactions, score, m_r_envs, screen_envs)) = &selection {
-                    s.ppo.learner.env_steps = *interactions;
-                    s.selection = Some(LibrarySelection {
-                        library: library.display().to_string(),
-                        measure: if variant == Some(Variant::Random) {
-                            "random"
-                        } else {
-                            "r"
-                        }
-                        .into(),
-                        entry: entry.clone(),
-                        score: *score,
-                        interactions: *interactions,
-                        wall_s: 0.0,
-                        rotors: matches!(variant, Some(Variant::Full | Variant::Sparse))
-                            .then_some(rotors),
-                        m_r_envs: *m_r_envs,
-                        screen_envs: *screen_envs,
-                    });
+                if let Some(sel) = &selection {
+                    s.ppo.learner.env_steps = sel.interactions;
+                    s.selection = Some(sel.clone());
                 }
                 let outcome = train(&mut s, &opts, |_| {}).map_err(|e| run_err(e.to_string()))?;
                 let run = SavingsRun {
@@ -339,8 +334,10 @@ pub fn savings(
                     rotors,
                     variant: vname,
                     seed,
-                    entry: selection.as_ref().map_or(String::new(), |s| s.0.clone()),
-                    scoring_interactions: selection.as_ref().map_or(0, |s| s.1),
+                    entry: selection
+                        .as_ref()
+                        .map_or(String::new(), |s| s.entry.clone()),
+                    scoring_interactions: selection.as_ref().map_or(0, |s| s.interactions),
                     interactions_to_goal: outcome.reached.as_ref().map(|p| p.env_steps),
                     interactions: outcome.env_steps,
                     wall_s: outcome.wall_s,

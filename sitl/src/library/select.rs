@@ -13,7 +13,7 @@ use super::entry::{ENTRY_FILE, EntryRecord};
 use super::reward_measure::{RewardMeasureSettings, m_r};
 use super::similarity::{m_c, m_wd};
 use crate::env::{FrozenAllocation, RewardKind, RewardTable, RewardWeights};
-use crate::train::ppo::{CONTROLLER_CHECKPOINT, PpoConfig, checkpoint};
+use crate::train::ppo::{CONTROLLER_CHECKPOINT, Learner, PpoConfig, checkpoint};
 
 /// A similarity measure (paper §III-C).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -248,6 +248,8 @@ struct Candidate {
     rotors: usize,
     seed: u64,
     checkpoint: PathBuf,
+    /// Its policy, loaded once for every flight of it.
+    learner: Learner,
 }
 
 /// [`select`] over the entries of the index that `keep` accepts (the
@@ -327,11 +329,14 @@ pub fn select_among(
                     ));
                     continue;
                 }
+                let (learner, _) = checkpoint::load(&checkpoint, &PpoConfig::default())
+                    .map_err(|e| entry_err(e.to_string()))?;
                 candidates.push(Candidate {
                     name: row.name.clone(),
                     rotors: row.rotors,
                     seed,
                     checkpoint,
+                    learner,
                 });
                 continue;
             }
@@ -355,14 +360,18 @@ pub fn select_among(
                 entry: c.name.clone(),
                 message,
             };
-            let (learner, _) = checkpoint::load(&c.checkpoint, &PpoConfig::default())
-                .map_err(|e| entry_err(e.to_string()))?;
             let settings = RewardMeasureSettings {
                 n_envs,
                 ..ranking_settings.m_r
             };
-            let m = m_r(&learner, airframe, alloc.clone(), reward.clone(), &settings)
-                .map_err(|e| entry_err(e.to_string()))?;
+            let m = m_r(
+                &c.learner,
+                airframe,
+                alloc.clone(),
+                reward.clone(),
+                &settings,
+            )
+            .map_err(|e| entry_err(e.to_string()))?;
             interactions += m.interactions;
             Ok(Ranked {
                 entry: c.name.clone(),
@@ -378,21 +387,18 @@ pub fn select_among(
             screen_envs = Some(ranking_settings.screen_envs);
             let mut screened = candidates
                 .iter()
-                .map(|c| fly(c, ranking_settings.screen_envs))
-                .collect::<Result<Vec<_>, _>>()?;
-            sort_ranking(&mut screened, measure);
+                .enumerate()
+                .map(|(i, c)| Ok((i, fly(c, ranking_settings.screen_envs)?)))
+                .collect::<Result<Vec<_>, SelectError>>()?;
+            screened.sort_by(|(_, a), (_, b)| better_first(a, b, measure));
             let rest = screened.split_off(ranking_settings.finalists.max(1));
-            for s in &screened {
-                let c = candidates
-                    .iter()
-                    .find(|c| c.name == s.entry)
-                    .expect("a screened entry is a candidate");
-                ranking.push(fly(c, full)?);
+            for (i, _) in &screened {
+                ranking.push(fly(&candidates[*i], full)?);
             }
             sort_ranking(&mut ranking, measure);
             // The screened-out follow the finalists, in their screening's
             // order.
-            ranking.extend(rest);
+            ranking.extend(rest.into_iter().map(|(_, r)| r));
         } else {
             for c in &candidates {
                 ranking.push(fly(c, full)?);
@@ -421,12 +427,15 @@ pub fn select_among(
 
 /// Best first.
 fn sort_ranking(ranking: &mut [Ranked], measure: Measure) {
-    ranking.sort_by(|a, b| {
-        let o = a.score.total_cmp(&b.score);
-        if measure.higher_is_better() {
-            o.reverse()
-        } else {
-            o
-        }
-    });
+    ranking.sort_by(|a, b| better_first(a, b, measure));
+}
+
+/// The order of two scored entries, the more similar first.
+fn better_first(a: &Ranked, b: &Ranked, measure: Measure) -> std::cmp::Ordering {
+    let o = a.score.total_cmp(&b.score);
+    if measure.higher_is_better() {
+        o.reverse()
+    } else {
+        o
+    }
 }
