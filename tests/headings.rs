@@ -143,14 +143,84 @@ fn quad_and_hex_hover_on_their_set_point_at_eight_headings() {
 }
 
 #[test]
-fn quad_follows_the_lissajous_at_four_headings() {
-    for deg in [0.0, 90.0, 180.0, -90.0] {
-        let r = flight("quad_x", "quad_x", Scenario::Lissajous, deg);
-        assert_eq!(r.end, EndReason::Completed, "{deg}°: {r:?}");
-        assert!(
-            r.tracking_error_mean < 0.2,
-            "{deg}°: tracking error {:.3} m",
-            r.tracking_error_mean
+fn tilted_on_the_set_point_the_decoupled_vertical_force_is_the_weight() {
+    // At rest on the set-point, tilted 15° about a horizontal axis (the
+    // tilt of a figure eight), at eight headings, with the daemon's
+    // settings: the requested body force's world vertical component is
+    // m·g to rounding (the net's vertical law at zero error), while the
+    // net alone asks something else; every bundle has a law.
+    for (bundle, frame, _) in BUNDLES {
+        let af = airframe(frame);
+        let load = || Bundle::load(&root().join("models").join(bundle), &af).unwrap();
+        let mut decoupled = ControlStep::new(&af, load()).unwrap();
+        decoupled.configure(&wrenchpilot::daemon::DaemonConfig::default().step_settings());
+        let law = *decoupled
+            .vertical_law()
+            .unwrap_or_else(|| panic!("{bundle}: no vertical law identified"));
+        assert!(law.k_p > 0.5 && law.k_d > 0.5, "{bundle}: {law:?}");
+        let mut net = ControlStep::new(&af, load()).unwrap();
+        let weight = af.mass * wrenchpilot::airframe::GRAVITY;
+        let p = Vector3::new(3.0, -2.0, 1.5);
+        let mut net_worst = 0.0f64;
+        for deg in HEADINGS_DEG {
+            for axis in [
+                Vector3::x(),
+                Vector3::y(),
+                Vector3::new(1.0, 1.0, 0.0).normalize(),
+            ] {
+                let yaw = f64::to_radians(deg);
+                let q = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw)
+                    * UnitQuaternion::from_scaled_axis(axis * 15f64.to_radians());
+                let state = VehicleEstimate {
+                    time_usec: 0,
+                    position: p,
+                    velocity: Vector3::zeros(),
+                    attitude: q,
+                    body_rates: Vector3::zeros(),
+                };
+                let reference = Reference::hold(p).with_yaw(yaw);
+                decoupled.reset();
+                let c = decoupled.step(&state, &reference, Duration::ZERO).unwrap();
+                let vertical = (q * c.wrench.force()).z;
+                assert!(
+                    (vertical - weight).abs() < 1e-9 * weight,
+                    "{bundle} at {deg}°, tilted about {axis:?}: {vertical} N, weight {weight} N"
+                );
+                let n = net.step(&state, &reference, Duration::ZERO).unwrap();
+                net_worst = net_worst.max(((q * n.wrench.force()).z - weight).abs() / weight);
+            }
+        }
+        println!(
+            "{bundle}: the net alone is off the weight by up to {:.1} %",
+            100.0 * net_worst
         );
+        assert!(
+            net_worst > 1e-6,
+            "{bundle}: the net alone already asks the weight"
+        );
+    }
+}
+
+#[test]
+fn every_bundle_follows_the_lissajous_holding_its_height_at_four_headings() {
+    // Lockstep, high fidelity, the daemon's defaults (feed-forward, height
+    // decoupling, integral action): measured 2026-12-22, tracking 0.06–0.15 m
+    // and height within 6 mm at eight headings (without the decoupling the
+    // height swung 2–9 cm).
+    for (bundle, frame, _) in BUNDLES {
+        for deg in [0.0, 90.0, 180.0, -90.0] {
+            let r = flight(bundle, frame, Scenario::Lissajous, deg);
+            assert_eq!(r.end, EndReason::Completed, "{bundle} at {deg}°: {r:?}");
+            assert!(
+                r.tracking_error_mean < 0.2,
+                "{bundle} at {deg}°: tracking error {:.3} m",
+                r.tracking_error_mean
+            );
+            assert!(
+                r.height_error_max <= 0.03,
+                "{bundle} at {deg}°: height error up to {:.3} m",
+                r.height_error_max
+            );
+        }
     }
 }

@@ -9,7 +9,7 @@ use std::path::PathBuf;
 
 use wrenchpilot::Airframe;
 use wrenchpilot::daemon::{
-    COMMAND_TOPIC, InputRecord, McapRecorder, RecordMeta, read_recording, replay,
+    COMMAND_TOPIC, DaemonConfig, InputRecord, McapRecorder, RecordMeta, read_recording, replay,
     replay_supervisor, replay_with, validate_bundle, write_recording,
 };
 use wrenchpilot_sitl::fly::{FlyOptions, Scenario, fly};
@@ -38,9 +38,7 @@ fn record(force_qp: bool, scenario: Scenario, name: &str) -> (PathBuf, usize) {
     let meta = RecordMeta {
         airframe: "quad_x".into(),
         bundle: "models/quad_x".into(),
-        feedforward: o.daemon.feedforward,
-        integral: o.daemon.integral(),
-        force_qp,
+        step: o.daemon.step_settings(),
         daemon: None,
     };
     let n = write_recording(&path, &meta, &f.ticks).unwrap();
@@ -66,7 +64,15 @@ fn a_recorded_flight_replays_to_identical_setpoints() {
         assert_eq!(&bytes[..8], b"\x89MCAP0\r\n", "not an MCAP file");
         let rec = read_recording(&path).unwrap();
         assert_eq!(rec.ticks.len(), ticks);
-        assert_eq!(rec.meta.force_qp, force_qp);
+        // Every setting of the step survives the file, the height
+        // decoupling among them (a record without it reads as off).
+        let flown = DaemonConfig {
+            force_qp,
+            ..DaemonConfig::default()
+        }
+        .step_settings();
+        assert!(flown.height_decoupling);
+        assert_eq!(rec.meta.step, flown);
         let r = replay(&rec, &mut fresh_step());
         assert_eq!(r.ticks, ticks);
         assert_eq!(r.mismatches, 0, "{r:?} ({name})");

@@ -23,7 +23,7 @@ use serde::Serialize;
 use wrenchpilot::Airframe;
 use wrenchpilot::allocation::WrenchBox;
 use wrenchpilot::allocation::{Allocator, Flyability};
-use wrenchpilot::daemon::{ControlStep, IntegralAction, Reference};
+use wrenchpilot::daemon::{ControlStep, Reference, StepSettings};
 use wrenchpilot::link::VehicleEstimate;
 use wrenchpilot::policy::{Bundle, NetAllocator, OBSERVATION_WIDTH, ObservationFrame};
 
@@ -142,20 +142,23 @@ impl EpisodeController for PolicyController<'_, '_> {
     }
 }
 
-/// Flies the bundle through the daemon's control step (guard included, the
-/// given integral action, no feed-forward: the set-point does not move)
+/// Flies the bundle through the daemon's control step with `settings`
+/// (guard included; never the feed-forward: the set-point does not move)
 /// for `episodes` episodes of `duration_s` (≥ 5 s) seconds.
 pub fn evaluate(
     airframe: &Airframe,
     bundle: Bundle,
-    integral: IntegralAction,
+    settings: &StepSettings,
     fidelity: Fidelity,
     episodes: usize,
     duration_s: f64,
     seed: u64,
 ) -> Result<EvalReport, String> {
     let mut step = ControlStep::new(airframe, bundle).map_err(|e| e.to_string())?;
-    step.set_integral(integral);
+    step.configure(&StepSettings {
+        feedforward: false,
+        ..*settings
+    });
     let mut controller = StepController::new(step);
     fly_episodes(
         airframe,

@@ -23,8 +23,8 @@ fn shipped_bundles_load_and_hover() {
         let af =
             Airframe::load(&root.join(format!("params/airframes/{}.toml", meta.airframe))).unwrap();
         let bundle = Bundle::load(&dir, &af).unwrap_or_else(|e| panic!("{e}"));
-        let integral = wrenchpilot::daemon::DaemonConfig::default().integral();
-        let r = evaluate(&af, bundle, integral, Fidelity::High, 20, 8.0, 5).unwrap();
+        let settings = wrenchpilot::daemon::DaemonConfig::default().step_settings();
+        let r = evaluate(&af, bundle, &settings, Fidelity::High, 20, 8.0, 5).unwrap();
         println!(
             "{}: success {:.0}%, final error {:.3} m, settling {:.2} s",
             dir.display(),

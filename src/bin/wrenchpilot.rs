@@ -472,9 +472,7 @@ fn run_daemon(args: RunArgs) -> Result<ExitCode> {
                 let meta = RecordMeta {
                     airframe: af_name.clone(),
                     bundle: models.display().to_string(),
-                    feedforward: config.feedforward,
-                    integral: config.integral(),
-                    force_qp: config.force_qp,
+                    step: config.step_settings(),
                     daemon: Some(config.clone()),
                 };
                 let path = &record_file(path);

@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 
 use super::envelope::Envelope;
 use super::reference::Trajectory;
-use super::step::IntegralAction;
+use super::step::{IntegralAction, StepSettings};
 
 /// Settings of one `wrenchpilot run`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -73,6 +73,12 @@ pub struct DaemonConfig {
     /// error is taken against `p_ref + a_ref / k_p`, with `k_p` the policy's
     /// position gain identified at start-up (see `ControlStep`).
     pub feedforward: bool,
+    /// Height decoupled from horizontal manoeuvres: near the reference
+    /// (within 0.5 m, fading out by 1 m) and near level (25°, out by 40°)
+    /// the collective is set so that the world vertical force is the one
+    /// the net's own vertical law asks, identified at start-up (see
+    /// `VerticalLaw`); the net's horizontal force and torques are kept.
+    pub height_decoupling: bool,
     /// Integral action on the position error, 1/s (0: off; see
     /// `IntegralAction`).
     pub integral_gain: f64,
@@ -139,6 +145,7 @@ impl Default for DaemonConfig {
             engage: Engage::Operator,
             arm: true,
             feedforward: true,
+            height_decoupling: true,
             integral_gain: DEFAULT_INTEGRAL.gain,
             integral_limit_m: DEFAULT_INTEGRAL.limit_m,
             integral_radius_m: DEFAULT_INTEGRAL.radius_m,
@@ -207,6 +214,16 @@ impl DaemonConfig {
             max_position_error_m: self.max_position_error_m,
             max_speed_m_s: self.max_speed_m_s,
             max_body_rate_rad_s: self.max_body_rate_rad_s,
+        }
+    }
+
+    /// What these settings choose about the control step.
+    pub fn step_settings(&self) -> StepSettings {
+        StepSettings {
+            feedforward: self.feedforward,
+            height_decoupling: self.height_decoupling,
+            integral: self.integral(),
+            force_qp: self.force_qp,
         }
     }
 

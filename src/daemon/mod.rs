@@ -22,6 +22,7 @@ mod supervisor;
 mod tick;
 mod validate;
 mod vehicle_link;
+mod vertical;
 mod xrce_link;
 
 pub use clock::{Clock, ManualClock, MonotonicClock, ScriptedClock};
@@ -50,7 +51,7 @@ pub use run::{DaemonControl, ModelSwap, PX4_ODOMETRY_HZ, RunError, run, run_on_l
 pub use step::{
     ControlStep, IntegralAction, MAX_INTEGRAL_DT_S, MAX_MOTORS, MAX_OBSERVED_ERROR_M,
     MAX_OBSERVED_HEADING_ERROR, MAX_OBSERVED_RATE, MAX_OBSERVED_SPEED, MotorCommand,
-    StepBuildError, StepFault,
+    StepBuildError, StepFault, StepSettings,
 };
 pub use supervisor::{
     Action, ActionRecord, ESC_INTERVAL_US, FALLBACK_WINDOW_S, Input, InputRecord, JournalEntry,
@@ -63,4 +64,8 @@ pub use validate::{
     resting_command, validate_bundle,
 };
 pub use vehicle_link::{MotorSink, StateSource};
+pub use vertical::{
+    DECOUPLE_FULL_RADIUS_M, DECOUPLE_FULL_TILT, DECOUPLE_NO_RADIUS_M, DECOUPLE_NO_TILT,
+    VerticalLaw, VerticalProbe,
+};
 pub use xrce_link::{XRCE_HEARTBEAT_PERIOD, XrceSink, XrceSource, open_xrce};

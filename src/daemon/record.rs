@@ -52,7 +52,7 @@ use crate::link::VehicleEstimate;
 use super::config::DaemonConfig;
 use super::guard::{FallbackReason, GuardDecision};
 use super::reference::Reference;
-use super::step::IntegralAction;
+use super::step::{IntegralAction, StepSettings};
 use super::supervisor::JournalEntry;
 use super::tick::{Phase, StateRecord, TickRecord, TickSink};
 
@@ -173,12 +173,9 @@ pub struct RecordMeta {
     pub airframe: String,
     /// Bundle directory.
     pub bundle: String,
-    /// Feed-forward on.
-    pub feedforward: bool,
-    /// The integral action (off in records from before it existed).
-    pub integral: IntegralAction,
-    /// QP forced.
-    pub force_qp: bool,
+    /// The control step's settings (records from before a setting existed
+    /// read it as off: the integral action, the height decoupling).
+    pub step: StepSettings,
     /// The daemon's whole configuration, as the supervisor ran with it:
     /// with it the supervisor's journal is recorded (absent in records
     /// from before the journal existed).
@@ -295,17 +292,24 @@ impl McapRecorder {
                 BTreeMap::from([
                     ("airframe".to_string(), meta.airframe.clone()),
                     ("bundle".to_string(), meta.bundle.clone()),
-                    ("feedforward".to_string(), meta.feedforward.to_string()),
-                    ("integral_gain".to_string(), meta.integral.gain.to_string()),
+                    ("feedforward".to_string(), meta.step.feedforward.to_string()),
+                    (
+                        "height_decoupling".to_string(),
+                        meta.step.height_decoupling.to_string(),
+                    ),
+                    (
+                        "integral_gain".to_string(),
+                        meta.step.integral.gain.to_string(),
+                    ),
                     (
                         "integral_limit_m".to_string(),
-                        meta.integral.limit_m.to_string(),
+                        meta.step.integral.limit_m.to_string(),
                     ),
                     (
                         "integral_radius_m".to_string(),
-                        meta.integral.radius_m.to_string(),
+                        meta.step.integral.radius_m.to_string(),
                     ),
-                    ("force_qp".to_string(), meta.force_qp.to_string()),
+                    ("force_qp".to_string(), meta.step.force_qp.to_string()),
                 ]),
             )?,
             channel(
@@ -611,6 +615,18 @@ pub fn read_recording(path: &Path) -> Result<Recording, RecordError> {
     parse_recording(&bytes, path)
 }
 
+/// The daemon configuration a record carries (JSON). A key the record does
+/// not have takes its default, except the height decoupling: a record from
+/// before it existed was flown without it.
+fn daemon_config_of(json: &str) -> Result<DaemonConfig, serde_json::Error> {
+    let mut value: serde_json::Value = serde_json::from_str(json)?;
+    if let Some(map) = value.as_object_mut() {
+        map.entry("height_decoupling")
+            .or_insert(serde_json::Value::Bool(false));
+    }
+    serde_json::from_value(value)
+}
+
 /// Parses the bytes of a recording (`path` names it in errors).
 pub fn parse_recording(bytes: &[u8], path: &Path) -> Result<Recording, RecordError> {
     let mcap_err = |e: mcap::McapError| RecordError::Mcap {
@@ -664,13 +680,16 @@ pub fn parse_recording(bytes: &[u8], path: &Path) -> Result<Recording, RecordErr
                     meta = Some(RecordMeta {
                         airframe: get("airframe"),
                         bundle: get("bundle"),
-                        feedforward: get("feedforward") == "true",
-                        integral: IntegralAction {
-                            gain: get("integral_gain").parse().unwrap_or(0.0),
-                            limit_m: get("integral_limit_m").parse().unwrap_or(0.0),
-                            radius_m: get("integral_radius_m").parse().unwrap_or(0.0),
+                        step: StepSettings {
+                            feedforward: get("feedforward") == "true",
+                            height_decoupling: get("height_decoupling") == "true",
+                            integral: IntegralAction {
+                                gain: get("integral_gain").parse().unwrap_or(0.0),
+                                limit_m: get("integral_limit_m").parse().unwrap_or(0.0),
+                                radius_m: get("integral_radius_m").parse().unwrap_or(0.0),
+                            },
+                            force_qp: get("force_qp") == "true",
                         },
-                        force_qp: get("force_qp") == "true",
                         daemon: None,
                     });
                 }
@@ -684,7 +703,7 @@ pub fn parse_recording(bytes: &[u8], path: &Path) -> Result<Recording, RecordErr
                 if daemon.is_none()
                     && let Some(c) = m.channel.metadata.get("daemon_config")
                 {
-                    daemon = Some(serde_json::from_str(c).map_err(bad)?);
+                    daemon = Some(daemon_config_of(c).map_err(bad)?);
                 }
                 journal.insert(m.sequence, serde_json::from_slice(&m.data).map_err(bad)?);
             }
@@ -713,9 +732,7 @@ pub fn parse_recording(bytes: &[u8], path: &Path) -> Result<Recording, RecordErr
     let mut meta = meta.unwrap_or(RecordMeta {
         airframe: String::new(),
         bundle: String::new(),
-        feedforward: false,
-        integral: IntegralAction::OFF,
-        force_qp: false,
+        step: StepSettings::NET_ONLY,
         daemon: None,
     });
     meta.daemon = daemon;
@@ -736,4 +753,26 @@ pub fn parse_recording(bytes: &[u8], path: &Path) -> Result<Recording, RecordErr
         journal: entries,
         journal_gap,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_daemon_config_recorded_before_the_height_decoupling_reads_it_as_off() {
+        let now = serde_json::to_string(&DaemonConfig::default()).unwrap();
+        assert!(daemon_config_of(&now).unwrap().height_decoupling);
+        let mut old: serde_json::Value = serde_json::from_str(&now).unwrap();
+        old.as_object_mut().unwrap().remove("height_decoupling");
+        let old = daemon_config_of(&old.to_string()).unwrap();
+        assert!(!old.height_decoupling);
+        assert_eq!(
+            DaemonConfig {
+                height_decoupling: true,
+                ..old
+            },
+            DaemonConfig::default()
+        );
+    }
 }

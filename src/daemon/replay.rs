@@ -36,9 +36,7 @@ pub struct ReplayReport {
 }
 
 pub(crate) fn configure(step: &mut ControlStep, meta: &RecordMeta) {
-    step.set_feedforward(meta.feedforward);
-    step.set_integral(meta.integral);
-    step.guard_mut().force_fallback(meta.force_qp);
+    step.configure(&meta.step);
 }
 
 /// Replays the ticks of model 0 (the first bundle) through `step` (built

@@ -23,6 +23,7 @@ use crate::wrench::Wrench;
 use super::feedforward::FeedForward;
 use super::guard::{Guard, GuardCounts, GuardDecision};
 use super::reference::Reference;
+use super::vertical::VerticalLaw;
 
 /// Longest interval between two states over which the integral action
 /// integrates, s (a gap in the stream is not integrated across).
@@ -43,6 +44,33 @@ pub struct IntegralAction {
     pub limit_m: f64,
     /// Error below which it integrates, m.
     pub radius_m: f64,
+}
+
+/// What the daemon's settings choose about a step; the rest is the
+/// bundle's. [`ControlStep::new`] starts with [`StepSettings::NET_ONLY`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StepSettings {
+    /// The acceleration feed-forward on trajectories
+    /// ([`ControlStep::set_feedforward`]).
+    pub feedforward: bool,
+    /// The collective set from the net's own vertical law through the tilt
+    /// ([`VerticalLaw`]).
+    pub height_decoupling: bool,
+    /// The integral action on the position error.
+    pub integral: IntegralAction,
+    /// Every tick allocated by the QP (to measure the fallback).
+    pub force_qp: bool,
+}
+
+impl StepSettings {
+    /// The nets alone: no feed-forward, no height decoupling, no integral
+    /// action, the allocation net guarded as usual.
+    pub const NET_ONLY: StepSettings = StepSettings {
+        feedforward: false,
+        height_decoupling: false,
+        integral: IntegralAction::OFF,
+        force_qp: false,
+    };
 }
 
 impl IntegralAction {
@@ -125,6 +153,10 @@ pub struct ControlStep {
     /// at start-up.
     ff: FeedForward,
     feedforward: bool,
+    /// The net's vertical law, identified at start-up (`None`: the net
+    /// has none to hold height with, and its collective is flown).
+    vertical: Option<VerticalLaw>,
+    height_decoupling: bool,
     integral: IntegralAction,
     /// The integral action's reference offset, m, world ENU.
     integral_offset: Vector3<f64>,
@@ -164,6 +196,8 @@ impl ControlStep {
         let mut step = ControlStep {
             ff: FeedForward::none(),
             feedforward: false,
+            vertical: None,
+            height_decoupling: false,
             integral: IntegralAction::OFF,
             integral_offset: Vector3::zeros(),
             integral_stamp: None,
@@ -189,7 +223,55 @@ impl ControlStep {
             tau,
         );
         step.ff = ff;
+        step.vertical =
+            VerticalLaw::identify(&mut |e_z, v_z| step.vertical_force(e_z, v_z), airframe.mass);
         Ok(step)
+    }
+
+    /// The vertical force the controller asks, level, heading east, at rest
+    /// horizontally on its set-point, at height error `e_z` (m) and climb
+    /// rate `v_z` (m/s), N (identification only).
+    fn vertical_force(&mut self, e_z: f64, v_z: f64) -> Option<f64> {
+        let z = Vector3::zeros();
+        let o = self.frame.observe(
+            &Vector3::new(0.0, 0.0, e_z),
+            &Vector3::new(0.0, 0.0, v_z),
+            &nalgebra::UnitQuaternion::identity(),
+            &z,
+            &z,
+            &z,
+            0.0,
+        );
+        self.controller.run(&o, &mut self.box_raw).ok()?;
+        let c = self.box_raw.map(|c| (c as f64).clamp(-1.0, 1.0));
+        let f = self
+            .wrench_box
+            .to_wrench_with(&self.box_inverse, &c)
+            .force()
+            .z;
+        f.is_finite().then_some(f)
+    }
+
+    /// Applies the daemon's choices (feed-forward, height decoupling,
+    /// integral action, forced QP) and clears the step's state.
+    pub fn configure(&mut self, settings: &StepSettings) {
+        self.guard.force_fallback(settings.force_qp);
+        self.set_feedforward(settings.feedforward);
+        self.set_height_decoupling(settings.height_decoupling);
+        self.set_integral(settings.integral);
+    }
+
+    /// Turns the height decoupling on or off (off by default): on, near
+    /// the reference and near level, the collective is the one whose world
+    /// vertical force is the net's own vertical law ([`VerticalLaw`]), so
+    /// a horizontal manoeuvre does not move the height.
+    pub fn set_height_decoupling(&mut self, on: bool) {
+        self.height_decoupling = on;
+    }
+
+    /// The net's vertical law identified at start-up, if it has one.
+    pub fn vertical_law(&self) -> Option<&VerticalLaw> {
+        self.vertical.as_ref()
     }
 
     /// The wrench the controller asks for at position error `pe`, attitude
@@ -416,9 +498,26 @@ impl ControlStep {
             )));
         }
         let box_command = self.box_raw.map(|c| (c as f64).clamp(-1.0, 1.0));
-        let wrench = self
+        let mut wrench = self
             .wrench_box
             .to_wrench_with(&self.box_inverse, &box_command);
+        if self.height_decoupling
+            && let Some(law) = &self.vertical
+        {
+            let error = state.position - (reference.position + self.integral_offset);
+            let a_ref = if self.feedforward {
+                reference.acceleration.z
+            } else {
+                0.0
+            };
+            wrench = law.decouple(
+                &wrench,
+                &state.attitude,
+                &error,
+                state.velocity.z - reference.velocity.z,
+                a_ref,
+            );
+        }
         let net_ok = self
             .allocation
             .allocate_into(&wrench, &mut self.thrusts)

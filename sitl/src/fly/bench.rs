@@ -212,10 +212,13 @@ pub fn flight_rows(repo: &Path, realtime_s: f64) -> Result<Vec<BenchRow>, FlyErr
 
     // Flight quality, at eight headings: the worst heading is the number.
     for name in ["quad_x", "hex_x", "hex_random"] {
-        let flown = |scenario, yaw_deg: f64, feedforward: bool| {
+        // `aided`: the daemon's defaults (feed-forward, height decoupling);
+        // otherwise the net alone, as the paper flew it.
+        let flown = |scenario, yaw_deg: f64, aided: bool| {
             let mut o = FlyOptions::new(&af_path(name), &models(name), scenario);
             o.vehicle.start_yaw = yaw_deg.to_radians();
-            o.daemon.feedforward = feedforward;
+            o.daemon.feedforward = aided;
+            o.daemon.height_decoupling = aided;
             rt.block_on(fly(&o)).map(|f| f.report)
         };
         let mut hover = Vec::new();
@@ -256,7 +259,7 @@ pub fn flight_rows(repo: &Path, realtime_s: f64) -> Result<Vec<BenchRow>, FlyErr
         let paper = flown(Scenario::Lissajous, 0.0, false)?;
         rows.push(BenchRow::new(
             format!(
-                "{name} Lissajous mean tracking error without feed-forward (the paper's setting; its real flights: {})",
+                "{name} Lissajous mean tracking error without feed-forward and height decoupling (the paper's setting; its real flights: {})",
                 match name {
                     "quad_x" => "0.26 m",
                     "hex_x" => "0.17 m",

@@ -378,9 +378,7 @@ pub async fn fly_with(
             &RecordMeta {
                 airframe: airframe.name.clone(),
                 bundle: opts.models.display().to_string(),
-                feedforward: config.feedforward,
-                integral: config.integral(),
-                force_qp: config.force_qp,
+                step: config.step_settings(),
                 daemon: Some(config.clone()),
             },
         )?),

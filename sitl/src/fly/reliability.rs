@@ -560,9 +560,7 @@ pub fn reliability_rows(repo: &Path) -> Result<Vec<ReliabilityRow>, FlyError> {
         let meta = RecordMeta {
             airframe: af.name.clone(),
             bundle: models.display().to_string(),
-            feedforward: o.daemon.feedforward,
-            integral: o.daemon.integral(),
-            force_qp: false,
+            step: o.daemon.step_settings(),
             daemon: None,
         };
         write_recording(&path, &meta, &f.ticks)?;

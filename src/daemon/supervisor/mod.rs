@@ -176,9 +176,7 @@ pub struct Supervisor<'c> {
 
 /// Applies the daemon's settings to a step (the first, and each swapped in).
 fn configure(step: &mut ControlStep, config: &DaemonConfig) {
-    step.guard_mut().force_fallback(config.force_qp);
-    step.set_feedforward(config.feedforward);
-    step.set_integral(config.integral());
+    step.configure(&config.step_settings());
 }
 
 impl<'c> Supervisor<'c> {
@@ -192,6 +190,8 @@ impl<'c> Supervisor<'c> {
             heading_offset_deg = step.feedforward().heading_offset().to_degrees(),
             quasi_static_map = step.feedforward().has_map(),
             feedforward = config.feedforward,
+            vertical_law = ?step.vertical_law().map(|l| (l.k_p, l.k_d)),
+            height_decoupling = config.height_decoupling,
             "control step ready"
         );
         let period = Duration::from_secs_f64(config.period_s());

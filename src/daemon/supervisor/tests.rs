@@ -264,9 +264,7 @@ impl<'c> Rig<'c> {
             meta: RecordMeta {
                 airframe: "quad_x".into(),
                 bundle: "models/quad_x".into(),
-                feedforward: self.sup.config.feedforward,
-                integral: self.sup.config.integral(),
-                force_qp: self.sup.config.force_qp,
+                step: self.sup.config.step_settings(),
                 daemon: Some(self.sup.config.clone()),
             },
             ticks: Vec::new(),

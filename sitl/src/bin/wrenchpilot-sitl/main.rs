@@ -191,8 +191,9 @@ struct EvalArgs {
     /// settings otherwise): the net's own steady-state offset.
     #[arg(long)]
     no_integral: bool,
-    /// Daemon settings file (params/daemon.toml format) whose integral
-    /// action to fly with (default: the daemon's defaults).
+    /// Daemon settings file (params/daemon.toml format) whose control-step
+    /// settings to fly with: integral action, height decoupling, forced QP
+    /// (default: the daemon's defaults; never the feed-forward).
     #[arg(long)]
     config: Option<PathBuf>,
     /// Exit 1 (after the report) when the success rate is below this
@@ -842,14 +843,14 @@ fn eval_bundle(args: &EvalArgs, shipped: &Shipped) -> Result<()> {
             Some(p) => wrenchpilot::daemon::DaemonConfig::load(p)?,
             None => wrenchpilot::daemon::DaemonConfig::default(),
         };
-        let mut integral = settings.integral();
+        let mut step_settings = settings.step_settings();
         if args.no_integral {
-            integral = wrenchpilot::daemon::IntegralAction::OFF;
+            step_settings.integral = wrenchpilot::daemon::IntegralAction::OFF;
         }
         wrenchpilot_sitl::eval::evaluate(
             &airframe,
             bundle,
-            integral,
+            &step_settings,
             args.fidelity,
             args.episodes,
             args.duration,
