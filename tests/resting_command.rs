@@ -93,6 +93,16 @@ fn the_shipped_bundles_settle_near_the_heading_they_are_told_to_hold() {
         let (mut step, check) = wrenchpilot::daemon::validate_bundle(&af, &dir).unwrap();
         let again = resting_command(&af, &mut step).unwrap();
         assert_eq!(check.resting.collective_n, again.collective_n, "{bundle}");
+        // The check reports the vertical law the height decoupling flies:
+        // the step's own, a climb for a deficit and a damped climb, with
+        // the weight inside the force range.
+        let law = check
+            .vertical_law
+            .unwrap_or_else(|| panic!("{bundle}: no vertical law"));
+        assert_eq!(Some(&law), step.vertical_law(), "{bundle}");
+        let weight = af.mass * wrenchpilot::airframe::GRAVITY;
+        assert!(law.k_p > 0.0 && law.k_d > 0.0, "{bundle}: {law:?}");
+        assert!(law.force_min < weight && weight < law.force_max, "{bundle}: {law:?}");
         let offset = check.resting.heading_offset_deg;
         if offset.abs() > 8.0 {
             misses.push(format!("{bundle}: heading offset {offset:.1}°"));

@@ -298,6 +298,19 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     r.torque_nm[2],
                     r.heading_offset_deg
                 );
+                match &check.vertical_law {
+                    Some(l) => wrenchpilot::outln!(
+                        "  vertical law (flown by the height decoupling): k_p {:.2} /s², k_d {:.2} /s, vertical force {:.3}–{:.3} N (weight {:.3} N)",
+                        l.k_p,
+                        l.k_d,
+                        l.force_min,
+                        l.force_max,
+                        l.mass * wrenchpilot::airframe::GRAVITY
+                    ),
+                    None => wrenchpilot::outln!(
+                        "  vertical law: none identified (the net does not climb for a height deficit or damp a climb): the height decoupling flies the net's own collective"
+                    ),
+                }
             }
             Ok(ExitCode::SUCCESS)
         }

@@ -27,6 +27,7 @@ use crate::policy::{Bundle, BundleError};
 use super::probe_flight::{ProbeFlight, probe_flights};
 use super::reference::Reference;
 use super::step::{ControlStep, StepBuildError};
+use super::vertical::VerticalLaw;
 
 /// Probe states run through the control step.
 pub const PROBE_STATES: usize = 256;
@@ -60,6 +61,9 @@ pub struct BundleCheck {
     pub probe_flights: Vec<ProbeFlight>,
     /// The command at rest on the set-point.
     pub resting: RestingCommand,
+    /// The net's vertical law, which the height decoupling flies (`None`:
+    /// none identified, the net's own collective is flown).
+    pub vertical_law: Option<VerticalLaw>,
 }
 
 /// What the bundle commands resting level on its set-point (zero velocity
@@ -217,6 +221,7 @@ pub fn validate_bundle(
         thrust_gap_max: gap,
         probe_flights: Vec::new(),
         resting: RestingCommand::UNMEASURED,
+        vertical_law: None,
     };
     if check.over_bound > MAX_OVER_BOUND {
         return Err(ValidationError::Residual {
@@ -265,6 +270,7 @@ pub fn validate_bundle(
             position: [0.0; 3],
             message,
         })?;
+    check.vertical_law = step.vertical_law().copied();
     let flights = probe_flights(airframe, &mut step).unwrap_or_default();
     if let Some(bad) = flights.iter().find(|f| !f.passed()) {
         return Err(ValidationError::ProbeFlight {

@@ -49,7 +49,7 @@ pub type VerticalProbe<'a> = dyn FnMut(f64, f64) -> Option<f64> + 'a;
 /// The net's vertical law about hover: `f = m (g + a_ref − k_p e_z −
 /// k_d e_v)`, clamped to the forces the net itself asks within
 /// [`DECOUPLE_NO_RADIUS_M`] and ±2 m/s.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
 pub struct VerticalLaw {
     /// Position gain, 1/s² (`−∂a_z/∂e_z`).
     pub k_p: f64,
