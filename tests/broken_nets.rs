@@ -52,6 +52,12 @@ fn the_shipped_bundle_re_exported_passes() {
         wrenchpilot::daemon::PROBE_FLIGHTS
     );
     assert!(check.probe_flights.iter().all(|f| f.passed()));
+    // The same flights with the height decoupling, as the daemon flies.
+    assert_eq!(
+        check.decoupled_probe_flights.len(),
+        wrenchpilot::daemon::PROBE_FLIGHTS
+    );
+    assert!(check.decoupled_probe_flights.iter().all(|f| f.passed()));
 }
 
 #[test]

@@ -147,8 +147,9 @@ fn tilted_on_the_set_point_the_decoupled_vertical_force_is_the_weight() {
     // At rest on the set-point, tilted 15° about a horizontal axis (the
     // tilt of a figure eight), at eight headings, with the daemon's
     // settings: the requested body force's world vertical component is
-    // m·g to rounding (the net's vertical law at zero error), while the
-    // net alone asks something else; every bundle has a law.
+    // m·g to rounding (the law's force at zero error is the weight; this
+    // checks the wiring through the step: attitude, error, box), and every
+    // bundle has a law. What the net alone asks there is printed.
     for (bundle, frame, _) in BUNDLES {
         let af = airframe(frame);
         let load = || Bundle::load(&root().join("models").join(bundle), &af).unwrap();
@@ -194,10 +195,6 @@ fn tilted_on_the_set_point_the_decoupled_vertical_force_is_the_weight() {
             "{bundle}: the net alone is off the weight by up to {:.1} %",
             100.0 * net_worst
         );
-        assert!(
-            net_worst > 1e-6,
-            "{bundle}: the net alone already asks the weight"
-        );
     }
 }
 
@@ -206,7 +203,7 @@ fn every_bundle_follows_the_lissajous_holding_its_height_at_four_headings() {
     // Lockstep, high fidelity, the daemon's defaults (feed-forward, height
     // decoupling, integral action): measured 2026-12-22, tracking 0.06–0.15 m
     // and height within 6 mm at eight headings (without the decoupling the
-    // height swung 2–9 cm).
+    // height swung 3–9 cm).
     for (bundle, frame, _) in BUNDLES {
         for deg in [0.0, 90.0, 180.0, -90.0] {
             let r = flight(bundle, frame, Scenario::Lissajous, deg);

@@ -102,7 +102,10 @@ fn the_shipped_bundles_settle_near_the_heading_they_are_told_to_hold() {
         assert_eq!(Some(&law), step.vertical_law(), "{bundle}");
         let weight = af.mass * wrenchpilot::airframe::GRAVITY;
         assert!(law.k_p > 0.0 && law.k_d > 0.0, "{bundle}: {law:?}");
-        assert!(law.force_min < weight && weight < law.force_max, "{bundle}: {law:?}");
+        assert!(
+            law.force_min < weight && weight < law.force_max,
+            "{bundle}: {law:?}"
+        );
         let offset = check.resting.heading_offset_deg;
         if offset.abs() > 8.0 {
             misses.push(format!("{bundle}: heading offset {offset:.1}°"));

@@ -438,3 +438,29 @@ fn the_whitened_box_against_the_principal_one_on_every_table_ii_airframe() {
     }
     assert!(worst < 2.5, "{worst}");
 }
+
+#[test]
+fn the_collective_range_is_where_the_command_stays_in_the_box() {
+    // For seeded wrenches inside each shipped airframe's box, the range's
+    // ends put the largest |c_k| at 1 (to 1e-9), a collective 1 mN past
+    // either end leaves the box, and the wrench's own collective is inside.
+    let mut rng = StdRng::seed_from_u64(11);
+    for name in ["quad_x", "hex_x", "hex_random"] {
+        let problem = AllocationProblem::from_airframe(&common::shipped(name));
+        let b = WrenchBox::of(&problem).unwrap();
+        for _ in 0..100 {
+            let c: [f64; 6] = std::array::from_fn(|_| rng.random_range(-0.9..0.9));
+            let w = b.to_wrench(&c);
+            let (lo, hi) = b.collective_range(&w);
+            assert!(lo <= w.0[2] && w.0[2] <= hi, "{name}: {lo} {} {hi}", w.0[2]);
+            let worst = |fz: f64| {
+                let mut v = w;
+                v.0[2] = fz;
+                b.to_command(&v).iter().fold(0.0f64, |m, x| m.max(x.abs()))
+            };
+            assert!((worst(lo) - 1.0).abs() < 1e-9, "{name}: {}", worst(lo));
+            assert!((worst(hi) - 1.0).abs() < 1e-9, "{name}: {}", worst(hi));
+            assert!(worst(lo - 1e-3) > 1.0 && worst(hi + 1e-3) > 1.0, "{name}");
+        }
+    }
+}

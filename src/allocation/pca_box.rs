@@ -330,6 +330,31 @@ impl WrenchBox {
         c
     }
 
+    /// The body collectives `F_z` (N) for which `wrench`, its other
+    /// components kept, stays inside the box (every active `|c_k| ≤ 1`):
+    /// `(lo, hi)`, empty (`lo > hi`) when no collective does. The command
+    /// is affine in `F_z`, so each axis bounds it on one interval.
+    pub fn collective_range(&self, wrench: &Wrench) -> (f64, f64) {
+        let c0 = self.to_command(wrench);
+        let mut up = *wrench;
+        up.0[2] += 1.0;
+        let c1 = self.to_command(&up);
+        let (mut lo, mut hi) = (f64::NEG_INFINITY, f64::INFINITY);
+        for k in 0..6 {
+            let g = c1[k] - c0[k];
+            if !self.is_active(k) || g.abs() < 1e-12 {
+                if c0[k].abs() > 1.0 + 1e-12 {
+                    return (f64::INFINITY, f64::NEG_INFINITY);
+                }
+                continue;
+            }
+            let (a, b) = ((-1.0 - c0[k]) / g, (1.0 - c0[k]) / g);
+            lo = lo.max(a.min(b));
+            hi = hi.min(a.max(b));
+        }
+        (wrench.0[2] + lo, wrench.0[2] + hi)
+    }
+
     /// Distance of `w` from the box's affine subspace, in scaled units
     /// (fractions of the body axes' half-ranges).
     pub fn off_subspace(&self, wrench: &Wrench) -> f64 {

@@ -275,20 +275,25 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     100.0 * check.over_bound,
                     100.0 * check.thrust_gap_max
                 );
-                let worst = |f: fn(&wrenchpilot::daemon::ProbeFlight) -> f64| {
-                    check.probe_flights.iter().map(f).fold(0.0, f64::max)
-                };
-                wrenchpilot::outln!(
-                    "  {} closed-loop probe flights of {} s (8 headings, 0.4 m off, 10° tilt): worst final error {:.3} m (bound {}), final speed {:.3} m/s (bound {}), excursion {:.3} m (bound {})",
-                    check.probe_flights.len(),
-                    wrenchpilot::daemon::PROBE_FLIGHT_S,
-                    worst(|f| f.final_error_m),
-                    wrenchpilot::daemon::PROBE_SETTLED_M,
-                    worst(|f| f.final_speed),
-                    wrenchpilot::daemon::PROBE_SETTLED_SPEED,
-                    worst(|f| f.max_error_m),
-                    wrenchpilot::daemon::PROBE_MAX_EXCURSION_M
-                );
+                for (flights, what) in [
+                    (&check.probe_flights, ""),
+                    (&check.decoupled_probe_flights, ", height decoupled"),
+                ] {
+                    let worst = |f: fn(&wrenchpilot::daemon::ProbeFlight) -> f64| {
+                        flights.iter().map(f).fold(0.0, f64::max)
+                    };
+                    wrenchpilot::outln!(
+                        "  {} closed-loop probe flights of {} s (8 headings, 0.4 m off, 10° tilt{what}): worst final error {:.3} m (bound {}), final speed {:.3} m/s (bound {}), excursion {:.3} m (bound {})",
+                        flights.len(),
+                        wrenchpilot::daemon::PROBE_FLIGHT_S,
+                        worst(|f| f.final_error_m),
+                        wrenchpilot::daemon::PROBE_SETTLED_M,
+                        worst(|f| f.final_speed),
+                        wrenchpilot::daemon::PROBE_SETTLED_SPEED,
+                        worst(|f| f.max_error_m),
+                        wrenchpilot::daemon::PROBE_MAX_EXCURSION_M
+                    );
+                }
                 let r = &check.resting;
                 wrenchpilot::outln!(
                     "  at rest on the set-point (noise-free, no integral action): collective {:.3} N = {:.1} % of hover {:.3} N, yaw torque {:+.2e} N·m; settles {:+.1}° off the heading it is told to hold",

@@ -76,8 +76,9 @@ pub struct DaemonConfig {
     /// Height decoupled from horizontal manoeuvres: near the reference
     /// (within 0.5 m, fading out by 1 m) and near level (25°, out by 40°)
     /// the collective is set so that the world vertical force is the one
-    /// the net's own vertical law asks, identified at start-up (see
-    /// `VerticalLaw`); the net's horizontal force and torques are kept.
+    /// the net's vertical law asks (its gains identified at start-up,
+    /// about the weight: see `VerticalLaw`); the net's horizontal force
+    /// and torques are kept.
     pub height_decoupling: bool,
     /// Integral action on the position error, 1/s (0: off; see
     /// `IntegralAction`).

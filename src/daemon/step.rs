@@ -253,9 +253,12 @@ impl ControlStep {
     }
 
     /// Applies the daemon's choices (feed-forward, height decoupling,
-    /// integral action, forced QP) and clears the step's state.
+    /// integral action, forced QP) and clears the step's state. With a
+    /// rotor declared failed the QP stays forced whatever `force_qp` says
+    /// (the allocation net was trained with every rotor).
     pub fn configure(&mut self, settings: &StepSettings) {
-        self.guard.force_fallback(settings.force_qp);
+        self.guard
+            .force_fallback(settings.force_qp || !self.failed.is_empty());
         self.set_feedforward(settings.feedforward);
         self.set_height_decoupling(settings.height_decoupling);
         self.set_integral(settings.integral);
@@ -510,13 +513,19 @@ impl ControlStep {
             } else {
                 0.0
             };
-            wrench = law.decouple(
+            let decoupled = law.decouple(
                 &wrench,
                 &state.attitude,
                 &error,
                 state.velocity.z - reference.velocity.z,
                 a_ref,
             );
+            // Kept inside the box the allocation net was trained on (the
+            // net's own collective is: its command is clipped to it).
+            let (lo, hi) = self.wrench_box.collective_range(&decoupled);
+            if lo <= hi {
+                wrench.0[2] = decoupled.0[2].clamp(lo, hi);
+            }
         }
         let net_ok = self
             .allocation

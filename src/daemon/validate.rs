@@ -57,8 +57,10 @@ pub struct BundleCheck {
     pub over_bound: f64,
     /// Largest |u_net − u_qp| / (u_max − u_min) over the rotors.
     pub thrust_gap_max: f64,
-    /// The closed-loop probe flights.
+    /// The closed-loop probe flights (the nets alone).
     pub probe_flights: Vec<ProbeFlight>,
+    /// The same flights with the height decoupling on.
+    pub decoupled_probe_flights: Vec<ProbeFlight>,
     /// The command at rest on the set-point.
     pub resting: RestingCommand,
     /// The net's vertical law, which the height decoupling flies (`None`:
@@ -220,6 +222,7 @@ pub fn validate_bundle(
         },
         thrust_gap_max: gap,
         probe_flights: Vec::new(),
+        decoupled_probe_flights: Vec::new(),
         resting: RestingCommand::UNMEASURED,
         vertical_law: None,
     };
@@ -279,6 +282,19 @@ pub fn validate_bundle(
         });
     }
     check.probe_flights = flights;
+    // The same flights with the height decoupling, as the daemon flies by
+    // default: a law identified wrong must not reach the motors either.
+    step.set_height_decoupling(true);
+    let decoupled = probe_flights(airframe, &mut step).unwrap_or_default();
+    step.set_height_decoupling(false);
+    step.reset();
+    if let Some(bad) = decoupled.iter().find(|f| !f.passed()) {
+        return Err(ValidationError::ProbeFlight {
+            dir: dir.to_path_buf(),
+            flight: Box::new(bad.clone()),
+        });
+    }
+    check.decoupled_probe_flights = decoupled;
     step.guard_mut().reset_counts();
     Ok((step, check))
 }

@@ -1,12 +1,12 @@
 //! Height decoupled from the horizontal manoeuvre: the collective set so
-//! that the world's vertical force is what the controller net's own
-//! vertical law asks, whatever the tilt.
+//! that the world's vertical force is what the controller net's vertical
+//! law (its gains, about the weight) asks, whatever the tilt.
 //!
 //! A net asks its collective as a body force. Tilted to accelerate
 //! sideways, the vertical share of that force falls with the cosine of the
 //! tilt, and what the net does with its collective while it tilts is
 //! whatever training left it with: on a figure eight the shipped nets let
-//! height swing 4–9 cm on a flat reference. Here the net's vertical law is
+//! height swing 3–9 cm on a flat reference. Here the net's vertical law is
 //! identified once at start-up, level and at rest (its force per metre of
 //! height error and per m/s of climb rate, about hover), and each tick the
 //! body collective is chosen so that `(R F)_z` is exactly that law's force
@@ -48,7 +48,10 @@ pub type VerticalProbe<'a> = dyn FnMut(f64, f64) -> Option<f64> + 'a;
 
 /// The net's vertical law about hover: `f = m (g + a_ref − k_p e_z −
 /// k_d e_v)`, clamped to the forces the net itself asks within
-/// [`DECOUPLE_NO_RADIUS_M`] and ±2 m/s.
+/// [`DECOUPLE_NO_RADIUS_M`] and ±2 m/s. The gains are the net's; the hover
+/// term is the weight itself, not what the net asks at no error (a few per
+/// cent off for the shipped nets), so the decoupling also removes the
+/// net's vertical bias.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
 pub struct VerticalLaw {
     /// Position gain, 1/s² (`−∂a_z/∂e_z`).
@@ -66,8 +69,9 @@ pub struct VerticalLaw {
 impl VerticalLaw {
     /// Identifies the law of the net behind `probe` for a vehicle of
     /// `mass` (kg) by central differences about zero error; `None` when
-    /// the net does not climb for a height deficit or does not damp a
-    /// climb (no law to hold height with: the net's collective is flown).
+    /// the net does not climb for a height deficit, does not damp a climb,
+    /// or never asks less or never more than the weight over the grid (no
+    /// law to hold height with: the net's collective is flown).
     pub fn identify(probe: &mut VerticalProbe<'_>, mass: f64) -> Option<Self> {
         let h = IDENTIFY_STEP;
         let k_p = -(probe(h, 0.0)? - probe(-h, 0.0)?) / (2.0 * h) / mass;
@@ -98,8 +102,11 @@ impl VerticalLaw {
     /// (m), climb-rate error `e_v` (m/s) and the reference's vertical
     /// acceleration `a_ref` (m/s²).
     pub fn force(&self, e_z: f64, e_v: f64, a_ref: f64) -> f64 {
+        // max/min, not clamp: a hand-built law with crossed or NaN bounds
+        // must not panic.
         (self.mass * (GRAVITY + a_ref - self.k_p * e_z - self.k_d * e_v))
-            .clamp(self.force_min, self.force_max)
+            .max(self.force_min)
+            .min(self.force_max)
     }
 
     /// How much of the decoupled collective is used, in [0, 1]: 1 up to
@@ -256,6 +263,69 @@ mod tests {
             out.0[2]
         );
         assert_eq!(VerticalLaw::weight(f64::NAN, 0.0), 0.0);
+    }
+
+    #[test]
+    fn the_tilt_fades_it_out_linearly_in_the_cosine() {
+        let (full, none) = (DECOUPLE_FULL_TILT.cos(), DECOUPLE_NO_TILT.cos());
+        let mid = (0.5 * (full + none)).acos();
+        let q = UnitQuaternion::from_scaled_axis(Vector3::y() * mid);
+        let net = Wrench(Vector6::new(0.0, 0.0, 4.0, 0.0, 0.0, 0.0));
+        let out = law().decouple(&net, &q, &Vector3::zeros(), 0.0, 0.0);
+        let full_collective = MASS * GRAVITY / q.to_rotation_matrix().matrix()[(2, 2)];
+        assert!(
+            (out.0[2] - 0.5 * (full_collective + 4.0)).abs() < 1e-9,
+            "{}",
+            out.0[2]
+        );
+        assert!((VerticalLaw::weight(full, 0.0) - 1.0).abs() < 1e-12);
+        assert_eq!(VerticalLaw::weight(none, 0.0), 0.0);
+    }
+
+    #[test]
+    fn upside_down_or_with_absurd_errors_the_output_stays_finite() {
+        let net = Wrench(Vector6::new(0.1, 0.2, 4.0, 0.01, 0.0, 0.0));
+        let inverted = UnitQuaternion::from_scaled_axis(Vector3::x() * std::f64::consts::PI);
+        assert_eq!(
+            law().decouple(&net, &inverted, &Vector3::zeros(), 0.0, 0.0),
+            net
+        );
+        let sideways = UnitQuaternion::from_scaled_axis(Vector3::x() * std::f64::consts::FRAC_PI_2);
+        assert_eq!(
+            law().decouple(&net, &sideways, &Vector3::zeros(), 0.0, 0.0),
+            net
+        );
+        let level = UnitQuaternion::identity();
+        for (e_v, a_ref) in [(1e300, 0.0), (-1e300, 0.0), (0.0, 1e300), (0.0, -1e300)] {
+            let out = law().decouple(&net, &level, &Vector3::zeros(), e_v, a_ref);
+            assert!(out.is_finite(), "{e_v} {a_ref}: {out:?}");
+        }
+        let huge = Vector3::new(1e300, 0.0, 0.0);
+        assert_eq!(law().decouple(&net, &level, &huge, 0.0, 0.0), net);
+    }
+
+    #[test]
+    fn a_law_with_crossed_bounds_does_not_panic() {
+        let l = VerticalLaw {
+            force_min: 5.0,
+            force_max: 1.0,
+            ..law()
+        };
+        assert!(l.force(0.0, 0.0, 0.0).is_finite());
+        let l = VerticalLaw {
+            force_min: f64::NAN,
+            ..law()
+        };
+        assert!(l.force(0.0, 0.0, 0.0).is_finite());
+    }
+
+    #[test]
+    fn a_clamped_force_is_what_the_level_collective_asks() {
+        // 1 m below and sinking: the law saturates at the net's most.
+        let net = Wrench(Vector6::new(0.0, 0.0, 4.0, 0.0, 0.0, 0.0));
+        let level = UnitQuaternion::identity();
+        let out = law().decouple(&net, &level, &Vector3::new(0.0, 0.0, -0.45), -3.0, 0.0);
+        assert!((out.0[2] - law().force_max).abs() < 1e-12, "{}", out.0[2]);
     }
 
     #[test]

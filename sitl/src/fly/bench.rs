@@ -212,13 +212,16 @@ pub fn flight_rows(repo: &Path, realtime_s: f64) -> Result<Vec<BenchRow>, FlyErr
 
     // Flight quality, at eight headings: the worst heading is the number.
     for name in ["quad_x", "hex_x", "hex_random"] {
-        // `aided`: the daemon's defaults (feed-forward, height decoupling);
-        // otherwise the net alone, as the paper flew it.
+        // `aided`: the daemon's defaults (feed-forward, height decoupling,
+        // integral action); otherwise the net alone, as the paper flew it.
         let flown = |scenario, yaw_deg: f64, aided: bool| {
             let mut o = FlyOptions::new(&af_path(name), &models(name), scenario);
             o.vehicle.start_yaw = yaw_deg.to_radians();
             o.daemon.feedforward = aided;
             o.daemon.height_decoupling = aided;
+            if !aided {
+                o.daemon.integral_gain = 0.0;
+            }
             rt.block_on(fly(&o)).map(|f| f.report)
         };
         let mut hover = Vec::new();
@@ -243,7 +246,7 @@ pub fn flight_rows(repo: &Path, realtime_s: f64) -> Result<Vec<BenchRow>, FlyErr
         ));
         rows.push(BenchRow::at_most(
             format!(
-                "{name} Lissajous mean tracking error with feed-forward, worst of 8 headings (best {:.3} m)",
+                "{name} Lissajous mean tracking error with feed-forward and height decoupling, worst of 8 headings (best {:.3} m)",
                 best(&liss)
             ),
             worst(&liss),
@@ -259,7 +262,7 @@ pub fn flight_rows(repo: &Path, realtime_s: f64) -> Result<Vec<BenchRow>, FlyErr
         let paper = flown(Scenario::Lissajous, 0.0, false)?;
         rows.push(BenchRow::new(
             format!(
-                "{name} Lissajous mean tracking error without feed-forward and height decoupling (the paper's setting; its real flights: {})",
+                "{name} Lissajous mean tracking error of the net alone: no feed-forward, height decoupling or integral action (the paper's setting; its real flights: {})",
                 match name {
                     "quad_x" => "0.26 m",
                     "hex_x" => "0.17 m",
