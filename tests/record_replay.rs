@@ -217,3 +217,39 @@ fn a_flight_with_a_model_swap_replays_every_tick_with_its_bundle() {
         "the swap is in the journal"
     );
 }
+
+#[test]
+fn a_record_made_before_the_height_decoupling_replays_as_it_was_flown() {
+    // tests/fixtures/records/lissajous-before-height-decoupling.mcap was
+    // recorded by commit 5d0d567, before the setting existed:
+    // `wrenchpilot-sitl fly --scenario lissajous --duration 0.3 --record
+    // FILE` (quad_x, lockstep). It reads as flown without the decoupling,
+    // both in the step's settings and in the daemon configuration the
+    // supervisor is re-driven with, and replays bit for bit.
+    let path = root().join("tests/fixtures/records/lissajous-before-height-decoupling.mcap");
+    let rec = read_recording(&path).unwrap();
+    assert!(!rec.meta.step.height_decoupling);
+    let daemon = rec
+        .meta
+        .daemon
+        .as_ref()
+        .expect("the record carries its daemon config");
+    assert!(!daemon.height_decoupling);
+    assert!(rec.ticks.len() > 50, "{} ticks", rec.ticks.len());
+    let r = replay(&rec, &mut fresh_step());
+    assert_eq!((r.ticks, r.mismatches), (rec.ticks.len(), 0), "{r:?}");
+    let af = Airframe::load(&root().join("params/airframes/quad_x.toml")).unwrap();
+    let sr = replay_supervisor(&rec, fresh_step(), |bundle| {
+        validate_bundle(&af, std::path::Path::new(bundle))
+            .map(|(s, _)| s)
+            .map_err(|e| e.to_string())
+    })
+    .expect("the record carries the journal");
+    assert_eq!((sr.mismatches, &sr.stopped), (0, &None), "{sr:?}");
+    // Read as flown with the decoupling, the same ticks differ: the rule
+    // is what keeps the old record exact.
+    let mut on = rec.clone();
+    on.meta.step.height_decoupling = true;
+    let r = replay(&on, &mut fresh_step());
+    assert!(r.mismatches > 0, "{r:?}");
+}
