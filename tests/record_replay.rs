@@ -46,6 +46,19 @@ fn record(force_qp: bool, scenario: Scenario, name: &str) -> (PathBuf, usize) {
     (path, f.ticks.len())
 }
 
+/// The supervisor re-driven from `rec`'s journal, swapped-in bundles
+/// validated for `af` as the daemon validates them.
+fn supervisor_replay(
+    rec: &wrenchpilot::daemon::Recording,
+    af: &Airframe,
+) -> Option<wrenchpilot::daemon::SupervisorReplay> {
+    replay_supervisor(rec, fresh_step(), |bundle| {
+        validate_bundle(af, std::path::Path::new(bundle))
+            .map(|(s, _)| s)
+            .map_err(|e| e.to_string())
+    })
+}
+
 fn fresh_step() -> wrenchpilot::daemon::ControlStep {
     let af = Airframe::load(&root().join("params/airframes/quad_x.toml")).unwrap();
     validate_bundle(&af, &root().join("models/quad_x"))
@@ -201,12 +214,7 @@ fn a_flight_with_a_model_swap_replays_every_tick_with_its_bundle() {
     );
     // The supervisor, re-driven from the journal through the swap, does
     // what the daemon did, input for input, and ends as it ended.
-    let sr = replay_supervisor(&rec, fresh_step(), |bundle| {
-        validate_bundle(&af, std::path::Path::new(bundle))
-            .map(|(s, _)| s)
-            .map_err(|e| e.to_string())
-    })
-    .expect("a record written live carries the journal");
+    let sr = supervisor_replay(&rec, &af).expect("a record written live carries the journal");
     assert_eq!((sr.mismatches, &sr.stopped), (0, &None), "{sr:?}");
     assert!(sr.inputs > rec.ticks.len(), "{sr:?}");
     assert_eq!(sr.end, Some(f.report.daemon.end.clone()));
@@ -239,12 +247,7 @@ fn a_record_made_before_the_height_decoupling_replays_as_it_was_flown() {
     let r = replay(&rec, &mut fresh_step());
     assert_eq!((r.ticks, r.mismatches), (rec.ticks.len(), 0), "{r:?}");
     let af = Airframe::load(&root().join("params/airframes/quad_x.toml")).unwrap();
-    let sr = replay_supervisor(&rec, fresh_step(), |bundle| {
-        validate_bundle(&af, std::path::Path::new(bundle))
-            .map(|(s, _)| s)
-            .map_err(|e| e.to_string())
-    })
-    .expect("the record carries the journal");
+    let sr = supervisor_replay(&rec, &af).expect("the record carries the journal");
     assert_eq!((sr.mismatches, &sr.stopped), (0, &None), "{sr:?}");
     // Read as flown with the decoupling, the same ticks differ: the rule
     // is what keeps the old record exact.
