@@ -217,7 +217,7 @@ impl ControlStep {
         };
         let tau = airframe.rotors.iter().map(|r| r.time_constant).sum::<f64>() / n as f64;
         let ff = FeedForward::identify(
-            &mut |pe, q, w| step.policy_wrench(pe, q, w),
+            &mut |pe, q, w| step.policy_wrench(pe, Vector3::zeros(), q, w),
             airframe.mass,
             &airframe.inertia,
             tau,
@@ -232,24 +232,13 @@ impl ControlStep {
     /// horizontally on its set-point, at height error `e_z` (m) and climb
     /// rate `v_z` (m/s), N (identification only).
     fn vertical_force(&mut self, e_z: f64, v_z: f64) -> Option<f64> {
-        let z = Vector3::zeros();
-        let o = self.frame.observe(
-            &Vector3::new(0.0, 0.0, e_z),
-            &Vector3::new(0.0, 0.0, v_z),
-            &nalgebra::UnitQuaternion::identity(),
-            &z,
-            &z,
-            &z,
-            0.0,
-        );
-        self.controller.run(&o, &mut self.box_raw).ok()?;
-        let c = self.box_raw.map(|c| (c as f64).clamp(-1.0, 1.0));
-        let f = self
-            .wrench_box
-            .to_wrench_with(&self.box_inverse, &c)
-            .force()
-            .z;
-        f.is_finite().then_some(f)
+        let w = self.policy_wrench(
+            Vector3::new(0.0, 0.0, e_z),
+            Vector3::new(0.0, 0.0, v_z),
+            nalgebra::UnitQuaternion::identity(),
+            Vector3::zeros(),
+        )?;
+        Some(w.force().z)
     }
 
     /// Applies the daemon's choices (feed-forward, height decoupling,
@@ -277,16 +266,17 @@ impl ControlStep {
         self.vertical.as_ref()
     }
 
-    /// The wrench the controller asks for at position error `pe`, attitude
-    /// `q` and body rates `w`, at rest (identification only).
+    /// The wrench the controller asks for at position error `pe`, velocity
+    /// `v`, attitude `q` and body rates `w` (identification only).
     fn policy_wrench(
         &mut self,
         pe: Vector3<f64>,
+        v: Vector3<f64>,
         q: nalgebra::UnitQuaternion<f64>,
         w: Vector3<f64>,
     ) -> Option<Wrench> {
         let z = Vector3::zeros();
-        let o = self.frame.observe(&pe, &z, &q, &w, &z, &z, 0.0);
+        let o = self.frame.observe(&pe, &v, &q, &w, &z, &z, 0.0);
         self.controller.run(&o, &mut self.box_raw).ok()?;
         let c = self.box_raw.map(|c| (c as f64).clamp(-1.0, 1.0));
         let wrench = self.wrench_box.to_wrench_with(&self.box_inverse, &c);
@@ -521,10 +511,13 @@ impl ControlStep {
                 a_ref,
             );
             // Kept inside the box the allocation net was trained on (the
-            // net's own collective is: its command is clipped to it).
-            let (lo, hi) = self.wrench_box.collective_range(&decoupled);
-            if lo <= hi {
-                wrench.0[2] = decoupled.0[2].clamp(lo, hi);
+            // net's own collective is: its command is clipped to it). Far
+            // away or steep, nothing changed and nothing is computed.
+            if decoupled.0[2] != wrench.0[2] {
+                let (lo, hi) = self.wrench_box.collective_range(&decoupled);
+                if lo <= hi {
+                    wrench.0[2] = decoupled.0[2].clamp(lo, hi);
+                }
             }
         }
         let net_ok = self
