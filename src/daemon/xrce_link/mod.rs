@@ -372,18 +372,19 @@ impl Link {
     }
 
     /// `actuator_motors` answering the state stamped `time_usec` while PX4
-    /// says armed and offboard, then `offboard_control_mode`
-    /// (direct_actuator) every tick: the motors first, so the setpoint
-    /// does not wait behind the mode's send (PX4 only needs the mode
-    /// streamed).
+    /// says armed and offboard, and `offboard_control_mode`
+    /// (direct_actuator) every tick, both in one message
+    /// ([`Agent::publish_together_into`]): sent as two, the mode could
+    /// overtake the motors on the network and PX4 would drop the motors as
+    /// old.
     fn motors(&mut self, time_usec: u64, controls: &[f32]) {
+        let mut motors = std::mem::take(&mut self.motors);
+        motors.clear();
         if self.flies_offboard {
             let mut control = [f32::NAN; ACTUATOR_MOTORS_CONTROLS];
             for (c, u) in control.iter_mut().zip(controls) {
                 *c = *u;
             }
-            let mut motors = std::mem::take(&mut self.motors);
-            motors.clear();
             ActuatorMotors {
                 timestamp: 0,
                 // The sample the command answers (PX4 moves it into its
@@ -393,21 +394,44 @@ impl Link {
                 control,
             }
             .encode(&mut motors);
-            let sent = self.publish(Px4Topic::ActuatorMotors, &motors);
-            self.motors = motors;
-            if sent
-                && let Some((stamp, received)) = self.last_state
-                && stamp == time_usec
-            {
-                self.wire.push(received.elapsed().as_secs_f64());
-            }
         }
         // Streamed before offboard too, so PX4 may switch to it; the
         // motors only once it has.
         let mut mode = std::mem::take(&mut self.mode);
         mode.clear();
         OffboardControlMode::direct_actuator().encode(&mut mode);
-        self.publish(Px4Topic::OffboardControlMode, &mode);
+        let mut message = std::mem::take(&mut self.message);
+        let [motors_sent, mode_sent] = if self.flies_offboard {
+            self.agent.publish_together_into(
+                [
+                    (Px4Topic::ActuatorMotors, &motors[..]),
+                    (Px4Topic::OffboardControlMode, &mode[..]),
+                ],
+                &mut message,
+            )
+        } else {
+            let [mode_sent] = self
+                .agent
+                .publish_together_into([(Px4Topic::OffboardControlMode, &mode[..])], &mut message);
+            [false, mode_sent]
+        };
+        if !message.is_empty() {
+            self.send(&message);
+        }
+        self.message = message;
+        // What one message could not carry goes on its own.
+        let motors_sent =
+            motors_sent || (self.flies_offboard && self.publish(Px4Topic::ActuatorMotors, &motors));
+        if !mode_sent {
+            self.publish(Px4Topic::OffboardControlMode, &mode);
+        }
+        if motors_sent
+            && let Some((stamp, received)) = self.last_state
+            && stamp == time_usec
+        {
+            self.wire.push(received.elapsed().as_secs_f64());
+        }
+        self.motors = motors;
         self.mode = mode;
     }
 

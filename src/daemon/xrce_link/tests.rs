@@ -276,7 +276,13 @@ fn px4_over_xrce_udp_feeds_the_supervisor_and_gets_motors_only_in_offboard() {
         px4.status(crate::xrce::NAVIGATION_STATE_OFFBOARD).await;
         assert!(matches!(next(&mut source).await, Input::Heartbeat { .. }));
         sink.apply(std::slice::from_ref(&motors)).await;
-        let got = data(&px4.drain(60).await);
+        let messages = px4.drain(60).await;
+        assert_eq!(
+            messages.len(),
+            1,
+            "one message: the network cannot put the mode before the motors"
+        );
+        let got = data(&messages);
         assert_eq!(
             got.iter().map(|(k, _)| *k).collect::<Vec<_>>(),
             [MOTORS, OFFBOARD_MODE],

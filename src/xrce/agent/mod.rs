@@ -597,6 +597,54 @@ impl Agent {
         }
     }
 
+    /// The `samples` for PX4's readers of their topics as one best-effort
+    /// message in `out` (cleared first, its capacity reused): one sequence
+    /// number, so they arrive together or not at all. Sent as separate
+    /// messages, a later one overtaking an earlier one on the network
+    /// (UDP reorders) makes PX4's best-effort stream drop the earlier as
+    /// old: `actuator_motors` lost behind its own `offboard_control_mode`.
+    /// Returns which samples the message carries; the others (not read by
+    /// PX4, read on another or a reliable stream, or past the client's
+    /// MTU) are left for [`publish_into`](Self::publish_into). `out` is
+    /// empty when it carries none.
+    pub fn publish_together_into<const N: usize>(
+        &mut self,
+        samples: [(Px4Topic, &[u8]); N],
+        out: &mut Vec<u8>,
+    ) -> [bool; N] {
+        out.clear();
+        let mut carried = [false; N];
+        let Some(client) = self.client else {
+            return carried;
+        };
+        let mut stream = None;
+        for (k, (topic, sample)) in samples.iter().enumerate() {
+            let Some(reader) = self.readers.get(topic).copied() else {
+                continue;
+            };
+            if is_reliable(reader.stream) || stream.is_some_and(|s| s != reader.stream) {
+                continue;
+            }
+            let before = out.len();
+            if stream.is_none() {
+                stream = Some(reader.stream);
+                let seq = self.next_best_effort();
+                encode_client_header(client, reader.stream, seq, out);
+            }
+            Sample {
+                request: reader.request,
+                data: sample,
+            }
+            .push(out, id::DATA);
+            if out.len() > usize::from(client.mtu) && before > 0 {
+                out.truncate(before);
+                continue;
+            }
+            carried[k] = true;
+        }
+        carried
+    }
+
     /// The HEARTBEAT for the agent's unacknowledged replies (call every
     /// 200 ms, as eProsima's agent does).
     pub fn tick(&mut self) -> Option<Vec<u8>> {

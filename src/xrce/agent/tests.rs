@@ -339,6 +339,77 @@ fn samples_go_both_ways_with_the_right_ids_and_streams() {
 }
 
 #[test]
+fn samples_published_together_share_one_best_effort_message() {
+    let (mut a, seq) = session();
+    // PX4 also reads offboard_control_mode (reader 0x800 + 20), once it
+    // has acknowledged the writer's three STATUS.
+    a.receive(&px4_acks(7), 0);
+    let reader = px4(STREAM_RELIABLE, seq, |m| {
+        push_endpoint(m, 0x800 + 20, Px4Topic::OffboardControlMode, PARTICIPANT)
+    });
+    assert_eq!(statuses(&a.receive(&reader, 0).replies).len(), 3);
+    let read = px4(STREAM_RELIABLE, seq + 1, |m| {
+        ReadData {
+            request: req(31, ObjectId::new(0x800 + 20, kind::DATAREADER)),
+            preferred_stream: STREAM_BEST_EFFORT,
+            max_samples: Some(0xFFFF),
+        }
+        .push(m)
+    });
+    a.receive(&read, 0);
+    assert!(a.reads(Px4Topic::OffboardControlMode));
+
+    let motors: Vec<u8> = (0..66).collect();
+    let mode = [7u8; 9];
+    let mut out = Vec::new();
+    let carried = a.publish_together_into(
+        [
+            (Px4Topic::ActuatorMotors, &motors[..]),
+            (Px4Topic::VehicleCommand, &[1, 2, 3][..]),
+            (Px4Topic::OffboardControlMode, &mode[..]),
+        ],
+        &mut out,
+    );
+    assert_eq!(carried, [true, false, true], "vehicle_command is not read");
+    let (h, subs) = submessages(&out).unwrap();
+    assert_eq!((h.session_id, h.stream_id, h.sequence), (0x81, 0x01, 0));
+    let samples: Vec<_> = subs.iter().map(|s| Sample::decode(s).unwrap()).collect();
+    assert_eq!(subs.len(), 2);
+    assert!(subs.iter().all(|s| s.id == id::DATA));
+    assert_eq!(samples[0].request.object_id.id(), 0x800 + 24);
+    assert_eq!(samples[0].data, &motors[..]);
+    assert_eq!(samples[1].request.object_id.id(), 0x800 + 20);
+    assert_eq!(
+        samples[1].data,
+        &mode[..],
+        "the second submessage 4-aligned after a 66-byte sample"
+    );
+    // One sequence number per message, shared with publish.
+    let m = a.publish(Px4Topic::ActuatorMotors, &motors).unwrap();
+    assert_eq!(MessageHeader::decode(&m).unwrap().sequence, 1);
+    // What would pass the client's MTU (508) is left out, for a message
+    // of its own.
+    let big = vec![0u8; 480];
+    let carried = a.publish_together_into(
+        [
+            (Px4Topic::ActuatorMotors, &motors[..]),
+            (Px4Topic::OffboardControlMode, &big[..]),
+        ],
+        &mut out,
+    );
+    assert_eq!(carried, [true, false]);
+    assert!(out.len() <= 508);
+    assert_eq!(submessages(&out).unwrap().1.len(), 1);
+    assert_eq!(MessageHeader::decode(&out).unwrap().sequence, 2);
+    // Nothing read: nothing written, no sequence number spent.
+    let carried = a.publish_together_into([(Px4Topic::VehicleCommand, &mode[..])], &mut out);
+    assert_eq!(carried, [false]);
+    assert!(out.is_empty());
+    let m = a.publish(Px4Topic::ActuatorMotors, &motors).unwrap();
+    assert_eq!(MessageHeader::decode(&m).unwrap().sequence, 3);
+}
+
+#[test]
 fn reliable_messages_out_of_order_are_nacked_then_delivered_in_order() {
     let (mut a, next) = session();
     let create = |seq: u16, n: u16| {
