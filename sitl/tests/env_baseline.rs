@@ -9,7 +9,8 @@ use nalgebra::Vector3;
 use wrenchpilot::Airframe;
 use wrenchpilot::policy::{AllocationKind, NetAllocator};
 use wrenchpilot_sitl::env::{
-    EnvConfig, FrozenAllocation, GeometricController, GeometricGains, RewardTable, VecEnv,
+    DomainRandomization, EnvConfig, FrozenAllocation, GeometricController, GeometricGains,
+    RewardTable, VecEnv,
 };
 use wrenchpilot_sitl::plant::Fidelity;
 
@@ -66,5 +67,65 @@ fn the_geometric_baseline_reaches_the_set_point() {
         let (rate, _) = fly(name, fidelity);
         println!("{name} {}: success {:.1}%", fidelity.name(), 100.0 * rate);
         assert!(rate >= 0.9, "{name} {}: success {rate}", fidelity.name());
+    }
+}
+
+/// quad_x's batch in high fidelity with domain randomization, commands
+/// delayed by up to `delay_max_s`.
+fn randomized_env(delay_max_s: f64) -> VecEnv {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let af = Airframe::load(&root.join("params/airframes/quad_x.toml")).unwrap();
+    let net = NetAllocator::load(
+        &root.join("models/quad_x"),
+        AllocationKind::Unconstrained,
+        &af,
+    )
+    .unwrap();
+    let frozen = FrozenAllocation::from_onnx(net.net()).unwrap();
+    let reward = RewardTable::shipped().unwrap().paper;
+    let mut cfg = EnvConfig::new(8, Fidelity::High, reward, 3);
+    cfg.stagger = false;
+    cfg.randomization = Some(DomainRandomization {
+        command_delay_max_s: delay_max_s,
+        ..DomainRandomization::default()
+    });
+    VecEnv::new(&af, frozen, cfg).unwrap()
+}
+
+#[test]
+fn a_command_delay_keeps_the_initial_states_and_reaches_the_motors_late() {
+    let mut plain = randomized_env(0.0);
+    let mut late = randomized_env(0.02);
+    let mut again = randomized_env(0.02);
+    assert_eq!(
+        plain.observations(),
+        late.observations(),
+        "the delays are drawn from a stream of their own"
+    );
+    // A roll command every environment starts from hover.
+    let actions: Vec<f32> = (0..8)
+        .flat_map(|_| [0.0, 0.0, 0.3, 0.5, 0.0, 0.0])
+        .collect();
+    let start: Vec<f64> = (0..8)
+        .map(|e| plain.state(e).unwrap().body_rates.x)
+        .collect();
+    for step in 0..3 {
+        plain.step(&actions).unwrap();
+        late.step(&actions).unwrap();
+        again.step(&actions).unwrap();
+        assert_eq!(plain.thrusts(), late.thrusts(), "the same commands");
+        assert_eq!(late.observations(), again.observations(), "deterministic");
+        for (e, w0) in start.iter().enumerate() {
+            let (p, l) = (plain.state(e).unwrap(), late.state(e).unwrap());
+            // The motors get the roll later: the delayed vehicle has
+            // gained less roll rate (a draw of 0 s aside, which no
+            // environment got here).
+            assert!(
+                l.body_rates.x - w0 < p.body_rates.x - w0,
+                "step {step}, env {e}: {} vs {}",
+                l.body_rates.x - w0,
+                p.body_rates.x - w0
+            );
+        }
     }
 }

@@ -37,11 +37,15 @@ use wrenchpilot::policy::{OBSERVATION_WIDTH, ObservationFrame, OnnxNet};
 use super::reward::{RewardInputs, RewardWeights};
 use crate::nn::{Activation, Mlp, MlpShape, Workspace};
 use crate::plant::{
-    BatchPlant, Fidelity, PlantConfig, PlantError, RigidBodyState, SensorNoise, VehicleState,
+    BatchPlant, CommandDelay, Fidelity, PlantConfig, PlantError, RigidBodyState, SensorNoise,
+    VehicleState,
 };
 
 /// Width of an action (a box command).
 pub const ACTION_WIDTH: usize = 6;
+
+/// Mixed into the seed of the command delays' draws (their own stream).
+const DELAY_SEED: u64 = 0x6465_6c61_7973;
 
 /// Initial-state distribution; each component uniform in ±the value.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -156,6 +160,12 @@ pub struct DomainRandomization {
     pub time_constant: f64,
     /// Number of shards (distinct airframes; default 8).
     pub shards: usize,
+    /// Longest transport delay of the motor commands, s: each episode
+    /// draws its delay uniformly in `[0, this]` ([`CommandDelay`]), so the
+    /// policy learns to fly with the latency a companion computer's link,
+    /// the autopilot and the ESCs add (default 0: none). Drawn from a
+    /// stream of its own: the initial states are those without it.
+    pub command_delay_max_s: f64,
 }
 
 impl Default for DomainRandomization {
@@ -166,6 +176,7 @@ impl Default for DomainRandomization {
             thrust_coeff: 0.05,
             time_constant: 0.2,
             shards: 8,
+            command_delay_max_s: 0.0,
         }
     }
 }
@@ -369,6 +380,11 @@ pub struct VecEnv {
     steps: Vec<u32>,
     episode_return: Vec<f64>,
     rng: StdRng,
+    /// Per environment, its commands on their way to the motors (empty
+    /// without a command delay).
+    delays: Vec<CommandDelay>,
+    /// The delays' draws.
+    delay_rng: StdRng,
     result: StepResult,
     deviation: Vec<f64>,
 }
@@ -435,6 +451,13 @@ impl VecEnv {
             start += count;
         }
         let n_envs = config.n_envs;
+        let delay_max = config.randomization.map_or(0.0, |r| r.command_delay_max_s);
+        let delays = if delay_max > 0.0 {
+            let line = CommandDelay::new(n, delay_max, config.dt)?;
+            vec![line; n_envs]
+        } else {
+            Vec::new()
+        };
         let shard_cmds = shards
             .iter()
             .map(|s| vec![0.0; s.plant.n_envs() * n])
@@ -452,6 +475,8 @@ impl VecEnv {
             steps: vec![0; n_envs],
             episode_return: vec![0.0; n_envs],
             rng,
+            delays,
+            delay_rng: StdRng::seed_from_u64(config.seed ^ DELAY_SEED),
             result: StepResult {
                 reward: vec![0.0; n_envs],
                 terminated: vec![false; n_envs],
@@ -533,7 +558,9 @@ impl VecEnv {
         })
     }
 
-    /// Puts every environment back where [`VecEnv::snapshot`] found it.
+    /// Puts every environment back where [`VecEnv::snapshot`] found it
+    /// (with a command delay, bit for bit only without one: the commands
+    /// in flight are not in the snapshot).
     pub fn restore(&mut self, snap: &EnvSnapshot) -> Result<(), EnvError> {
         let n_envs = self.config.n_envs;
         let stride = 13 + self.rotors;
@@ -560,6 +587,11 @@ impl VecEnv {
             self.shards[shard]
                 .plant
                 .restore_exact(local, &state, &x[13..])?;
+            // Not in a snapshot: the commands in flight. The line restarts
+            // full of the restored thrusts, as after a reset.
+            if let Some(line) = self.delays.get_mut(e) {
+                line.refill(&x[13..]);
+            }
         }
         self.steps.copy_from_slice(&snap.steps);
         self.episode_return.copy_from_slice(&snap.episode_return);
@@ -590,6 +622,14 @@ impl VecEnv {
         let (shard, local) = self.locate(e);
         let shard = &mut self.shards[shard];
         shard.plant.reset_with_thrusts(local, state, &shard.hover)?;
+        if let Some(line) = self.delays.get_mut(e) {
+            let max = self
+                .config
+                .randomization
+                .map_or(0.0, |r| r.command_delay_max_s);
+            let d = self.delay_rng.random_range(0.0..=max);
+            line.reset(d, self.config.dt, &shard.hover);
+        }
         self.steps[e] = 0;
         self.episode_return[e] = 0.0;
         self.write_obs(e, &state);
@@ -637,6 +677,10 @@ impl VecEnv {
             let start = shard.start * n;
             for (c, u) in cmds.iter_mut().zip(&self.thrusts[start..]) {
                 *c = u * shard.gain;
+            }
+            let lines = self.delays.iter_mut().skip(shard.start);
+            for (line, cmd) in lines.zip(cmds.chunks_mut(n)) {
+                line.apply(cmd);
             }
             shard.plant.step(cmds)?;
         }

@@ -226,6 +226,14 @@ pub struct FlyReport {
     /// Mean heading of the true attitude minus the reference heading over
     /// the last 3 s, degrees (wrapped to ±180).
     pub heading_offset_deg: f64,
+    /// RMS of the true roll and pitch body rates at the ticks of the last
+    /// 3 s, rad/s: a few tenths in a steady hover; a limit cycle (more
+    /// latency than the net tolerates) shows as rad/s with the motors
+    /// swinging end to end.
+    pub tilt_rate_rms: f64,
+    /// The vehicle's added transport delay of the motor commands, ms
+    /// (`fly --command-delay`).
+    pub command_delay_ms: f64,
     /// Ticks on which the guard replaced the allocation net.
     pub guard_fallbacks: u64,
     /// State frame received → setpoint frame sent, µs.
@@ -577,6 +585,11 @@ fn summarize(
             last.iter().sum::<f64>() / last.len() as f64
         }
     };
+    let tilt_rates: Vec<f64> = offboard_truth(ticks, truth)
+        .into_iter()
+        .filter(|(k, _)| k.t >= flight_s - STEADY_WINDOW_S)
+        .map(|(_, s)| s.state.body_rates.xy().norm_squared())
+        .collect();
     let tracked: Vec<f64> = errors
         .iter()
         .filter(|(t, _)| *t >= TRACKING_FROM_S)
@@ -601,6 +614,8 @@ fn summarize(
         tracking_error_max: tracked.iter().copied().fold(f64::NAN, f64::max),
         height_error_max,
         heading_offset_deg,
+        tilt_rate_rms: mean(&tilt_rates).sqrt(),
+        command_delay_ms: opts.vehicle.command_delay_s * 1e3,
         guard_fallbacks: daemon.guard.fallbacks(),
         latency_us: daemon.latency_us,
         compute_us: daemon.compute_us,

@@ -7,11 +7,13 @@
 //!        ─► RK4 over ṗ = v, v̇ = R F/m + g, q̇ = ½ q⊗ω, ω̇ = J⁻¹(τ − ω×Jω) ─► state ─► sensors
 //! ```
 //!
+//! [`CommandDelay`] delays the commands on their way to the motors.
 //! [`Plant`] steps one vehicle; [`BatchPlant`] steps many with the same
 //! arithmetic (bit-identical trajectories) in chunked structure-of-arrays
 //! form over rayon.
 
 mod batch;
+mod delay;
 mod error;
 mod fidelity;
 pub mod inputs;
@@ -32,6 +34,7 @@ mod test_support;
 mod tests;
 
 pub use batch::BatchPlant;
+pub use delay::CommandDelay;
 pub use error::PlantError;
 pub use fidelity::{Fidelity, UnknownFidelity};
 pub use integrator::{StageWrench, StepWrenches, rk4_step};

@@ -34,7 +34,9 @@ use wrenchpilot::link::{
 };
 
 use crate::env::{GeometricController, GeometricGains};
-use crate::plant::{Fidelity, Gusts, Plant, PlantConfig, PlantError, VehicleState, Wind};
+use crate::plant::{
+    CommandDelay, Fidelity, Gusts, Plant, PlantConfig, PlantError, VehicleState, Wind,
+};
 
 /// How long a setpoint keeps offboard alive, and how recent one must be to
 /// enter offboard, s (PX4's COM_OF_LOSS_T is 1 s by default; 0.5 s here).
@@ -105,6 +107,10 @@ pub struct VehicleConfig {
     /// How long offboard survives without setpoints, and how recent one
     /// must be to enter it, s (PX4's COM_OF_LOSS_T; [`OFFBOARD_TIMEOUT_S`]).
     pub offboard_timeout_s: f64,
+    /// Transport delay of offboard motor commands on their way to the
+    /// motors (state age, link, autopilot, ESC), s; 0 by default. Applied
+    /// per physics step ([`CommandDelay`]), so it adds to the link's own.
+    pub command_delay_s: f64,
 }
 
 /// What a simulated pilot does with the mode switch, each on the wall
@@ -135,6 +141,7 @@ impl Default for VehicleConfig {
             keep_truth: true,
             start_offboard: false,
             offboard_timeout_s: OFFBOARD_TIMEOUT_S,
+            command_delay_s: 0.0,
         }
     }
 }
@@ -194,6 +201,10 @@ pub struct SimVehicle {
     thrust_max: Vec<f64>,
     thrust_min: Vec<f64>,
     cmd: Vec<f64>,
+    /// Offboard commands on their way to the motors.
+    delay: CommandDelay,
+    /// Whether the last physics step flew an offboard command.
+    delayed_last_step: bool,
     mode: Px4Mode,
     armed: bool,
     hold_at: Vector3<f64>,
@@ -259,6 +270,8 @@ impl SimVehicle {
             thrust_min: problem.thrust_min().iter().copied().collect(),
             plant,
             cmd: vec![0.0; n],
+            delay: CommandDelay::new(n, config.command_delay_s, dt)?,
+            delayed_last_step: false,
             mode: Px4Mode::Hold,
             armed: config.start_armed,
             hold_at: config.start,
@@ -598,6 +611,17 @@ impl SimVehicle {
         }
         match (self.mode, self.setpoint) {
             (Px4Mode::Offboard, Some(controls)) => {
+                let previous = self.plant.rotor_thrusts();
+                if !self.delayed_last_step {
+                    // Before the first offboard command arrived, the
+                    // motors flew what they fly now.
+                    self.delay.reset(
+                        self.config.command_delay_s,
+                        1.0 / self.config.rate_hz,
+                        previous,
+                    );
+                    self.delayed_last_step = true;
+                }
                 for i in 0..self.cmd.len() {
                     let c = controls.get(i).copied().unwrap_or(f32::NAN);
                     self.cmd[i] = if c.is_finite() {
@@ -606,8 +630,10 @@ impl SimVehicle {
                         self.thrust_min[i]
                     };
                 }
+                self.delay.apply(&mut self.cmd);
             }
             _ => {
+                self.delayed_last_step = false;
                 let w = self
                     .hold_ctrl
                     .wrench(&self.plant.measured_state(), &self.hold_at);
@@ -939,6 +965,63 @@ mod tests {
         }
         assert_eq!(ack(&mut v, -1.0), MavResult::MAV_RESULT_ACCEPTED);
         assert_eq!(odometry_count(&mut v, now), 0, "−1 disables");
+    }
+
+    #[test]
+    fn a_command_delay_has_the_motors_fly_each_offboard_command_that_much_later() {
+        let vehicle = |delay_s: f64| {
+            SimVehicle::new(
+                &quad(),
+                VehicleConfig {
+                    start_offboard: true,
+                    command_delay_s: delay_s,
+                    ..VehicleConfig::default()
+                },
+            )
+            .unwrap()
+        };
+        // 8 ms at 250 Hz: two physics steps exactly.
+        let (mut now_, mut late) = (vehicle(0.0), vehicle(0.008));
+        let mut controls = [f32::NAN; 8];
+        controls[..4].copy_from_slice(&[1.0, 0.2, 0.3, 0.4]);
+        let setpoint = MavMessage::SET_ACTUATOR_CONTROL_TARGET(
+            mavlink::dialects::common::SET_ACTUATOR_CONTROL_TARGET_DATA {
+                time_usec: 0,
+                controls,
+                group_mlx: 0,
+                target_system: 0,
+                target_component: 0,
+            },
+        );
+        for v in [&mut now_, &mut late] {
+            v.step().unwrap();
+            v.handle(&setpoint, (1, 191), Instant::now());
+            for _ in 0..6 {
+                v.step().unwrap();
+            }
+        }
+        let thrusts =
+            |v: &SimVehicle| -> Vec<[f64; 8]> { v.truth().iter().map(|s| s.thrusts).collect() };
+        let (a, b) = (thrusts(&now_), thrusts(&late));
+        assert_eq!(a.len(), 7);
+        assert!(a[1][0] > a[0][0], "the undelayed motor 0 spins up at once");
+        // The hover command in f32 moves the thrust by ~1e-9 N a step: the
+        // comparisons allow 1e-6 N.
+        let close = |x: &[f64; 8], y: &[f64; 8]| x.iter().zip(y).all(|(p, q)| (p - q).abs() < 1e-6);
+        assert!(close(&b[1], &a[0]), "still the command before");
+        assert!(close(&b[2], &a[0]));
+        for k in 3..7 {
+            assert!(
+                close(&b[k], &a[k - 2]),
+                "step {k}: two steps late: {:?} vs {:?}",
+                b[k],
+                a[k - 2]
+            );
+        }
+        assert!(
+            a[3][0] - a[0][0] > 0.01,
+            "a change the tolerance cannot hide"
+        );
     }
 
     #[test]

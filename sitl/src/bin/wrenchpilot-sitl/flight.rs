@@ -72,6 +72,12 @@ pub struct FlyArgs {
     /// correlation, seeded by --seed.
     #[arg(long)]
     gusts: Option<String>,
+    /// Transport delay of the daemon's motor commands on their way to the
+    /// vehicle's motors, ms (state age, link, autopilot, ESC; within
+    /// [0, 100]), on top of the link's own: to measure how much a bundle
+    /// tolerates. Deterministic in lockstep.
+    #[arg(long, default_value_t = 0.0, value_parser = wrenchpilot::arg_range::real(0.0, 100.0))]
+    command_delay: f64,
     /// MAVLink 2 signing key file for both ends (mode 0600; see `wrenchpilot
     /// run --signing-key`).
     #[arg(long)]
@@ -112,6 +118,7 @@ pub fn fly_cmd(args: &FlyArgs, shipped: &Shipped) -> Result<()> {
     opts.vehicle.rate_hz = args.rate;
     opts.vehicle.seed = args.seed;
     opts.vehicle.start_yaw = args.yaw.to_radians();
+    opts.vehicle.command_delay_s = args.command_delay * 1e-3;
     opts.record = args.record.clone();
     if let Some(g) = &args.gusts {
         opts.vehicle.faults.gusts = Some(parse_gusts(g, args.seed)?);
@@ -145,11 +152,12 @@ pub fn fly_cmd(args: &FlyArgs, shipped: &Shipped) -> Result<()> {
             r.handed_back
         );
         wrenchpilot::outln!(
-            "  steady-state error {:.3} m | tracking error mean {:.3} m, max {:.3} m | heading offset {:.1}° | guard fallbacks {} | deadline misses {}",
+            "  steady-state error {:.3} m | tracking error mean {:.3} m, max {:.3} m | heading offset {:.1}° | tilt rate rms {:.2} rad/s | guard fallbacks {} | deadline misses {}",
             r.steady_state_error,
             r.tracking_error_mean,
             r.tracking_error_max,
             r.heading_offset_deg,
+            r.tilt_rate_rms,
             r.guard_fallbacks,
             r.deadline_misses
         );

@@ -218,6 +218,11 @@ struct TrainArgs {
     /// Plant fidelity; high turns on domain randomization too.
     #[arg(long, default_value = "low")]
     fidelity: Fidelity,
+    /// With `--fidelity high`: the longest transport delay of the motor
+    /// commands, ms; each episode draws its own uniformly in [0, this]
+    /// (the latency of a companion link, the autopilot and the ESCs).
+    #[arg(long, default_value_t = 0.0, value_parser = wrenchpilot::arg_range::real(0.0, 100.0))]
+    command_delay_max: f64,
     /// Reward setting: paper or position-only.
     #[arg(long, default_value = "paper")]
     reward: String,
@@ -734,7 +739,12 @@ fn train_controller(args: &TrainArgs) -> Result<()> {
     opts.reward = args.reward.parse().map_err(|e: String| anyhow!(e))?;
     opts.reward_file = args.reward_file.clone();
     if args.fidelity == Fidelity::High {
-        opts.randomization = Some(DomainRandomization::default());
+        opts.randomization = Some(DomainRandomization {
+            command_delay_max_s: args.command_delay_max * 1e-3,
+            ..DomainRandomization::default()
+        });
+    } else if args.command_delay_max > 0.0 {
+        anyhow::bail!("--command-delay-max is domain randomization: it needs --fidelity high");
     }
     opts.init_from = args.init_from.clone();
     opts.resume = args.resume.clone();
