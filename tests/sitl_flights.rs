@@ -106,6 +106,32 @@ fn quad_follows_the_lissajous_better_with_feedforward() {
 }
 
 #[test]
+fn latency_compensation_removes_the_limit_cycle_a_command_delay_starts() {
+    // 8 ms between the state and the thrust that answers it, at PX4's
+    // 100 Hz odometry: the shipped net limit-cycles in roll and pitch
+    // (README: 3.0 rad/s rms) unless the daemon predicts over it (0.18).
+    let fly_with = |compensated_ms: f64| {
+        let mut o = options("quad_x", Scenario::Hover);
+        o.vehicle.rate_hz = 100.0;
+        o.vehicle.command_delay_s = 0.008;
+        o.daemon.latency_compensation_ms = compensated_ms;
+        o.duration_s = Some(6.0);
+        let f = go(&o);
+        assert_eq!(f.report.end, EndReason::Completed, "{:?}", f.report);
+        f.report.tilt_rate_rms
+    };
+    let (raw, compensated) = (fly_with(0.0), fly_with(8.0));
+    assert!(
+        raw > 1.5,
+        "the delay no longer starts a limit cycle: {raw} rad/s"
+    );
+    assert!(
+        compensated < 0.4,
+        "compensated: {compensated} rad/s (uncompensated {raw})"
+    );
+}
+
+#[test]
 fn lockstep_flights_replay_identically() {
     let a = go(&options("quad_x", Scenario::Step));
     let b = go(&options("quad_x", Scenario::Step));

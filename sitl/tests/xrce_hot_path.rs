@@ -123,6 +123,8 @@ fn odometry_in_and_actuator_motors_out_allocate_nothing_once_warm() {
     let mut received = Received::default();
     let mut motors = Vec::with_capacity(ActuatorMotors::SIZE);
     let mut message = Vec::with_capacity(256);
+    let mut mode = Vec::new();
+    wrenchpilot::xrce::OffboardControlMode::direct_actuator().encode(&mut mode);
     let mut states = 0;
     let mut tick = |datagram: &[u8], states: &mut usize| {
         agent.receive_into(datagram, 0, &mut received);
@@ -143,7 +145,16 @@ fn odometry_in_and_actuator_motors_out_allocate_nothing_once_warm() {
                     control: [0.5; ACTUATOR_MOTORS_CONTROLS],
                 }
                 .encode(&mut motors);
-                assert!(agent.publish_into(Px4Topic::ActuatorMotors, &motors, &mut message));
+                // As the daemon sends them: the motors and the mode in one
+                // message.
+                let [sent, _] = agent.publish_together_into(
+                    [
+                        (Px4Topic::ActuatorMotors, &motors[..]),
+                        (Px4Topic::OffboardControlMode, &mode[..]),
+                    ],
+                    &mut message,
+                );
+                assert!(sent);
             }
         }
     };

@@ -80,6 +80,11 @@ pub struct DaemonConfig {
     /// about the weight: see `VerticalLaw`); the net's horizontal force
     /// and torques are kept.
     pub height_decoupling: bool,
+    /// The latency between the state the vehicle estimated and the thrust
+    /// that answers it, ms (state age, link, autopilot, ESCs; 0: not
+    /// compensated): the net is shown the state predicted this far ahead
+    /// under the commands already sent (see `LatencyCompensation`).
+    pub latency_compensation_ms: f64,
     /// Integral action on the position error, 1/s (0: off; see
     /// `IntegralAction`).
     pub integral_gain: f64,
@@ -147,6 +152,7 @@ impl Default for DaemonConfig {
             arm: true,
             feedforward: true,
             height_decoupling: true,
+            latency_compensation_ms: 0.0,
             integral_gain: DEFAULT_INTEGRAL.gain,
             integral_limit_m: DEFAULT_INTEGRAL.limit_m,
             integral_radius_m: DEFAULT_INTEGRAL.radius_m,
@@ -225,6 +231,7 @@ impl DaemonConfig {
             height_decoupling: self.height_decoupling,
             integral: self.integral(),
             force_qp: self.force_qp,
+            latency_s: self.latency_compensation_ms * 1e-3,
         }
     }
 
@@ -392,6 +399,13 @@ impl DaemonConfig {
             1.0,
             1e6,
             "must be within 1..=1000000",
+        )?;
+        range(
+            "latency_compensation_ms",
+            self.latency_compensation_ms,
+            0.0,
+            super::latency::MAX_LATENCY_S * 1e3,
+            "must be within 0..=50 ms",
         )?;
         range(
             "integral_gain",

@@ -8,6 +8,7 @@ mod config;
 mod envelope;
 mod feedforward;
 mod guard;
+mod latency;
 mod mavlink_link;
 mod mcap_lengths;
 mod probe_flight;
@@ -30,6 +31,7 @@ pub use config::{ConfigError, DaemonConfig, Engage};
 pub use envelope::{Breach, Envelope};
 pub use feedforward::{FeedForward, MAP_HALF_WIDTH_M};
 pub use guard::{BOUND_TOLERANCE, FallbackReason, Guard, GuardCounts, GuardDecision};
+pub use latency::{LatencyCompensation, MAX_LATENCY_S};
 pub use mavlink_link::{MavlinkSink, MavlinkSource, open_mavlink};
 pub use mcap_lengths::first_bad_record;
 pub use probe_flight::{

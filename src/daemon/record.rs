@@ -298,6 +298,10 @@ impl McapRecorder {
                         meta.step.height_decoupling.to_string(),
                     ),
                     (
+                        "latency_compensation_ms".to_string(),
+                        (meta.step.latency_s * 1e3).to_string(),
+                    ),
+                    (
                         "integral_gain".to_string(),
                         meta.step.integral.gain.to_string(),
                     ),
@@ -689,6 +693,9 @@ pub fn parse_recording(bytes: &[u8], path: &Path) -> Result<Recording, RecordErr
                                 radius_m: get("integral_radius_m").parse().unwrap_or(0.0),
                             },
                             force_qp: get("force_qp") == "true",
+                            // A record from before it existed: none.
+                            latency_s: get("latency_compensation_ms").parse::<f64>().unwrap_or(0.0)
+                                * 1e-3,
                         },
                         daemon: None,
                     });

@@ -22,6 +22,7 @@ use crate::wrench::Wrench;
 
 use super::feedforward::FeedForward;
 use super::guard::{Guard, GuardCounts, GuardDecision};
+use super::latency::LatencyCompensation;
 use super::reference::Reference;
 use super::vertical::VerticalLaw;
 
@@ -60,6 +61,9 @@ pub struct StepSettings {
     pub integral: IntegralAction,
     /// Every tick allocated by the QP (to measure the fallback).
     pub force_qp: bool,
+    /// The latency compensated, s (0: none): the net is shown the state
+    /// this far ahead ([`LatencyCompensation`]).
+    pub latency_s: f64,
 }
 
 impl StepSettings {
@@ -70,6 +74,7 @@ impl StepSettings {
         height_decoupling: false,
         integral: IntegralAction::OFF,
         force_qp: false,
+        latency_s: 0.0,
     };
 }
 
@@ -157,6 +162,8 @@ pub struct ControlStep {
     /// has none to hold height with, and its collective is flown).
     vertical: Option<VerticalLaw>,
     height_decoupling: bool,
+    /// The state predicted over the link's latency (none by default).
+    latency: LatencyCompensation,
     integral: IntegralAction,
     /// The integral action's reference offset, m, world ENU.
     integral_offset: Vector3<f64>,
@@ -198,6 +205,7 @@ impl ControlStep {
             feedforward: false,
             vertical: None,
             height_decoupling: false,
+            latency: LatencyCompensation::new(airframe, 0.0),
             integral: IntegralAction::OFF,
             integral_offset: Vector3::zeros(),
             integral_stamp: None,
@@ -250,6 +258,7 @@ impl ControlStep {
             .force_fallback(settings.force_qp || !self.failed.is_empty());
         self.set_feedforward(settings.feedforward);
         self.set_height_decoupling(settings.height_decoupling);
+        self.latency.set_latency(settings.latency_s);
         self.set_integral(settings.integral);
     }
 
@@ -361,6 +370,7 @@ impl ControlStep {
     pub fn reset(&mut self) {
         self.integral_offset = Vector3::zeros();
         self.integral_stamp = None;
+        self.latency.reset();
     }
 
     fn integrate(&mut self, state: &VehicleEstimate, reference: &Reference) {
@@ -447,6 +457,8 @@ impl ControlStep {
     ) -> Result<MotorCommand, StepFault> {
         check_state(state)?;
         check_reference(reference)?;
+        let predicted = self.latency.predict(state, &self.problem);
+        let state = &predicted;
         self.integrate(state, reference);
         let mut target = reference.position + self.integral_offset;
         if self.feedforward {
@@ -528,6 +540,7 @@ impl ControlStep {
         for &i in &self.failed {
             self.thrusts[i] = self.problem.thrust_min()[i];
         }
+        self.latency.commanded(&self.thrusts);
         let achieved = self.problem.achieved(&self.thrusts);
         let n = self.thrusts.len();
         let mut command = MotorCommand {
