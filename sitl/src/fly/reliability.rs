@@ -206,6 +206,11 @@ pub fn reliability_rows(repo: &Path) -> Result<Vec<ReliabilityRow>, FlyError> {
         let mut o = base(Scenario::Hover);
         o.transport = super::Transport::Xrce;
         o.px4_time_sync = false;
+        // The jitter adds up to 5 ms each way to PX4's 100 Hz odometry
+        // phase: set up for it, as a lossy link should be (uncompensated,
+        // the net's latency limit cycle decides the hover error: README,
+        // `fly --command-delay`).
+        o.daemon.latency_compensation_ms = 10.0;
         o.pacing = pacing;
         o.duration_s = Some(seconds);
         o.link_faults = Some(faults);
