@@ -23,10 +23,10 @@
 //! over a few milliseconds those move the state by far less than the
 //! sensors' noise.
 
-use nalgebra::{Matrix3, UnitQuaternion, Vector3};
+use nalgebra::UnitQuaternion;
 
+use super::body_model::BodyModel;
 use crate::Airframe;
-use crate::airframe::GRAVITY;
 use crate::allocation::AllocationProblem;
 use crate::link::VehicleEstimate;
 
@@ -47,11 +47,8 @@ fn clamp_latency(latency_s: f64) -> f64 {
 #[derive(Clone, Debug)]
 pub struct LatencyCompensation {
     latency_s: f64,
-    mass: f64,
-    inertia: Matrix3<f64>,
-    inertia_inverse: Matrix3<f64>,
-    /// Motor time constants, s (0: no lag).
-    time_constant: Vec<f64>,
+    /// `None` for an inertia that cannot be inverted: no prediction.
+    model: Option<BodyModel>,
     /// The modelled thrusts at the last state's stamp, N.
     motors: Vec<f64>,
     /// The last command sent, N (valid once `has_command`).
@@ -70,13 +67,9 @@ impl LatencyCompensation {
     /// for `airframe`.
     pub fn new(airframe: &Airframe, latency_s: f64) -> Self {
         let n = airframe.rotor_count();
-        let inertia = airframe.inertia;
         LatencyCompensation {
             latency_s: clamp_latency(latency_s),
-            mass: airframe.mass,
-            inertia,
-            inertia_inverse: inertia.try_inverse().unwrap_or_else(Matrix3::zeros),
-            time_constant: airframe.rotors.iter().map(|r| r.time_constant).collect(),
+            model: BodyModel::new(airframe),
             motors: vec![0.0; n],
             command: vec![0.0; n],
             has_command: false,
@@ -117,13 +110,6 @@ impl LatencyCompensation {
         self.command.copy_from_slice(thrusts);
     }
 
-    fn lag(motors: &mut [f64], command: &[f64], tau: &[f64], dt: f64) {
-        for ((u, c), t) in motors.iter_mut().zip(command).zip(tau) {
-            let keep = if *t > 0.0 { (-dt / t).exp() } else { 0.0 };
-            *u = c + (*u - c) * keep;
-        }
-    }
-
     /// The state `latency_s` after `state`, under the commands sent; the
     /// state itself before the first command, or with no latency.
     pub fn predict(
@@ -131,9 +117,9 @@ impl LatencyCompensation {
         state: &VehicleEstimate,
         problem: &AllocationProblem,
     ) -> VehicleEstimate {
-        if !self.has_command {
+        let Some(model) = self.model.as_ref().filter(|_| self.has_command) else {
             return *state;
-        }
+        };
         let command = &self.command;
         // The motors since the last state: the command before the last
         // one until the last one arrived, `latency_s` after that state.
@@ -142,8 +128,8 @@ impl LatencyCompensation {
         {
             let dt = ((state.time_usec - t0) as f64 * 1e-6).min(1.0);
             let before = self.latency_s.min(dt);
-            Self::lag(&mut self.motors, &self.older, &self.time_constant, before);
-            Self::lag(&mut self.motors, command, &self.time_constant, dt - before);
+            model.lag(&mut self.motors, &self.older, before);
+            model.lag(&mut self.motors, command, dt - before);
         }
         self.stamp = Some(state.time_usec);
         if self.latency_s == 0.0 {
@@ -153,12 +139,11 @@ impl LatencyCompensation {
         self.scratch.copy_from_slice(&self.motors);
         let mut s = *state;
         for _ in 0..SUBSTEPS {
-            Self::lag(&mut self.scratch, command, &self.time_constant, h * 0.5);
+            model.lag(&mut self.scratch, command, h * 0.5);
             let w = problem.achieved(&self.scratch);
-            Self::lag(&mut self.scratch, command, &self.time_constant, h * 0.5);
+            model.lag(&mut self.scratch, command, h * 0.5);
             let omega = s.body_rates;
-            let alpha = self.inertia_inverse * (w.torque() - omega.cross(&(self.inertia * omega)));
-            let accel = s.attitude * w.force() / self.mass - Vector3::z() * GRAVITY;
+            let (accel, alpha) = model.accelerations(&s.attitude, &omega, &w);
             let omega_mid = omega + alpha * (h * 0.5);
             s.attitude *= UnitQuaternion::from_scaled_axis(omega_mid * h);
             s.body_rates = omega + alpha * h;
@@ -172,6 +157,7 @@ impl LatencyCompensation {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::Vector3;
 
     fn quad() -> Airframe {
         Airframe::load(

@@ -3,6 +3,7 @@
 //! machine around the step), and (in `run`) the tokio tasks that only do
 //! its I/O.
 
+mod body_model;
 mod clock;
 mod config;
 mod envelope;
@@ -26,6 +27,7 @@ mod vehicle_link;
 mod vertical;
 mod xrce_link;
 
+pub use body_model::BodyModel;
 pub use clock::{Clock, ManualClock, MonotonicClock, ScriptedClock};
 pub use config::{ConfigError, DaemonConfig, Engage};
 pub use envelope::{Breach, Envelope};

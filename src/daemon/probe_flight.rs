@@ -14,13 +14,13 @@
 
 use std::time::Duration;
 
-use nalgebra::{Matrix3, UnitQuaternion, Vector3};
+use nalgebra::{UnitQuaternion, Vector3};
 use serde::Serialize;
 
+use super::body_model::BodyModel;
 use super::reference::Reference;
 use super::step::ControlStep;
 use crate::Airframe;
-use crate::airframe::GRAVITY;
 use crate::allocation::{AllocationProblem, Flyability};
 use crate::link::VehicleEstimate;
 
@@ -68,11 +68,9 @@ impl ProbeFlight {
 /// first-order motor lag, semi-implicit Euler.
 pub struct ProbeBody {
     problem: AllocationProblem,
-    mass: f64,
-    inertia: Matrix3<f64>,
-    inv_inertia: Matrix3<f64>,
-    time_constant: Vec<f64>,
+    model: BodyModel,
     thrust: Vec<f64>,
+    target: Vec<f64>,
     p: Vector3<f64>,
     v: Vector3<f64>,
     q: UnitQuaternion<f64>,
@@ -85,11 +83,9 @@ impl ProbeBody {
     pub fn new(airframe: &Airframe, state: &VehicleEstimate, thrust: &[f64]) -> Option<Self> {
         Some(ProbeBody {
             problem: AllocationProblem::from_airframe(airframe),
-            mass: airframe.mass,
-            inertia: airframe.inertia,
-            inv_inertia: airframe.inertia.try_inverse()?,
-            time_constant: airframe.rotors.iter().map(|r| r.time_constant).collect(),
+            model: BodyModel::new(airframe)?,
             thrust: thrust.to_vec(),
+            target: thrust.to_vec(),
             p: state.position,
             v: state.velocity,
             q: state.attitude,
@@ -115,18 +111,15 @@ impl ProbeBody {
         let (lo, hi) = (self.problem.thrust_min(), self.problem.thrust_max());
         for i in 0..self.thrust.len() {
             let c = controls[i];
-            let target = if c.is_finite() {
+            self.target[i] = if c.is_finite() {
                 (c.clamp(0.0, 1.0) as f64) * hi[i]
             } else {
                 lo[i]
             };
-            // First-order lag, exact for a command held over the period.
-            let k = 1.0 - (-dt / self.time_constant[i].max(1e-6)).exp();
-            self.thrust[i] += k * (target - self.thrust[i]);
         }
+        self.model.lag(&mut self.thrust, &self.target, dt);
         let wrench = self.problem.achieved(&self.thrust);
-        let a = self.q * wrench.force() / self.mass - Vector3::new(0.0, 0.0, GRAVITY);
-        let w_dot = self.inv_inertia * (wrench.torque() - self.w.cross(&(self.inertia * self.w)));
+        let (a, w_dot) = self.model.accelerations(&self.q, &self.w, &wrench);
         self.v += a * dt;
         self.p += self.v * dt;
         self.w += w_dot * dt;
