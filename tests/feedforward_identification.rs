@@ -2,14 +2,18 @@
 //! controller net built by hand as a known linear law (PD in height, a tilt
 //! law whose quasi-static tilt gives a known horizontal gain, PD attitude
 //! loop): the feed-forward's identification must find exactly those gains
-//! and lags, and the integral action must remove a known steady offset.
+//! and lags, the tracking preview must invert the closed loop the law
+//! makes with the rigid body and the motors, and the integral action must
+//! remove a known steady offset.
 
 use std::path::{Path, PathBuf};
 
-use nalgebra::{SVector, Vector2, Vector3, Vector6};
+use std::f64::consts::TAU;
+
+use nalgebra::{Complex, SVector, Vector2, Vector3, Vector6};
 use wrenchpilot::Airframe;
 use wrenchpilot::airframe::GRAVITY;
-use wrenchpilot::daemon::ControlStep;
+use wrenchpilot::daemon::{ControlStep, PREVIEW_BANDWIDTH_HZ};
 use wrenchpilot::policy::{
     BUNDLE_FILE, Bundle, BundleMeta, CONTROLLER_INPUT, CONTROLLER_OUTPUT, OBSERVATION_WIDTH,
     sha256_file,
@@ -22,6 +26,9 @@ const KZ: f64 = 10.0;
 const DZ: f64 = 6.0;
 const KPX: f64 = 3.0;
 const KPY: f64 = 5.0;
+/// Horizontal velocity damping of the tilt law, 1/s.
+const KDX: f64 = 3.0;
+const KDY: f64 = 4.0;
 const KTHETA: f64 = 400.0;
 const KOMEGA: f64 = 40.0;
 /// Forward error into collective, 1/s²: the law asks `m·C·e_x` more
@@ -52,14 +59,16 @@ fn law(
     w[Axis::Fz.index()][0] = af.mass * coupling;
     b[Axis::Fz.index()] = af.mass * GRAVITY + fz_bias;
     // Pitch (tilt about +y pushes towards +x; r31 = −sin θ):
-    // τ_y = −J k_θ (sin θ + k_px e_x / g) − J k_ω ω_y.
+    // τ_y = −J k_θ (sin θ + (k_px e_x + k_dx v_x) / g) − J k_ω ω_y.
     w[Axis::Ty.index()][8] = jyy * KTHETA;
     w[Axis::Ty.index()][0] = -jyy * KTHETA * KPX / GRAVITY;
+    w[Axis::Ty.index()][3] = -jyy * KTHETA * KDX / GRAVITY;
     w[Axis::Ty.index()][13] = -jyy * KOMEGA;
     // Roll (tilt about −x pushes towards +y; r32 = sin φ about +x):
-    // τ_x = −J k_θ r32 + J k_θ k_py e_y / g − J k_ω ω_x.
+    // τ_x = −J k_θ r32 + J k_θ (k_py e_y + k_dy v_y) / g − J k_ω ω_x.
     w[Axis::Tx.index()][11] = -jxx * KTHETA;
     w[Axis::Tx.index()][1] = jxx * KTHETA * KPY / GRAVITY;
+    w[Axis::Tx.index()][4] = jxx * KTHETA * KDY / GRAVITY;
     w[Axis::Tx.index()][12] = -jxx * KOMEGA;
     (w, b)
 }
@@ -125,6 +134,54 @@ fn identified_gains_and_lags_match_the_known_law() {
         );
     }
     assert!((lead.z - tau).abs() < 1e-12);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn the_tracking_preview_inverts_the_known_closed_loop() {
+    // Small tilts: the law asks the acceleration a_cmd = −k_p e − k_d v
+    // (+ the feed-forward's c, which the shift adds to it exactly), its
+    // attitude loop θ̈ = −k_θ (θ − a_cmd / g) − k_ω θ̇ acts through motors
+    // lagging by τ, and a = g θ. From c to a: L(s) = k_θ / ((1 + τ s) s² +
+    // k_ω s + k_θ); the error vanishes when the delivered acceleration is the
+    // reference's, so the filter must be 1 / L per axis, with no coupling
+    // (under its window: I + w(f) (1/L − I)).
+    let af = Airframe::load(&root().join("params/airframes/quad_x.toml")).unwrap();
+    let dir = std::env::temp_dir().join(format!("wp-preview-{}", std::process::id()));
+    synthetic_bundle(&dir, &af, 0.0, 0.0);
+    let mut step = ControlStep::new(&af, Bundle::load(&dir, &af).unwrap()).unwrap();
+    assert!(!step.tracking_preview().is_identified());
+    assert!(step.identify_tracking_preview(&af));
+    let preview = step.tracking_preview();
+    assert!(preview.is_identified());
+    let tau = af.rotors.iter().map(|r| r.time_constant).sum::<f64>() / af.rotor_count() as f64;
+    for hz in [0.1f64, 0.3, 0.6, 1.0] {
+        let s = Complex::new(0.0, TAU * hz);
+        let one = Complex::new(1.0, 0.0);
+        let inverse = ((one + s * tau) * s * s + s * KOMEGA + KTHETA) / KTHETA;
+        let window = (-0.5 * (hz / PREVIEW_BANDWIDTH_HZ).powi(2)).exp();
+        let want = one + (inverse - one) * window;
+        let g = preview.frequency_response(TAU * hz);
+        println!(
+            "{hz} Hz: filter {:.4} {:.4} / {:.4} {:.4}, analytic {want:.4}",
+            g[(0, 0)],
+            g[(1, 1)],
+            g[(0, 1)],
+            g[(1, 0)]
+        );
+        // The allocation net is learned (its thrusts are off the QP's by
+        // up to a few per cent) and the body is integrated at 250 Hz: 3 %.
+        for k in 0..2 {
+            assert!(
+                (g[(k, k)] - want).norm() < 0.03 * want.norm(),
+                "{hz} Hz axis {k}: {} vs {want}",
+                g[(k, k)]
+            );
+        }
+        for (i, j) in [(0, 1), (1, 0)] {
+            assert!(g[(i, j)].norm() < 0.03, "{hz} Hz ({i}, {j}): {}", g[(i, j)]);
+        }
+    }
     std::fs::remove_dir_all(&dir).ok();
 }
 

@@ -93,14 +93,19 @@ fn quad_follows_the_lissajous_better_with_feedforward() {
     assert!(with.tracking_error_mean < 0.2, "{with:?}");
     assert!(with.tracking_error_max < 0.5, "{with:?}");
     let mut o = options("quad_x", Scenario::Lissajous);
+    o.daemon.tracking_preview = false;
+    let lead = go(&o).report;
     o.daemon.feedforward = false;
     let without = go(&o).report;
     assert!(without.tracking_error_mean < 0.6, "{without:?}");
-    // Measured 0.125 m with, 0.40 m without.
+    // Measured 2026-12-22: 0.042 m with the tracking preview, 0.072 m with
+    // the per-axis lead instead, 0.38 m without the feed-forward.
     assert!(
-        with.tracking_error_mean < 0.5 * without.tracking_error_mean,
-        "feed-forward {} m vs none {} m",
+        with.tracking_error_mean < 0.8 * lead.tracking_error_mean
+            && lead.tracking_error_mean < 0.5 * without.tracking_error_mean,
+        "preview {} m, lead {} m, none {} m",
         with.tracking_error_mean,
+        lead.tracking_error_mean,
         without.tracking_error_mean
     );
 }

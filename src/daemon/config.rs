@@ -73,6 +73,12 @@ pub struct DaemonConfig {
     /// error is taken against `p_ref + a_ref / k_p`, with `k_p` the policy's
     /// position gain identified at start-up (see `ControlStep`).
     pub feedforward: bool,
+    /// With the feed-forward: the acceleration it asks on a trajectory is
+    /// the trajectory's through the tracking preview, a filter designed at
+    /// start-up from the closed loop's own response (see
+    /// `TrackingPreview`); off, each axis's acceleration is taken its tilt
+    /// lag ahead (the feed-forward before 2026-12-22).
+    pub tracking_preview: bool,
     /// Height decoupled from horizontal manoeuvres: near the reference
     /// (within 0.5 m, fading out by 1 m) and near level (25°, out by 40°)
     /// the collective is set so that the world vertical force is the one
@@ -151,6 +157,7 @@ impl Default for DaemonConfig {
             engage: Engage::Operator,
             arm: true,
             feedforward: true,
+            tracking_preview: true,
             height_decoupling: true,
             latency_compensation_ms: 0.0,
             integral_gain: DEFAULT_INTEGRAL.gain,

@@ -12,6 +12,7 @@ mod guard;
 mod latency;
 mod mavlink_link;
 mod mcap_lengths;
+mod preview;
 mod probe_flight;
 mod receive;
 mod record;
@@ -36,6 +37,11 @@ pub use guard::{BOUND_TOLERANCE, FallbackReason, Guard, GuardCounts, GuardDecisi
 pub use latency::{LatencyCompensation, MAX_LATENCY_S};
 pub use mavlink_link::{MavlinkSink, MavlinkSource, open_mavlink};
 pub use mcap_lengths::first_bad_record;
+pub use preview::{
+    ClosedLoopResponse, IDENTIFY_FLIGHT_S, IDENTIFY_RATE_HZ, IDENTIFY_STEP_ACCELERATION,
+    PREVIEW_AHEAD_S, PREVIEW_BANDWIDTH_HZ, PREVIEW_BEHIND_S, PREVIEW_TAP_S, TrackingPreview,
+    identify_closed_loop,
+};
 pub use probe_flight::{
     PROBE_FLIGHT_S, PROBE_FLIGHTS, PROBE_MAX_EXCURSION_M, PROBE_SETTLED_M, PROBE_SETTLED_SPEED,
     ProbeBody, ProbeFlight, probe_flights,

@@ -619,14 +619,19 @@ pub fn read_recording(path: &Path) -> Result<Recording, RecordError> {
     parse_recording(&bytes, path)
 }
 
+/// Daemon settings added after records were first written: a record from
+/// before one existed was flown without it.
+const SETTINGS_ADDED_LATER: [&str; 2] = ["height_decoupling", "tracking_preview"];
+
 /// The daemon configuration a record carries (JSON). A key the record does
-/// not have takes its default, except the height decoupling: a record from
-/// before it existed was flown without it.
+/// not have takes its default, except [`SETTINGS_ADDED_LATER`], which read
+/// as off.
 fn daemon_config_of(json: &str) -> Result<DaemonConfig, serde_json::Error> {
     let mut value: serde_json::Value = serde_json::from_str(json)?;
     if let Some(map) = value.as_object_mut() {
-        map.entry("height_decoupling")
-            .or_insert(serde_json::Value::Bool(false));
+        for key in SETTINGS_ADDED_LATER {
+            map.entry(key).or_insert(serde_json::Value::Bool(false));
+        }
     }
     serde_json::from_value(value)
 }
@@ -767,19 +772,27 @@ mod tests {
     use super::*;
 
     #[test]
-    fn a_daemon_config_recorded_before_the_height_decoupling_reads_it_as_off() {
+    fn a_daemon_config_recorded_before_a_setting_existed_reads_it_as_off() {
         let now = serde_json::to_string(&DaemonConfig::default()).unwrap();
-        assert!(daemon_config_of(&now).unwrap().height_decoupling);
-        let mut old: serde_json::Value = serde_json::from_str(&now).unwrap();
-        old.as_object_mut().unwrap().remove("height_decoupling");
-        let old = daemon_config_of(&old.to_string()).unwrap();
-        assert!(!old.height_decoupling);
-        assert_eq!(
-            DaemonConfig {
-                height_decoupling: true,
-                ..old
-            },
-            DaemonConfig::default()
-        );
+        let current = daemon_config_of(&now).unwrap();
+        assert!(current.height_decoupling && current.tracking_preview);
+        for key in SETTINGS_ADDED_LATER {
+            let mut old: serde_json::Value = serde_json::from_str(&now).unwrap();
+            old.as_object_mut().unwrap().remove(key);
+            let old = daemon_config_of(&old.to_string()).unwrap();
+            // Only the missing key is off; everything else as it was.
+            let mut restored = old.clone();
+            match key {
+                "height_decoupling" => {
+                    assert!(!old.height_decoupling);
+                    restored.height_decoupling = true;
+                }
+                _ => {
+                    assert!(!old.tracking_preview);
+                    restored.tracking_preview = true;
+                }
+            }
+            assert_eq!(restored, DaemonConfig::default(), "{key}");
+        }
     }
 }

@@ -7,6 +7,8 @@ use std::str::FromStr;
 
 use nalgebra::Vector3;
 
+use super::preview::TrackingPreview;
+
 /// The reference of one tick (ENU, local frame).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Reference {
@@ -15,8 +17,8 @@ pub struct Reference {
     /// Velocity, m/s (zero for a set-point: the observation then carries the
     /// plain velocity, as in training).
     pub velocity: Vector3<f64>,
-    /// Acceleration to feed forward, m/s²: the trajectory's, each axis
-    /// taken a lead time ahead ([`Trajectory::at_with_lead`]; the step's
+    /// Acceleration to feed forward, m/s²: what the tracking preview asks
+    /// for the trajectory's ([`Trajectory::at_with_preview`]; the step's
     /// optional feed-forward uses it).
     pub acceleration: Vector3<f64>,
     /// Heading to hold, rad, ENU (counter-clockwise from east: PX4's yaw 0,
@@ -98,13 +100,20 @@ impl Trajectory {
 }
 
 impl Trajectory {
-    /// [`Trajectory::at`], with each axis `k` of the acceleration taken at
-    /// `t + lead[k]` (s): what a controller that lags by `lead` must be fed
-    /// now.
-    pub fn at_with_lead(self, centre: &Vector3<f64>, t: f64, lead: &Vector3<f64>) -> Reference {
+    /// [`Trajectory::at`], with the acceleration the feed-forward should
+    /// ask for it (`preview` over the trajectory's acceleration, the
+    /// vehicle holding heading `yaw`, rad ENU; the reference's own `yaw`
+    /// is left to the caller).
+    pub fn at_with_preview(
+        self,
+        centre: &Vector3<f64>,
+        t: f64,
+        preview: &TrackingPreview,
+        yaw: f64,
+    ) -> Reference {
         let mut r = self.at(centre, t);
-        for k in 0..3 {
-            r.acceleration[k] = self.at(centre, t + lead[k]).acceleration[k];
+        if self != Trajectory::Hover {
+            r.acceleration = preview.acceleration(|s| self.at(centre, s).acceleration, t, yaw);
         }
         r
     }
@@ -167,10 +176,11 @@ mod tests {
     }
 
     #[test]
-    fn lead_shifts_only_the_acceleration_per_axis() {
+    fn the_preview_changes_only_the_acceleration() {
         let c = Vector3::zeros();
         let lead = Vector3::new(0.25, 0.0, 0.1);
-        let r = Trajectory::Lissajous.at_with_lead(&c, 1.0, &lead);
+        let preview = TrackingPreview::lead(&lead);
+        let r = Trajectory::Lissajous.at_with_preview(&c, 1.0, &preview, 0.0);
         let now = Trajectory::Lissajous.at(&c, 1.0);
         assert_eq!((r.position, r.velocity), (now.position, now.velocity));
         assert_eq!(
@@ -178,6 +188,8 @@ mod tests {
             Trajectory::Lissajous.at(&c, 1.25).acceleration.x
         );
         assert_eq!(r.acceleration.y, now.acceleration.y);
+        let hover = Trajectory::Hover.at_with_preview(&c, 1.0, &preview, 0.0);
+        assert_eq!(hover, Trajectory::Hover.at(&c, 1.0));
     }
 
     #[test]

@@ -23,6 +23,7 @@ use crate::wrench::Wrench;
 use super::feedforward::FeedForward;
 use super::guard::{Guard, GuardCounts, GuardDecision};
 use super::latency::LatencyCompensation;
+use super::preview::{TrackingPreview, identify_closed_loop};
 use super::reference::Reference;
 use super::vertical::VerticalLaw;
 
@@ -158,6 +159,12 @@ pub struct ControlStep {
     /// at start-up.
     ff: FeedForward,
     feedforward: bool,
+    /// Which acceleration the feed-forward asks for a trajectory's,
+    /// designed from the closed loop
+    /// ([`ControlStep::identify_tracking_preview`]).
+    preview: Option<TrackingPreview>,
+    /// The per-axis lead (before the preview, or where it failed).
+    lead: TrackingPreview,
     /// The net's vertical law, identified at start-up (`None`: the net
     /// has none to hold height with, and its collective is flown).
     vertical: Option<VerticalLaw>,
@@ -203,6 +210,8 @@ impl ControlStep {
         let mut step = ControlStep {
             ff: FeedForward::none(),
             feedforward: false,
+            preview: None,
+            lead: TrackingPreview::lead(&Vector3::zeros()),
             vertical: None,
             height_decoupling: false,
             latency: LatencyCompensation::new(airframe, 0.0),
@@ -230,6 +239,7 @@ impl ControlStep {
             &airframe.inertia,
             tau,
         );
+        step.lead = TrackingPreview::lead(&ff.lead());
         step.ff = ff;
         step.vertical =
             VerticalLaw::identify(&mut |e_z, v_z| step.vertical_force(e_z, v_z), airframe.mass);
@@ -309,6 +319,56 @@ impl ControlStep {
     /// [`Trajectory::at_with_lead`]: super::Trajectory::at_with_lead
     pub fn feedforward_lead(&self) -> Vector3<f64> {
         self.ff.lead()
+    }
+
+    /// The filter from a trajectory's acceleration to the one the
+    /// feed-forward asks ([`TrackingPreview`]): the one identified from the
+    /// closed loop, else the per-axis lead.
+    pub fn tracking_preview(&self) -> &TrackingPreview {
+        self.preview.as_ref().unwrap_or(&self.lead)
+    }
+
+    /// The per-axis lead the feed-forward took before the preview
+    /// ([`TrackingPreview::lead`]).
+    pub fn lead_preview(&self) -> &TrackingPreview {
+        &self.lead
+    }
+
+    /// Flies the closed loop on the daemon's model of `airframe` and
+    /// designs the tracking preview from its response (about 0.1 s of
+    /// compute; the step's settings are left as they were and its state
+    /// reset). Keeps the per-axis lead and returns `false` if that fails.
+    pub fn identify_tracking_preview(&mut self, airframe: &Airframe) -> bool {
+        let heading_frame = self.frame == ObservationFrame::Heading;
+        let designed = identify_closed_loop(airframe, self).and_then(|response| {
+            TrackingPreview::design(&response, self.ff.lead().z, heading_frame)
+        });
+        let identified = designed.is_some();
+        self.preview = designed;
+        identified
+    }
+
+    /// Runs `f` with the settings the tracking preview is identified
+    /// under (the feed-forward and, if the net has a vertical law, the
+    /// height decoupling on; no integral action or latency compensation),
+    /// then restores the step's own.
+    pub(crate) fn with_identification_settings<R>(&mut self, f: impl FnOnce(&mut Self) -> R) -> R {
+        let saved = (
+            self.feedforward,
+            self.height_decoupling,
+            self.integral,
+            self.latency.latency_s(),
+        );
+        self.feedforward = true;
+        self.height_decoupling = self.vertical.is_some();
+        self.integral = IntegralAction::OFF;
+        self.latency.set_latency(0.0);
+        let r = f(self);
+        self.feedforward = saved.0;
+        self.height_decoupling = saved.1;
+        self.integral = saved.2;
+        self.latency.set_latency(saved.3);
+        r
     }
 
     /// Turns the acceleration feed-forward on or off (off by default). On,

@@ -66,6 +66,9 @@ pub struct BundleCheck {
     /// The net's vertical law, which the height decoupling flies (`None`:
     /// none identified, the net's own collective is flown).
     pub vertical_law: Option<VerticalLaw>,
+    /// Whether the tracking preview was identified from the closed loop
+    /// (else the feed-forward leads each axis by its tilt lag).
+    pub tracking_preview: bool,
 }
 
 /// What the bundle commands resting level on its set-point (zero velocity
@@ -225,6 +228,7 @@ pub fn validate_bundle(
         decoupled_probe_flights: Vec::new(),
         resting: RestingCommand::UNMEASURED,
         vertical_law: None,
+        tracking_preview: false,
     };
     if check.over_bound > MAX_OVER_BOUND {
         return Err(ValidationError::Residual {
@@ -295,6 +299,9 @@ pub fn validate_bundle(
         });
     }
     check.decoupled_probe_flights = decoupled;
+    // What the feed-forward asks on a trajectory, from the closed loop's
+    // response on the same model (the per-axis lead if that fails).
+    check.tracking_preview = step.identify_tracking_preview(airframe);
     step.guard_mut().reset_counts();
     Ok((step, check))
 }

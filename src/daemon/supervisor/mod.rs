@@ -187,6 +187,13 @@ impl<'c> Supervisor<'c> {
         info!(
             position_gain = ?step.position_gain().as_slice(),
             lead_s = ?step.feedforward_lead().as_slice(),
+            tracking_preview = if !config.tracking_preview {
+                "off (per-axis lead)"
+            } else if step.tracking_preview().is_identified() {
+                "identified"
+            } else {
+                "not identified (per-axis lead)"
+            },
             heading_offset_deg = step.feedforward().heading_offset().to_degrees(),
             quasi_static_map = step.feedforward().has_map(),
             feedforward = config.feedforward,
@@ -737,14 +744,17 @@ impl<'c> Supervisor<'c> {
             -1.0
         };
         let trajectory: Trajectory = self.config.trajectory;
-        let lead = if self.config.feedforward {
-            self.step.feedforward_lead()
+        let reference = if self.config.feedforward {
+            let preview = if self.config.tracking_preview {
+                self.step.tracking_preview()
+            } else {
+                self.step.lead_preview()
+            };
+            trajectory.at_with_preview(&self.centre, t.max(0.0), preview, self.yaw_ref)
         } else {
-            Vector3::zeros()
-        };
-        let reference = trajectory
-            .at_with_lead(&self.centre, t.max(0.0), &lead)
-            .with_yaw(self.yaw_ref);
+            trajectory.at(&self.centre, t.max(0.0))
+        }
+        .with_yaw(self.yaw_ref);
         let envelope = if self.phase.has_control() {
             self.envelope
         } else {
