@@ -106,6 +106,14 @@ fn the_shipped_bundles_settle_near_the_heading_they_are_told_to_hold() {
             law.force_min < weight && weight < law.force_max,
             "{bundle}: {law:?}"
         );
+        // Every shipped bundle's closed loop gives a tracking preview: it
+        // asks about the trajectory's acceleration at low frequency and
+        // more where the loop falls behind (README, `fly`).
+        assert!(check.tracking_preview, "{bundle}: no tracking preview");
+        assert!(step.tracking_preview().is_identified(), "{bundle}");
+        let [slow, _, fast] = check.tracking_preview_gain;
+        assert!((0.8..1.5).contains(&slow), "{bundle}: {slow} at 0.25 Hz");
+        assert!(fast >= slow && fast < 5.0, "{bundle}: {fast} at 1 Hz");
         let offset = check.resting.heading_offset_deg;
         if offset.abs() > 8.0 {
             misses.push(format!("{bundle}: heading offset {offset:.1}°"));

@@ -316,6 +316,20 @@ fn run(cli: Cli) -> Result<ExitCode> {
                         "  vertical law: none identified (the net does not climb for a height deficit or damp a climb): the height decoupling flies the net's own collective"
                     ),
                 }
+                let gains = wrenchpilot::daemon::PREVIEW_REPORT_HZ
+                    .iter()
+                    .zip(check.tracking_preview_gain)
+                    .map(|(hz, g)| format!("{g:.2} at {hz} Hz"))
+                    .collect::<Vec<_>>()
+                    .join(", ");
+                wrenchpilot::outln!(
+                    "  tracking preview: {}; asks the trajectory's acceleration times {gains}",
+                    if check.tracking_preview {
+                        "identified from the closed loop"
+                    } else {
+                        "not identified (the feed-forward leads each axis by its tilt lag)"
+                    }
+                );
             }
             Ok(ExitCode::SUCCESS)
         }

@@ -70,8 +70,8 @@ pub use supervisor::{
 };
 pub use tick::{NoSink, Phase, StateRecord, TickRecord, TickSink};
 pub use validate::{
-    BundleCheck, MAX_OVER_BOUND, PROBE_STATES, PROBE_WRENCHES, RestingCommand, ValidationError,
-    resting_command, validate_bundle,
+    BundleCheck, MAX_OVER_BOUND, PREVIEW_REPORT_HZ, PROBE_STATES, PROBE_WRENCHES, RestingCommand,
+    ValidationError, resting_command, validate_bundle,
 };
 pub use vehicle_link::{MotorSink, StateSource};
 pub use vertical::{

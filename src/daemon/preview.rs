@@ -209,6 +209,12 @@ impl TrackingPreview {
         g
     }
 
+    /// The filter's gain at `hz`: the largest singular value of its
+    /// frequency response (1 for a pure lead).
+    pub fn gain_at_hz(&self, hz: f64) -> f64 {
+        gain(&self.frequency_response(TAU * hz))
+    }
+
     /// The acceleration (world ENU, m/s²) the feed-forward should ask at
     /// time `t` (s since the trajectory started) for the trajectory whose
     /// acceleration at time `s` is `acceleration(s)` (zero before it

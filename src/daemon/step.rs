@@ -314,9 +314,7 @@ impl ControlStep {
 
     /// How far ahead (s, per world axis) a trajectory's acceleration should
     /// be taken for the feed-forward: the identified tilt lag horizontally,
-    /// the motor time constant vertically. See [`Trajectory::at_with_lead`].
-    ///
-    /// [`Trajectory::at_with_lead`]: super::Trajectory::at_with_lead
+    /// the motor time constant vertically ([`TrackingPreview::lead`]).
     pub fn feedforward_lead(&self) -> Vector3<f64> {
         self.ff.lead()
     }

@@ -69,7 +69,14 @@ pub struct BundleCheck {
     /// Whether the tracking preview was identified from the closed loop
     /// (else the feed-forward leads each axis by its tilt lag).
     pub tracking_preview: bool,
+    /// The gain of the preview the daemon flies (identified or lead) at
+    /// [`PREVIEW_REPORT_HZ`]: the largest acceleration asked per unit of
+    /// the trajectory's at each frequency (1: as it is).
+    pub tracking_preview_gain: [f64; 3],
 }
+
+/// Frequencies at which `check` reports the tracking preview's gain, Hz.
+pub const PREVIEW_REPORT_HZ: [f64; 3] = [0.25, 0.5, 1.0];
 
 /// What the bundle commands resting level on its set-point (zero velocity
 /// and rates, told to hold the heading it has, no integral action, no
@@ -229,6 +236,7 @@ pub fn validate_bundle(
         resting: RestingCommand::UNMEASURED,
         vertical_law: None,
         tracking_preview: false,
+        tracking_preview_gain: [1.0; 3],
     };
     if check.over_bound > MAX_OVER_BOUND {
         return Err(ValidationError::Residual {
@@ -302,6 +310,8 @@ pub fn validate_bundle(
     // What the feed-forward asks on a trajectory, from the closed loop's
     // response on the same model (the per-axis lead if that fails).
     check.tracking_preview = step.identify_tracking_preview(airframe);
+    check.tracking_preview_gain =
+        PREVIEW_REPORT_HZ.map(|hz| step.tracking_preview().gain_at_hz(hz));
     step.guard_mut().reset_counts();
     Ok((step, check))
 }
