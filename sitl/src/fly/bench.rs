@@ -212,8 +212,9 @@ pub fn flight_rows(repo: &Path, realtime_s: f64) -> Result<Vec<BenchRow>, FlyErr
 
     // Flight quality, at eight headings: the worst heading is the number.
     for name in ["quad_x", "hex_x", "hex_random"] {
-        // `aided`: the daemon's defaults (feed-forward, height decoupling,
-        // integral action); otherwise the net alone, as the paper flew it.
+        // `aided`: the daemon's defaults (feed-forward with the tracking
+        // preview, height decoupling, integral action); otherwise the net
+        // alone, as the paper flew it.
         let flown = |scenario, yaw_deg: f64, aided: bool| {
             let mut o = FlyOptions::new(&af_path(name), &models(name), scenario);
             o.vehicle.start_yaw = yaw_deg.to_radians();
@@ -246,7 +247,7 @@ pub fn flight_rows(repo: &Path, realtime_s: f64) -> Result<Vec<BenchRow>, FlyErr
         ));
         rows.push(BenchRow::at_most(
             format!(
-                "{name} Lissajous mean tracking error with feed-forward and height decoupling, worst of 8 headings (best {:.3} m)",
+                "{name} Lissajous mean tracking error with feed-forward, tracking preview and height decoupling, worst of 8 headings (best {:.3} m)",
                 best(&liss)
             ),
             worst(&liss),
