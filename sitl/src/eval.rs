@@ -28,7 +28,7 @@ use wrenchpilot::link::VehicleEstimate;
 use wrenchpilot::policy::{Bundle, NetAllocator, OBSERVATION_WIDTH, ObservationFrame};
 
 use crate::env::{
-    CrashRule, GeometricController, GeometricGains, InitDistribution, SUCCESS_RADIUS,
+    CrashKind, CrashRule, GeometricController, GeometricGains, InitDistribution, SUCCESS_RADIUS,
     observe_set_point,
 };
 use crate::plant::{Fidelity, Plant, PlantConfig, VehicleState};
@@ -59,6 +59,70 @@ pub struct EvalReport {
     pub fidelity: String,
     /// Episode length, s.
     pub duration_s: f64,
+    /// Each episode: where it started and how it ended (not in `--json`;
+    /// `eval --csv FILE` writes it, [`write_outcomes_csv`]).
+    #[serde(skip)]
+    pub outcomes: Vec<EpisodeOutcome>,
+}
+
+/// How one episode started and ended.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EpisodeOutcome {
+    /// Its index (its plant is seeded with `seed + episode`).
+    pub episode: usize,
+    /// The absolute heading it was turned to, degrees ENU.
+    pub heading_deg: f64,
+    /// Initial distance to the set-point, m.
+    pub start_distance_m: f64,
+    /// Initial tilt (angle of the body z axis from vertical), degrees.
+    pub start_tilt_deg: f64,
+    /// Initial heading error to the set-point's heading, degrees.
+    pub start_heading_error_deg: f64,
+    /// Initial speed, m/s.
+    pub start_speed_m_s: f64,
+    /// Initial body rate, rad/s.
+    pub start_body_rate_rad_s: f64,
+    /// The crash limit it broke, if it crashed.
+    pub crash: Option<CrashKind>,
+    /// When it broke it, s (NaN if it did not crash).
+    pub crash_time_s: f64,
+    /// Final position error, m (infinite after a crash).
+    pub final_error_m: f64,
+    /// When it last left the success radius, s (its settling time).
+    pub last_outside_s: f64,
+    /// Within the success radius from 5 s to the end and no crash.
+    pub success: bool,
+}
+
+/// The columns [`write_outcomes_csv`] writes, in order.
+pub const OUTCOME_COLUMNS: &str = "episode,heading_deg,start_distance_m,start_tilt_deg,start_heading_error_deg,start_speed_m_s,start_body_rate_rad_s,success,crash,crash_time_s,final_error_m,last_outside_s";
+
+/// Writes one CSV row per episode ([`OUTCOME_COLUMNS`]; `crash` is empty
+/// or a [`CrashKind::name`]).
+pub fn write_outcomes_csv(
+    out: &mut impl std::io::Write,
+    outcomes: &[EpisodeOutcome],
+) -> std::io::Result<()> {
+    writeln!(out, "{OUTCOME_COLUMNS}")?;
+    for o in outcomes {
+        writeln!(
+            out,
+            "{},{:.2},{:.4},{:.2},{:.2},{:.4},{:.4},{},{},{:.2},{:.4},{:.2}",
+            o.episode,
+            o.heading_deg,
+            o.start_distance_m,
+            o.start_tilt_deg,
+            o.start_heading_error_deg,
+            o.start_speed_m_s,
+            o.start_body_rate_rad_s,
+            o.success,
+            o.crash.map_or("", CrashKind::name),
+            o.crash_time_s,
+            o.final_error_m,
+            o.last_outside_s
+        )?;
+    }
+    Ok(())
 }
 
 /// What flies an episode: the measured state → per-rotor thrusts, N.
@@ -252,10 +316,13 @@ pub fn fly_episodes(
     let mut u = vec![0.0; n];
     let (mut finals, mut settle, mut successes, mut crashes) = (Vec::new(), Vec::new(), 0, 0);
     let mut offset = Vector3::zeros();
+    let mut outcomes = Vec::with_capacity(episodes);
     for ep in 0..episodes {
         let config = PlantConfig::new(fidelity, dt).with_seed(seed.wrapping_add(ep as u64));
         let mut plant = Plant::new(airframe, config).map_err(|e| e.to_string())?;
         let mut start = init.sample(&mut rng);
+        // Relative to the set-point's heading (east) before the turn.
+        let start_heading_error = start.attitude.euler_angles().2;
         let heading: f64 = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
         let turn = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), heading);
         start.position = turn * start.position;
@@ -265,6 +332,24 @@ pub fn fly_episodes(
             .reset_with_thrusts(start, &hover)
             .map_err(|e| e.to_string())?;
         controller.reset(heading);
+        let mut outcome = EpisodeOutcome {
+            episode: ep,
+            heading_deg: heading.to_degrees(),
+            start_distance_m: start.position.norm(),
+            start_tilt_deg: (start.attitude * Vector3::z())
+                .z
+                .clamp(-1.0, 1.0)
+                .acos()
+                .to_degrees(),
+            start_heading_error_deg: start_heading_error.to_degrees(),
+            start_speed_m_s: start.velocity.norm(),
+            start_body_rate_rad_s: start.body_rates.norm(),
+            crash: None,
+            crash_time_s: f64::NAN,
+            final_error_m: f64::INFINITY,
+            last_outside_s: 0.0,
+            success: false,
+        };
         let mut last_outside = 0usize;
         let mut crashed = false;
         let mut err = 0.0;
@@ -276,25 +361,32 @@ pub fn fly_episodes(
             let s = plant.state();
             err = s.position.norm();
             last = s.position;
-            if crash.crashed(&s, &s.position) {
+            if let Some(kind) = crash.violation(&s, &s.position) {
                 crashed = true;
+                outcome.crash = Some(kind);
+                outcome.crash_time_s = (k + 1) as f64 * dt;
                 break;
             }
             if err > SUCCESS_RADIUS {
                 last_outside = k + 1;
             }
         }
+        outcome.last_outside_s = last_outside as f64 * dt;
         if crashed {
             crashes += 1;
             finals.push(f64::INFINITY);
+            outcomes.push(outcome);
             continue;
         }
         finals.push(err);
+        outcome.final_error_m = err;
         offset += last;
         if last_outside <= after {
             successes += 1;
             settle.push(last_outside as f64 * dt);
+            outcome.success = true;
         }
+        outcomes.push(outcome);
     }
     let mut sorted = finals.clone();
     sorted.sort_by(f64::total_cmp);
@@ -317,5 +409,6 @@ pub fn fly_episodes(
         crashes,
         fidelity: fidelity.name().into(),
         duration_s,
+        outcomes,
     })
 }

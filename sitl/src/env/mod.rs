@@ -11,6 +11,6 @@ pub use reward::{
     Kernel, RewardInputs, RewardKind, RewardTable, RewardTerms, RewardWeights, alignment,
 };
 pub use vec_env::{
-    ACTION_WIDTH, CrashRule, DomainRandomization, EnvConfig, EnvError, EnvSnapshot,
+    ACTION_WIDTH, CrashKind, CrashRule, DomainRandomization, EnvConfig, EnvError, EnvSnapshot,
     FrozenAllocation, InitDistribution, SUCCESS_RADIUS, StepResult, VecEnv, observe_set_point,
 };

@@ -137,13 +137,51 @@ impl Default for CrashRule {
     }
 }
 
+/// Which limit of a [`CrashRule`] a state broke.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CrashKind {
+    /// A state component is NaN or infinite.
+    NotFinite,
+    /// Beyond `max_position_error`.
+    Position,
+    /// Faster than `max_speed`.
+    Speed,
+    /// Turning faster than `max_body_rate`.
+    BodyRate,
+}
+
+impl CrashKind {
+    /// Its name in reports (`eval --csv`).
+    pub fn name(self) -> &'static str {
+        match self {
+            CrashKind::NotFinite => "not_finite",
+            CrashKind::Position => "position",
+            CrashKind::Speed => "speed",
+            CrashKind::BodyRate => "body_rate",
+        }
+    }
+}
+
 impl CrashRule {
     /// Whether `state` at position error `pe` is a crash.
     pub fn crashed(&self, state: &VehicleState, pe: &Vector3<f64>) -> bool {
-        !state.is_finite()
-            || pe.norm() > self.max_position_error
-            || state.velocity.norm() > self.max_speed
-            || state.body_rates.norm() > self.max_body_rate
+        self.violation(state, pe).is_some()
+    }
+
+    /// The first limit `state` at position error `pe` breaks, in the order
+    /// of [`CrashKind`]; `None` when it is no crash.
+    pub fn violation(&self, state: &VehicleState, pe: &Vector3<f64>) -> Option<CrashKind> {
+        if !state.is_finite() {
+            Some(CrashKind::NotFinite)
+        } else if pe.norm() > self.max_position_error {
+            Some(CrashKind::Position)
+        } else if state.velocity.norm() > self.max_speed {
+            Some(CrashKind::Speed)
+        } else if state.body_rates.norm() > self.max_body_rate {
+            Some(CrashKind::BodyRate)
+        } else {
+            None
+        }
     }
 }
 

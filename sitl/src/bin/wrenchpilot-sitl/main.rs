@@ -183,6 +183,11 @@ struct EvalArgs {
     /// settling_time_mean, …).
     #[arg(long)]
     json: bool,
+    /// Write one CSV row per episode here: its start (heading, distance,
+    /// tilt, heading error, speed, body rate) and how it ended (success,
+    /// which crash limit it broke and when, final error).
+    #[arg(long)]
+    csv: Option<PathBuf>,
     /// Fly the geometric baseline controller through the bundle's
     /// allocation net instead of the bundle's controller.
     #[arg(long)]
@@ -868,6 +873,14 @@ fn eval_bundle(args: &EvalArgs, shipped: &Shipped) -> Result<()> {
         )
     }
     .map_err(|e| anyhow!(e))?;
+    if let Some(path) = &args.csv {
+        let mut out = std::io::BufWriter::new(
+            std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?,
+        );
+        wrenchpilot_sitl::eval::write_outcomes_csv(&mut out, &report.outcomes)
+            .and_then(|()| std::io::Write::flush(&mut out))
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
     if args.json {
         wrenchpilot::outln!("{}", serde_json::to_string_pretty(&report)?);
     } else {
