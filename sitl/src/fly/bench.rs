@@ -13,7 +13,7 @@
 //! - lockstep speed: offboard seconds flown per wall second, both MAVLink
 //!   ends included;
 //! - flight quality: hover steady-state and Lissajous tracking error (and
-//!   the Lissajous' largest height error), high fidelity, quad_x, hex_x and
+//!   the Lissajous' largest height error), high fidelity, quad_x, quad_x_constrained, hex_x and
 //!   hex_random, each the worst of eight headings; the paper's setting (no
 //!   feed-forward) beside its real flights.
 
@@ -211,12 +211,18 @@ pub fn flight_rows(repo: &Path, realtime_s: f64) -> Result<Vec<BenchRow>, FlyErr
     ));
 
     // Flight quality, at eight headings: the worst heading is the number.
-    for name in ["quad_x", "hex_x", "hex_random"] {
+    // (bundle, its airframe)
+    for (name, frame) in [
+        ("quad_x", "quad_x"),
+        ("quad_x_constrained", "quad_x"),
+        ("hex_x", "hex_x"),
+        ("hex_random", "hex_random"),
+    ] {
         // `aided`: the daemon's defaults (feed-forward with the tracking
         // preview, height decoupling, integral action); otherwise the net
         // alone, as the paper flew it.
         let flown = |scenario, yaw_deg: f64, aided: bool| {
-            let mut o = FlyOptions::new(&af_path(name), &models(name), scenario);
+            let mut o = FlyOptions::new(&af_path(frame), &models(name), scenario);
             o.vehicle.start_yaw = yaw_deg.to_radians();
             o.daemon.feedforward = aided;
             o.daemon.height_decoupling = aided;
@@ -266,6 +272,7 @@ pub fn flight_rows(repo: &Path, realtime_s: f64) -> Result<Vec<BenchRow>, FlyErr
                 "{name} Lissajous mean tracking error of the net alone: no feed-forward, height decoupling or integral action (the paper's setting; its real flights: {})",
                 match name {
                     "quad_x" => "0.26 m",
+                    "quad_x_constrained" => "none, it flew the constrained quad on a set-point only",
                     "hex_x" => "0.17 m",
                     _ => "0.24 m, non-planar hex",
                 }
