@@ -201,16 +201,17 @@ fn tilted_on_the_set_point_the_decoupled_vertical_force_is_the_weight() {
 #[test]
 fn every_bundle_follows_the_lissajous_holding_its_height_at_four_headings() {
     // Lockstep, high fidelity, the daemon's defaults (feed-forward with the
-    // tracking preview, height decoupling, integral action): measured
-    // 2026-12-22, tracking 0.04–0.12 m and height within 6 mm at eight
-    // headings (without the decoupling the height swung 3–9 cm; with the
-    // per-axis lead instead of the preview tracking was 0.06–0.15 m).
+    // tracking preview and the periodic correction, height decoupling,
+    // integral action): measured 2026-12-22, tracking 0.013–0.039 m and
+    // height within 5 mm at eight headings (without the decoupling the
+    // height swung 3–9 cm; with the preview alone tracking was 0.04–0.12
+    // m, with the per-axis lead instead 0.06–0.15 m).
     for (bundle, frame, _) in BUNDLES {
         for deg in [0.0, 90.0, 180.0, -90.0] {
             let r = flight(bundle, frame, Scenario::Lissajous, deg);
             assert_eq!(r.end, EndReason::Completed, "{bundle} at {deg}°: {r:?}");
             assert!(
-                r.tracking_error_mean < 0.15,
+                r.tracking_error_mean < 0.06,
                 "{bundle} at {deg}°: tracking error {:.3} m",
                 r.tracking_error_mean
             );

@@ -10,7 +10,7 @@ use std::path::PathBuf;
 use wrenchpilot::Airframe;
 use wrenchpilot::daemon::{
     COMMAND_TOPIC, DaemonConfig, InputRecord, McapRecorder, RecordMeta, read_recording, replay,
-    replay_supervisor, replay_with, validate_bundle, write_recording,
+    replay_supervisor, replay_with, validate_bundle, validate_bundle_for, write_recording,
 };
 use wrenchpilot_sitl::fly::{FlyOptions, Scenario, fly};
 
@@ -46,17 +46,21 @@ fn record(force_qp: bool, scenario: Scenario, name: &str) -> (PathBuf, usize) {
     (path, f.ticks.len())
 }
 
-/// The supervisor re-driven from `rec`'s journal, swapped-in bundles
-/// validated for `af` as the daemon validates them.
+/// The supervisor re-driven from `rec`'s journal, its steps (the first
+/// and each swapped-in bundle) built for `af` as the daemon with the
+/// recorded settings builds them.
 fn supervisor_replay(
     rec: &wrenchpilot::daemon::Recording,
     af: &Airframe,
 ) -> Option<wrenchpilot::daemon::SupervisorReplay> {
-    replay_supervisor(rec, fresh_step(), |bundle| {
-        validate_bundle(af, std::path::Path::new(bundle))
+    let config = rec.meta.daemon.clone().unwrap_or_default();
+    let build = |bundle: &std::path::Path| {
+        validate_bundle_for(af, bundle, &config)
             .map(|(s, _)| s)
             .map_err(|e| e.to_string())
-    })
+    };
+    let first = build(&root().join("models/quad_x")).unwrap();
+    replay_supervisor(rec, first, |bundle| build(std::path::Path::new(bundle)))
 }
 
 fn fresh_step() -> wrenchpilot::daemon::ControlStep {

@@ -93,18 +93,23 @@ fn quad_follows_the_lissajous_better_with_feedforward() {
     assert!(with.tracking_error_mean < 0.2, "{with:?}");
     assert!(with.tracking_error_max < 0.5, "{with:?}");
     let mut o = options("quad_x", Scenario::Lissajous);
+    o.daemon.periodic_correction = false;
+    let preview = go(&o).report;
     o.daemon.tracking_preview = false;
     let lead = go(&o).report;
     o.daemon.feedforward = false;
     let without = go(&o).report;
     assert!(without.tracking_error_mean < 0.6, "{without:?}");
-    // Measured 2026-12-22: 0.042 m with the tracking preview, 0.072 m with
-    // the per-axis lead instead, 0.38 m without the feed-forward.
+    // Measured 2026-12-22: 0.017 m with the periodic correction learnt on
+    // the daemon's model, 0.042 m with the tracking preview alone, 0.072 m
+    // with the per-axis lead instead, 0.38 m without the feed-forward.
     assert!(
-        with.tracking_error_mean < 0.8 * lead.tracking_error_mean
+        with.tracking_error_mean < 0.6 * preview.tracking_error_mean
+            && preview.tracking_error_mean < 0.8 * lead.tracking_error_mean
             && lead.tracking_error_mean < 0.5 * without.tracking_error_mean,
-        "preview {} m, lead {} m, none {} m",
+        "corrected {} m, preview {} m, lead {} m, none {} m",
         with.tracking_error_mean,
+        preview.tracking_error_mean,
         lead.tracking_error_mean,
         without.tracking_error_mean
     );

@@ -13,6 +13,7 @@ use wrenchpilot::check::AirframeReport;
 use wrenchpilot::daemon::{
     DaemonConfig, DaemonControl, EndReason, McapRecorder, ModelSwap, NoSink, RecordMeta,
     read_recording, record_file, replay_supervisor, replay_with, validate_bundle,
+    validate_bundle_for,
 };
 use wrenchpilot::policy::{AllocationKind, NetAllocator};
 use wrenchpilot::wrench::Wrench;
@@ -186,15 +187,22 @@ fn run(cli: Cli) -> Result<ExitCode> {
             let af = Airframe::load(&airframe)?;
             let recording = read_recording(&record)?;
             let (mut step, _) = validate_bundle(&af, &models)?;
-            // Each swapped-in bundle from the directory the record names.
+            // The supervisor's replay builds each step as the flight did
+            // (with what the recorded settings learn on it); the ticks'
+            // replay feeds the recorded references and needs none of that.
+            let config = recording.meta.daemon.clone().unwrap_or_default();
             let load = |bundle: &str| {
-                validate_bundle(&af, std::path::Path::new(bundle))
+                validate_bundle_for(&af, std::path::Path::new(bundle), &config)
                     .map(|(s, _)| s)
                     .map_err(|e| e.to_string())
             };
-            let mut r = replay_with(&recording, &mut step, |_, bundle| load(bundle));
+            let mut r = replay_with(&recording, &mut step, |_, bundle| {
+                validate_bundle(&af, std::path::Path::new(bundle))
+                    .map(|(s, _)| s)
+                    .map_err(|e| e.to_string())
+            });
             if recording.meta.daemon.is_some() && !recording.journal.is_empty() {
-                let (first, _) = validate_bundle(&af, &models)?;
+                let (first, _) = validate_bundle_for(&af, &models, &config)?;
                 r.supervisor = replay_supervisor(&recording, first, load);
             }
             if json {
@@ -473,7 +481,7 @@ fn run_daemon(args: RunArgs) -> Result<ExitCode> {
         .clone()
         .context("no model bundle: give --models DIR (or `models` in --config)")?;
     let af = Airframe::load(&airframe_path)?;
-    let (step, check) = validate_bundle(&af, &models)?;
+    let (step, check) = validate_bundle_for(&af, &models, &config)?;
     let af_name = af.name.clone();
     tracing::info!(bundle = %models.display(), residual_max = check.residual_max, "bundle validated");
     let runtime = tokio::runtime::Builder::new_multi_thread()

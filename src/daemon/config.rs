@@ -79,6 +79,11 @@ pub struct DaemonConfig {
     /// `TrackingPreview`); off, each axis's acceleration is taken its tilt
     /// lag ahead (the feed-forward before 2026-12-22).
     pub tracking_preview: bool,
+    /// With the tracking preview, on a periodic trajectory (`lissajous`):
+    /// add the correction learnt at start-up by flying the trajectory on
+    /// the daemon's model of the vehicle (see `PeriodicCorrection`; about
+    /// 1 s more to start and to validate a swap).
+    pub periodic_correction: bool,
     /// Height decoupled from horizontal manoeuvres: near the reference
     /// (within 0.5 m, fading out by 1 m) and near level (25°, out by 40°)
     /// the collective is set so that the world vertical force is the one
@@ -158,6 +163,7 @@ impl Default for DaemonConfig {
             arm: true,
             feedforward: true,
             tracking_preview: true,
+            periodic_correction: true,
             height_decoupling: true,
             latency_compensation_ms: 0.0,
             integral_gain: DEFAULT_INTEGRAL.gain,
@@ -232,6 +238,16 @@ impl DaemonConfig {
     }
 
     /// What these settings choose about the control step.
+    /// Whether a step flown with these settings wants the periodic
+    /// correction learnt (`ControlStep::learn_periodic_correction`; see
+    /// `validate_bundle_for`).
+    pub fn wants_periodic_correction(&self) -> bool {
+        self.feedforward
+            && self.tracking_preview
+            && self.periodic_correction
+            && self.trajectory.period_s().is_some()
+    }
+
     pub fn step_settings(&self) -> StepSettings {
         StepSettings {
             feedforward: self.feedforward,

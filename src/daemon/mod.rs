@@ -12,6 +12,7 @@ mod guard;
 mod latency;
 mod mavlink_link;
 mod mcap_lengths;
+mod periodic;
 mod preview;
 mod probe_flight;
 mod receive;
@@ -37,6 +38,9 @@ pub use guard::{BOUND_TOLERANCE, FallbackReason, Guard, GuardCounts, GuardDecisi
 pub use latency::{LatencyCompensation, MAX_LATENCY_S};
 pub use mavlink_link::{MavlinkSink, MavlinkSource, open_mavlink};
 pub use mcap_lengths::first_bad_record;
+pub use periodic::{
+    PERIODIC_HARMONICS, PERIODIC_HEADINGS, PERIODIC_ITERATIONS, PeriodicCorrection,
+};
 pub use preview::{
     ClosedLoopResponse, IDENTIFY_FLIGHT_S, IDENTIFY_RATE_HZ, IDENTIFY_STEP_ACCELERATION,
     PREVIEW_AHEAD_S, PREVIEW_BANDWIDTH_HZ, PREVIEW_BEHIND_S, PREVIEW_TAP_S, TrackingPreview,
@@ -71,7 +75,7 @@ pub use supervisor::{
 pub use tick::{NoSink, Phase, StateRecord, TickRecord, TickSink};
 pub use validate::{
     BundleCheck, MAX_OVER_BOUND, PREVIEW_REPORT_HZ, PROBE_STATES, PROBE_WRENCHES, RestingCommand,
-    ValidationError, resting_command, validate_bundle,
+    ValidationError, resting_command, validate_bundle, validate_bundle_for,
 };
 pub use vehicle_link::{MotorSink, StateSource};
 pub use vertical::{

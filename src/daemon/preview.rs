@@ -36,7 +36,7 @@
 //! times the acceleration), the filter is the per-axis lead of
 //! [`FeedForward::lead`](super::FeedForward::lead).
 
-use nalgebra::{Complex, ComplexField, Matrix2, UnitQuaternion, Vector2, Vector3};
+use nalgebra::{Complex, ComplexField, Matrix2, Vector2, Vector3};
 use std::f64::consts::TAU;
 use std::time::Duration;
 
@@ -44,8 +44,6 @@ use super::probe_flight::ProbeBody;
 use super::reference::Reference;
 use super::step::ControlStep;
 use crate::Airframe;
-use crate::allocation::Flyability;
-use crate::link::VehicleEstimate;
 
 /// Spacing of the filter's taps, s.
 pub const PREVIEW_TAP_S: f64 = 0.01;
@@ -276,17 +274,9 @@ fn identification_flight(
     step: &mut ControlStep,
     excitation: Excitation,
 ) -> Option<Vec<Vector2<f64>>> {
-    let hover = Flyability::of(airframe).ok()?.hover_thrust;
     let dt = 1.0 / IDENTIFY_RATE_HZ;
     let ticks = (IDENTIFY_FLIGHT_S * IDENTIFY_RATE_HZ).round() as usize;
-    let start = VehicleEstimate {
-        time_usec: 1_000_000,
-        position: Vector3::zeros(),
-        velocity: Vector3::zeros(),
-        attitude: UnitQuaternion::identity(),
-        body_rates: Vector3::zeros(),
-    };
-    let mut body = ProbeBody::new(airframe, &start, hover.as_slice())?;
+    let mut body = ProbeBody::hovering(airframe, 0.0)?;
     step.reset();
     let amplitude = IDENTIFY_STEP_ACCELERATION;
     let mut errors = Vec::with_capacity(ticks);

@@ -93,6 +93,23 @@ impl ProbeBody {
         })
     }
 
+    /// `airframe` hovering at rest at the origin, level, facing `yaw` (rad
+    /// ENU), every rotor at the hover thrust: where the identification and
+    /// learning flights start (their clock at 1 s).
+    pub fn hovering(airframe: &Airframe, yaw: f64) -> Option<Self> {
+        let hover = crate::allocation::Flyability::of(airframe)
+            .ok()?
+            .hover_thrust;
+        let start = VehicleEstimate {
+            time_usec: 1_000_000,
+            position: Vector3::zeros(),
+            velocity: Vector3::zeros(),
+            attitude: UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw),
+            body_rates: Vector3::zeros(),
+        };
+        ProbeBody::new(airframe, &start, hover.as_slice())
+    }
+
     /// The state, stamped `time_usec`.
     pub fn estimate(&self, time_usec: u64) -> VehicleEstimate {
         VehicleEstimate {

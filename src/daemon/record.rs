@@ -621,7 +621,11 @@ pub fn read_recording(path: &Path) -> Result<Recording, RecordError> {
 
 /// Daemon settings added after records were first written: a record from
 /// before one existed was flown without it.
-const SETTINGS_ADDED_LATER: [&str; 2] = ["height_decoupling", "tracking_preview"];
+const SETTINGS_ADDED_LATER: [&str; 3] = [
+    "height_decoupling",
+    "tracking_preview",
+    "periodic_correction",
+];
 
 /// The daemon configuration a record carries (JSON). A key the record does
 /// not have takes its default, except [`SETTINGS_ADDED_LATER`], which read
@@ -775,7 +779,9 @@ mod tests {
     fn a_daemon_config_recorded_before_a_setting_existed_reads_it_as_off() {
         let now = serde_json::to_string(&DaemonConfig::default()).unwrap();
         let current = daemon_config_of(&now).unwrap();
-        assert!(current.height_decoupling && current.tracking_preview);
+        assert!(
+            current.height_decoupling && current.tracking_preview && current.periodic_correction
+        );
         for key in SETTINGS_ADDED_LATER {
             let mut old: serde_json::Value = serde_json::from_str(&now).unwrap();
             old.as_object_mut().unwrap().remove(key);
@@ -787,9 +793,13 @@ mod tests {
                     assert!(!old.height_decoupling);
                     restored.height_decoupling = true;
                 }
-                _ => {
+                "tracking_preview" => {
                     assert!(!old.tracking_preview);
                     restored.tracking_preview = true;
+                }
+                _ => {
+                    assert!(!old.periodic_correction);
+                    restored.periodic_correction = true;
                 }
             }
             assert_eq!(restored, DaemonConfig::default(), "{key}");

@@ -64,6 +64,14 @@ pub enum Trajectory {
 }
 
 impl Trajectory {
+    /// Its period, s (`None`: not periodic; a hover does not move).
+    pub const fn period_s(self) -> Option<f64> {
+        match self {
+            Trajectory::Hover => None,
+            Trajectory::Lissajous => Some(LISSAJOUS_PERIOD_S),
+        }
+    }
+
     /// The CLI name.
     pub const fn name(self) -> &'static str {
         match self {

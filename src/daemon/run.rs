@@ -26,7 +26,7 @@ use super::report::RunReport;
 use super::step::ControlStep;
 use super::supervisor::{Input, Supervisor};
 use super::tick::TickSink;
-use super::validate::validate_bundle;
+use super::validate::validate_bundle_for;
 use super::vehicle_link::{MotorSink, StateSource};
 use super::xrce_link::open_xrce;
 
@@ -158,6 +158,7 @@ pub async fn run_on_link<S: StateSource, M: MotorSink>(
     };
     let (swap_done_tx, mut swap_done) =
         mpsc::channel::<(PathBuf, Result<Box<ControlStep>, String>)>(4);
+    let swap_config = supervisor.config().clone();
     loop {
         let input = tokio::select! {
             biased;
@@ -166,9 +167,10 @@ pub async fn run_on_link<S: StateSource, M: MotorSink>(
                 if let Some(af) = swap_airframe.clone() {
                     info!(bundle = %path.display(), "model swap requested: validating");
                     let tx = swap_done_tx.clone();
+                    let config = swap_config.clone();
                     tokio::task::spawn_blocking(move || {
                         lower_this_threads_priority();
-                        let r = validate_bundle(&af, &path)
+                        let r = validate_bundle_for(&af, &path, &config)
                             .map(|(s, _)| Box::new(s))
                             .map_err(|e| e.to_string());
                         let _ = tx.blocking_send((path, r));

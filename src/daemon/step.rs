@@ -23,8 +23,9 @@ use crate::wrench::Wrench;
 use super::feedforward::FeedForward;
 use super::guard::{Guard, GuardCounts, GuardDecision};
 use super::latency::LatencyCompensation;
-use super::preview::{TrackingPreview, identify_closed_loop};
-use super::reference::Reference;
+use super::periodic::PeriodicCorrection;
+use super::preview::{ClosedLoopResponse, TrackingPreview, identify_closed_loop};
+use super::reference::{Reference, Trajectory};
 use super::vertical::VerticalLaw;
 
 /// Longest interval between two states over which the integral action
@@ -163,6 +164,10 @@ pub struct ControlStep {
     /// designed from the closed loop
     /// ([`ControlStep::identify_tracking_preview`]).
     preview: Option<TrackingPreview>,
+    /// The closed loop the preview was designed from.
+    closed_loop: Option<ClosedLoopResponse>,
+    /// The correction learnt for a periodic trajectory, if any.
+    periodic: Option<PeriodicCorrection>,
     /// The per-axis lead (before the preview, or where it failed).
     lead: TrackingPreview,
     /// The net's vertical law, identified at start-up (`None`: the net
@@ -211,6 +216,8 @@ impl ControlStep {
             ff: FeedForward::none(),
             feedforward: false,
             preview: None,
+            closed_loop: None,
+            periodic: None,
             lead: TrackingPreview::lead(&Vector3::zeros()),
             vertical: None,
             height_decoupling: false,
@@ -337,13 +344,48 @@ impl ControlStep {
     /// compute; the step's settings are left as they were and its state
     /// reset). Keeps the per-axis lead and returns `false` if that fails.
     pub fn identify_tracking_preview(&mut self, airframe: &Airframe) -> bool {
-        let heading_frame = self.frame == ObservationFrame::Heading;
-        let designed = identify_closed_loop(airframe, self).and_then(|response| {
-            TrackingPreview::design(&response, self.ff.lead().z, heading_frame)
+        let heading_frame = self.observes_heading_frame();
+        self.closed_loop = identify_closed_loop(airframe, self);
+        self.preview = self.closed_loop.as_ref().and_then(|response| {
+            TrackingPreview::design(response, self.ff.lead().z, heading_frame)
         });
-        let identified = designed.is_some();
-        self.preview = designed;
-        identified
+        self.periodic = None;
+        self.preview.is_some()
+    }
+
+    /// Whether the net observes the position error in its heading frame.
+    pub fn observes_heading_frame(&self) -> bool {
+        self.frame == ObservationFrame::Heading
+    }
+
+    /// Learns the [`PeriodicCorrection`] for `trajectory` flown at
+    /// `rate_hz` on the daemon's model of `airframe` (about 0.6 s of
+    /// compute for the Lissajous at 250 Hz; needs
+    /// the tracking preview identified). Returns whether it has one; a
+    /// trajectory that is not periodic has none.
+    pub fn learn_periodic_correction(
+        &mut self,
+        airframe: &Airframe,
+        trajectory: Trajectory,
+        rate_hz: f64,
+    ) -> bool {
+        self.periodic = None;
+        if self.preview.is_none() {
+            return false;
+        }
+        let Some(response) = self.closed_loop.take() else {
+            return false;
+        };
+        self.periodic = PeriodicCorrection::learn(airframe, self, trajectory, rate_hz, &response);
+        self.closed_loop = Some(response);
+        self.periodic.is_some()
+    }
+
+    /// The correction learnt for `trajectory`, if any.
+    pub fn periodic_correction(&self, trajectory: Trajectory) -> Option<&PeriodicCorrection> {
+        self.periodic
+            .as_ref()
+            .filter(|c| c.trajectory() == trajectory)
     }
 
     /// Runs `f` with the settings the tracking preview is identified

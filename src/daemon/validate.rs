@@ -24,6 +24,7 @@ use crate::allocation::{AllocationError, AllocationProblem, Allocator, QpExpert}
 use crate::link::VehicleEstimate;
 use crate::policy::{Bundle, BundleError};
 
+use super::config::DaemonConfig;
 use super::probe_flight::{ProbeFlight, probe_flights};
 use super::reference::Reference;
 use super::step::{ControlStep, StepBuildError};
@@ -179,6 +180,32 @@ impl Probes {
     fn sym(&mut self, a: f64) -> f64 {
         a * (2.0 * self.next() - 1.0)
     }
+}
+
+/// [`validate_bundle`], then what the daemon with `config` learns on the
+/// step before flying it: the [`PeriodicCorrection`] of a periodic
+/// trajectory (when `config` wants it,
+/// [`DaemonConfig::wants_periodic_correction`]). Every path that flies a
+/// bundle (start, swap, `fly`, the supervisor's replay) builds its step
+/// with this, so a replay learns exactly what the flight did.
+///
+/// [`PeriodicCorrection`]: super::PeriodicCorrection
+pub fn validate_bundle_for(
+    airframe: &Airframe,
+    dir: &Path,
+    config: &DaemonConfig,
+) -> Result<(ControlStep, BundleCheck), ValidationError> {
+    let (mut step, check) = validate_bundle(airframe, dir)?;
+    if config.wants_periodic_correction() {
+        let learnt = step.learn_periodic_correction(airframe, config.trajectory, config.rate_hz);
+        tracing::info!(
+            bundle = %dir.display(),
+            trajectory = %config.trajectory,
+            learnt,
+            "periodic correction"
+        );
+    }
+    Ok((step, check))
 }
 
 /// Loads and validates the bundle in `dir` for `airframe`; returns the

@@ -29,7 +29,7 @@ use wrenchpilot::Airframe;
 use wrenchpilot::daemon::{
     DaemonConfig, DaemonControl, EndReason, JournalEntry, McapRecorder, ModelSwap, Percentiles,
     Phase, RecordMeta, RunReport, TickRecord, TickSink, Trajectory, record_file, run,
-    validate_bundle,
+    validate_bundle_for,
 };
 use wrenchpilot::link::{Peer, Signing, SigningKey, udp_halves};
 
@@ -318,7 +318,6 @@ pub async fn fly_with(
     swaps: Option<tokio::sync::mpsc::Receiver<PathBuf>>,
 ) -> Result<Flight, FlyError> {
     let airframe = Airframe::load(&opts.airframe)?;
-    let (step, _) = validate_bundle(&airframe, &opts.models)?;
     let daemon_addr = free_loopback()?;
     let duration = opts.duration_s.unwrap_or(opts.scenario.duration_s());
     let mut config = opts.daemon.clone();
@@ -366,6 +365,8 @@ pub async fn fly_with(
             .min(wrenchpilot::daemon::PX4_ODOMETRY_HZ),
         _ => opts.vehicle.rate_hz,
     };
+    // With the trajectory and the rate the daemon flies.
+    let (step, _) = validate_bundle_for(&airframe, &opts.models, &config)?;
     if opts.pacing == Pacing::Lockstep {
         // In lockstep the vehicle's time stands still while either end is
         // descheduled, so wall-clock staleness says nothing about the

@@ -180,6 +180,11 @@ fn configure(step: &mut ControlStep, config: &DaemonConfig) {
 }
 
 impl<'c> Supervisor<'c> {
+    /// The settings it flies with.
+    pub fn config(&self) -> &'c DaemonConfig {
+        self.config
+    }
+
     /// A supervisor for `config` (validated by the caller) flying `step`,
     /// reading time from `clock`; it starts waiting for the vehicle.
     pub fn new(config: &'c DaemonConfig, mut step: ControlStep, clock: Box<dyn Clock>) -> Self {
@@ -194,6 +199,9 @@ impl<'c> Supervisor<'c> {
             } else {
                 "not identified (per-axis lead)"
             },
+            periodic_correction = step
+                .periodic_correction(config.trajectory)
+                .is_some(),
             heading_offset_deg = step.feedforward().heading_offset().to_degrees(),
             quasi_static_map = step.feedforward().has_map(),
             feedforward = config.feedforward,
@@ -750,7 +758,13 @@ impl<'c> Supervisor<'c> {
             } else {
                 self.step.lead_preview()
             };
-            trajectory.at_with_preview(&self.centre, t.max(0.0), preview, self.yaw_ref)
+            let mut r = trajectory.at_with_preview(&self.centre, t.max(0.0), preview, self.yaw_ref);
+            if self.config.tracking_preview && self.config.periodic_correction {
+                if let Some(c) = self.step.periodic_correction(trajectory) {
+                    r.acceleration += c.acceleration(t.max(0.0), self.yaw_ref);
+                }
+            }
+            r
         } else {
             trajectory.at(&self.centre, t.max(0.0))
         }
