@@ -260,3 +260,46 @@ fn a_record_made_before_the_height_decoupling_replays_as_it_was_flown() {
     let r = replay(&on, &mut fresh_step());
     assert!(r.mismatches > 0, "{r:?}");
 }
+
+#[test]
+fn a_lissajous_flown_with_the_periodic_correction_replays_through_the_supervisor() {
+    // The correction is learnt when the step is built; the supervisor's
+    // replay builds its step as the daemon did (`validate_bundle_for` with
+    // the recorded settings) and re-drives every reference exactly.
+    let dir = std::env::temp_dir().join(format!("wp-record-periodic-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("periodic.mcap");
+    let _ = std::fs::remove_file(&path);
+    let mut o = FlyOptions::new(
+        &root().join("params/airframes/quad_x.toml"),
+        &root().join("models/quad_x"),
+        Scenario::Lissajous,
+    );
+    o.duration_s = Some(3.0);
+    o.record = Some(path.clone());
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    rt.block_on(fly(&o)).unwrap();
+    let rec = read_recording(&path).unwrap();
+    let config = rec
+        .meta
+        .daemon
+        .clone()
+        .expect("a live record has its settings");
+    assert!(config.periodic_correction && config.wants_periodic_correction());
+    let af = Airframe::load(&root().join("params/airframes/quad_x.toml")).unwrap();
+    let sr = supervisor_replay(&rec, &af).expect("the record carries the journal");
+    assert_eq!((sr.mismatches, &sr.stopped), (0, &None), "{sr:?}");
+    // A step built without it (what `check` validates) re-drives other
+    // references: the replay sees the difference.
+    let bare = validate_bundle(&af, &root().join("models/quad_x"))
+        .unwrap()
+        .0;
+    let sr = replay_supervisor(&rec, bare, |_| Err("no swap in this flight".into()))
+        .expect("the record carries the journal");
+    assert!(sr.mismatches > 0, "{sr:?}");
+    let _ = std::fs::remove_file(&path);
+}
