@@ -407,3 +407,38 @@ fn a_jump_start_flies_the_deterministic_measure_from_the_first_check() {
     );
     std::fs::remove_dir_all(&opts.out).ok();
 }
+
+#[test]
+fn init_tilt_widens_the_training_starts_and_nothing_else() {
+    // `train --init-tilt-deg 75`: the training's episodes start tilted up
+    // to 75° in roll and pitch; every other bound of the distribution is
+    // the default one.
+    let default = ppo::setup(&options(16, "tilt-default")).unwrap();
+    let mut o = options(16, "tilt-75");
+    o.init_tilt = Some(75f64.to_radians());
+    let wide = ppo::setup(&o).unwrap();
+    let (d, w) = (
+        default.ppo.env().config().init,
+        wide.ppo.env().config().init,
+    );
+    assert!((d.attitude - 60f64.to_radians()).abs() < 1e-12, "{d:?}");
+    assert!((w.attitude - 75f64.to_radians()).abs() < 1e-12, "{w:?}");
+    assert_eq!(
+        (w.position, w.yaw, w.velocity, w.body_rates),
+        (d.position, d.yaw, d.velocity, d.body_rates)
+    );
+    // Drawn from it, starts steeper than 60° about an axis occur.
+    use rand::SeedableRng;
+    let mut rng = rand::rngs::StdRng::seed_from_u64(1);
+    let steepest = (0..2000)
+        .map(|_| {
+            let (r, p, _) = w.sample(&mut rng).attitude.euler_angles();
+            r.abs().max(p.abs())
+        })
+        .fold(0.0, f64::max);
+    assert!(
+        steepest > 70f64.to_radians() && steepest <= 75f64.to_radians() + 1e-9,
+        "{}",
+        steepest.to_degrees()
+    );
+}

@@ -228,6 +228,11 @@ struct TrainArgs {
     /// (the latency of a companion link, the autopilot and the ESCs).
     #[arg(long, default_value_t = 0.0, value_parser = wrenchpilot::arg_range::real(0.0, 100.0))]
     command_delay_max: f64,
+    /// Largest initial roll and pitch of the training episodes, degrees
+    /// (default 60, the training distribution's; `eval` keeps 60): wider
+    /// trains the recovery from steeper starts.
+    #[arg(long, value_parser = wrenchpilot::arg_range::real(5.0, 85.0))]
+    init_tilt_deg: Option<f64>,
     /// Reward setting: paper or position-only.
     #[arg(long, default_value = "paper")]
     reward: String,
@@ -751,6 +756,7 @@ fn train_controller(args: &TrainArgs) -> Result<()> {
     } else if args.command_delay_max > 0.0 {
         anyhow::bail!("--command-delay-max is domain randomization: it needs --fidelity high");
     }
+    opts.init_tilt = args.init_tilt_deg.map(f64::to_radians);
     opts.init_from = args.init_from.clone();
     opts.resume = args.resume.clone();
     opts.library = args.library.clone();

@@ -69,6 +69,9 @@ pub struct TrainOptions {
     pub anneal: bool,
     /// Environments.
     pub n_envs: usize,
+    /// Largest initial roll and pitch of the training's episodes, rad
+    /// (`None`: the training distribution's 60°; `eval` keeps 60°).
+    pub init_tilt: Option<f64>,
     /// PPO hyper-parameters.
     pub ppo: PpoConfig,
     /// Which iterate the bundle's controller is.
@@ -203,6 +206,7 @@ impl TrainOptions {
             target_success: None,
             anneal: false,
             n_envs: 4096,
+            init_tilt: None,
             ppo: PpoConfig::default(),
             export: ExportIterate::Best,
             out,
@@ -304,6 +308,9 @@ pub fn setup(opts: &TrainOptions) -> Result<Setup, TrainError> {
     env_cfg.randomization = opts.randomization;
     env_cfg.observation = opts.observation;
     env_cfg.init = crate::env::InitDistribution::for_frame(opts.observation);
+    if let Some(tilt) = opts.init_tilt {
+        env_cfg.init.attitude = tilt;
+    }
     let mut env = VecEnv::new(&airframe, frozen, env_cfg)?;
     let mut init_from = opts.init_from.clone();
     let selection = match &opts.library {
