@@ -12,7 +12,7 @@ use wrenchpilot::daemon::{
     COMMAND_TOPIC, DaemonConfig, InputRecord, McapRecorder, RecordMeta, read_recording, replay,
     replay_supervisor, replay_with, validate_bundle, validate_bundle_for, write_recording,
 };
-use wrenchpilot_sitl::fly::{FlyOptions, Scenario, fly};
+use wrenchpilot_sitl::fly::{FlyOptions, Scenario, fly_blocking};
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -26,12 +26,7 @@ fn record(force_qp: bool, scenario: Scenario, name: &str) -> (PathBuf, usize) {
     );
     o.duration_s = Some(4.0);
     o.daemon.force_qp = force_qp;
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .unwrap();
-    let f = rt.block_on(fly(&o)).unwrap();
+    let f = fly_blocking(&o).unwrap();
     let dir = std::env::temp_dir().join(format!("wp-record-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join(name);
@@ -277,12 +272,7 @@ fn a_lissajous_flown_with_the_periodic_correction_replays_through_the_supervisor
     );
     o.duration_s = Some(3.0);
     o.record = Some(path.clone());
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .unwrap();
-    rt.block_on(fly(&o)).unwrap();
+    fly_blocking(&o).unwrap();
     let rec = read_recording(&path).unwrap();
     let config = rec
         .meta

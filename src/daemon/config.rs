@@ -82,7 +82,7 @@ pub struct DaemonConfig {
     /// With the tracking preview, on a periodic trajectory (`lissajous`):
     /// add the correction learnt at start-up by flying the trajectory on
     /// the daemon's model of the vehicle (see `PeriodicCorrection`; about
-    /// 1 s more to start and to validate a swap).
+    /// 0.6 s more to start and to validate a swap).
     pub periodic_correction: bool,
     /// Height decoupled from horizontal manoeuvres: near the reference
     /// (within 0.5 m, fading out by 1 m) and near level (25°, out by 40°)
@@ -237,7 +237,6 @@ impl DaemonConfig {
         }
     }
 
-    /// What these settings choose about the control step.
     /// Whether a step flown with these settings wants the periodic
     /// correction learnt (`ControlStep::learn_periodic_correction`; see
     /// `validate_bundle_for`).
@@ -248,6 +247,7 @@ impl DaemonConfig {
             && self.trajectory.period_s().is_some()
     }
 
+    /// What these settings choose about the control step.
     pub fn step_settings(&self) -> StepSettings {
         StepSettings {
             feedforward: self.feedforward,
