@@ -23,13 +23,14 @@ use serde::Serialize;
 use wrenchpilot::Airframe;
 use wrenchpilot::allocation::WrenchBox;
 use wrenchpilot::allocation::{Allocator, Flyability};
-use wrenchpilot::daemon::{ControlStep, Reference, StepSettings};
+use wrenchpilot::daemon::{
+    ControlStep, IntegralAction, MAX_INTEGRAL_DT_S, Reference, StepSettings,
+};
 use wrenchpilot::link::VehicleEstimate;
 use wrenchpilot::policy::{Bundle, NetAllocator, OBSERVATION_WIDTH, ObservationFrame};
 
 use crate::env::{
     CrashKind, CrashRule, GeometricController, GeometricGains, InitDistribution, SUCCESS_RADIUS,
-    observe_set_point,
 };
 use crate::plant::{Fidelity, Plant, PlantConfig, VehicleState};
 
@@ -177,7 +178,8 @@ impl EpisodeController for StepController {
 pub type Policy<'a> = dyn FnMut(&[f32; OBSERVATION_WIDTH]) -> Result<[f64; 6], String> + 'a;
 
 /// A policy flown through a box and an allocation net, without the guard
-/// (the training's view of the vehicle).
+/// (the training's view of the vehicle), optionally with the daemon's
+/// integral action ([`IntegralAction::advance`], the same rule).
 pub struct PolicyController<'a, 'p> {
     /// Frame of the policy's observation.
     pub frame: ObservationFrame,
@@ -187,17 +189,63 @@ pub struct PolicyController<'a, 'p> {
     pub allocation: &'a mut NetAllocator,
     /// The policy.
     pub policy: &'a mut Policy<'p>,
+    /// The integral action on the position error ([`IntegralAction::OFF`]:
+    /// the net alone).
+    pub integral: IntegralAction,
     /// The episode's set-point heading, rad ENU (set by `reset`).
-    pub yaw_ref: f64,
+    yaw_ref: f64,
+    /// The integral action's set-point offset, m ENU, and the time of the
+    /// last tick, s (cleared by `reset`).
+    offset: Vector3<f64>,
+    last_t: Option<f64>,
+}
+
+impl<'a, 'p> PolicyController<'a, 'p> {
+    /// `policy` flown in `frame` through `wrench_box` and `allocation`,
+    /// with `integral`.
+    pub fn new(
+        frame: ObservationFrame,
+        wrench_box: &'a WrenchBox,
+        allocation: &'a mut NetAllocator,
+        policy: &'a mut Policy<'p>,
+        integral: IntegralAction,
+    ) -> Self {
+        PolicyController {
+            frame,
+            wrench_box,
+            allocation,
+            policy,
+            integral,
+            yaw_ref: 0.0,
+            offset: Vector3::zeros(),
+            last_t: None,
+        }
+    }
 }
 
 impl EpisodeController for PolicyController<'_, '_> {
     fn reset(&mut self, yaw_ref: f64) {
         self.yaw_ref = yaw_ref;
+        self.offset = Vector3::zeros();
+        self.last_t = None;
     }
 
-    fn thrusts(&mut self, seen: &VehicleState, _t: f64, thrusts: &mut [f64]) -> Result<(), String> {
-        let o = observe_set_point(self.frame, seen, self.yaw_ref);
+    fn thrusts(&mut self, seen: &VehicleState, t: f64, thrusts: &mut [f64]) -> Result<(), String> {
+        let dt = self
+            .last_t
+            .map_or(0.0, |t0| (t - t0).clamp(0.0, MAX_INTEGRAL_DT_S));
+        self.last_t = Some(t);
+        // The set-point is the origin: the error is the position.
+        self.integral.advance(&mut self.offset, &seen.position, dt);
+        let o = self.frame.observe(
+            &seen.position,
+            &seen.velocity,
+            &seen.attitude,
+            &seen.body_rates,
+            &self.offset,
+            &Vector3::zeros(),
+            self.yaw_ref,
+        );
         let c = (self.policy)(&o)?.map(|x| x.clamp(-1.0, 1.0));
         let w = self.wrench_box.to_wrench(&c);
         self.allocation

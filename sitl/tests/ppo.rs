@@ -344,6 +344,11 @@ fn the_bundle_exports_the_validated_best_iterate() {
     }
     let meta = BundleMeta::load(&opts.out.join(BUNDLE_FILE)).unwrap();
     assert_eq!(meta.training.exported_iteration, Some(winner.0), "{csv}");
+    assert_eq!(
+        meta.training.validation_success_rate,
+        Some(winner.1),
+        "bundle.toml records the exported row's validation success: {csv}"
+    );
     let best_dir = opts.out.join(ppo::BEST_CHECKPOINT);
     let exported = match outcome
         .candidates

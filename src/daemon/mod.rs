@@ -31,7 +31,7 @@ mod xrce_link;
 
 pub use body_model::BodyModel;
 pub use clock::{Clock, ManualClock, MonotonicClock, ScriptedClock};
-pub use config::{ConfigError, DaemonConfig, Engage};
+pub use config::{ConfigError, DEFAULT_INTEGRAL, DaemonConfig, Engage};
 pub use envelope::{Breach, Envelope};
 pub use feedforward::{FeedForward, MAP_HALF_WIDTH_M};
 pub use guard::{BOUND_TOLERANCE, FallbackReason, Guard, GuardCounts, GuardDecision};

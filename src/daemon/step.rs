@@ -87,6 +87,18 @@ impl IntegralAction {
         limit_m: 0.0,
         radius_m: 0.0,
     };
+
+    /// One step of the rule: `offset` (m, world ENU, added to the
+    /// reference position) after `dt` seconds at position error
+    /// `error = p − p_ref` (m). A pure function of its arguments, so every
+    /// flier of a policy (the daemon's step, the training's validation)
+    /// integrates alike.
+    pub fn advance(&self, offset: &mut Vector3<f64>, error: &Vector3<f64>, dt: f64) {
+        if self.gain > 0.0 && error.norm() < self.radius_m {
+            *offset -= error * (self.gain * dt);
+            *offset = offset.map(|d| d.clamp(-self.limit_m, self.limit_m));
+        }
+    }
 }
 
 /// Most motors one setpoint message carries (SET_ACTUATOR_CONTROL_TARGET
@@ -481,16 +493,8 @@ impl ControlStep {
             _ => 0.0,
         };
         self.integral_stamp = Some(state.time_usec);
-        let IntegralAction {
-            gain,
-            limit_m,
-            radius_m,
-        } = self.integral;
         let e = state.position - reference.position;
-        if gain > 0.0 && e.norm() < radius_m {
-            self.integral_offset -= e * (gain * dt);
-            self.integral_offset = self.integral_offset.map(|d| d.clamp(-limit_m, limit_m));
-        }
+        self.integral.advance(&mut self.integral_offset, &e, dt);
     }
 
     /// Declares rotor `i` failed: from the next tick the QP expert allocates
@@ -720,4 +724,47 @@ fn check_reference(r: &Reference) -> Result<(), StepFault> {
         return Err(StepFault::NonFiniteReference("yaw"));
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const RULE: IntegralAction = IntegralAction {
+        gain: 0.5,
+        limit_m: 0.2,
+        radius_m: 0.3,
+    };
+
+    #[test]
+    fn a_constant_error_inside_the_radius_integrates_linearly() {
+        let e = Vector3::new(0.05, -0.02, 0.01);
+        let mut offset = Vector3::zeros();
+        for _ in 0..100 {
+            RULE.advance(&mut offset, &e, 0.01);
+        }
+        // δ = −gain · e · t after t = 1 s.
+        let expected = -e * 0.5;
+        assert!((offset - expected).norm() < 1e-12, "{offset:?}");
+    }
+
+    #[test]
+    fn the_offset_is_clamped_per_axis() {
+        let e = Vector3::new(0.2, -0.1, 0.0);
+        let mut offset = Vector3::zeros();
+        for _ in 0..10_000 {
+            RULE.advance(&mut offset, &e, 0.01);
+        }
+        assert_eq!(offset, Vector3::new(-0.2, 0.2, 0.0));
+    }
+
+    #[test]
+    fn nothing_integrates_outside_the_radius_or_when_off() {
+        let start = Vector3::new(0.01, 0.02, -0.03);
+        let mut offset = start;
+        RULE.advance(&mut offset, &Vector3::new(0.3, 0.0, 0.0), 0.01);
+        assert_eq!(offset, start, "at the radius");
+        IntegralAction::OFF.advance(&mut offset, &Vector3::new(0.01, 0.0, 0.0), 0.01);
+        assert_eq!(offset, start, "off");
+    }
 }

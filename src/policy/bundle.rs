@@ -58,8 +58,16 @@ pub struct ControllerTraining {
     pub seed: u64,
     /// Wall time of training, s.
     pub wall_s: f64,
-    /// Success rate of the exported iterate's training iteration (0–1).
+    /// Success rate of the exported iterate's training iteration (0–1):
+    /// its stochastic episodes, the net alone.
     pub success_rate: f64,
+    /// Success rate (0–1) of the exported iterate in the training's
+    /// validation: its mean action flown as the daemon flies it on a
+    /// set-point (with the default integral action) on fixed seeded
+    /// episodes. Absent when the last iterate was exported without
+    /// validation, and in bundles from before it was recorded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub validation_success_rate: Option<f64>,
     /// Training iteration the controller is from (absent in bundles from
     /// before the best iterate was exported: the last one).
     #[serde(default, skip_serializing_if = "Option::is_none")]

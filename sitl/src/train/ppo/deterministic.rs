@@ -14,6 +14,7 @@
 
 use wrenchpilot::Airframe;
 use wrenchpilot::allocation::WrenchBox;
+use wrenchpilot::daemon::IntegralAction;
 use wrenchpilot::policy::{NetAllocator, OBSERVATION_WIDTH, ObservationFrame};
 
 use super::trainer::Learner;
@@ -60,10 +61,12 @@ impl PolicyEvaluator {
     }
 
     /// The learner's mean action `tanh μ(normalize(o))` flown for
-    /// `episodes` episodes of `duration_s` from `seed`.
+    /// `episodes` episodes of `duration_s` from `seed`, with `integral`
+    /// ([`IntegralAction::OFF`]: the net alone).
     pub fn evaluate(
         &mut self,
         learner: &Learner,
+        integral: IntegralAction,
         episodes: usize,
         duration_s: f64,
         seed: u64,
@@ -75,13 +78,13 @@ impl PolicyEvaluator {
             let mu = learner.actor.forward(&normalized, &mut ws);
             Ok(std::array::from_fn(|j| crate::nn::tanh_f32(mu[j]) as f64))
         };
-        let mut controller = PolicyController {
-            frame: self.frame,
-            wrench_box: &self.wrench_box,
-            allocation: &mut self.allocation,
-            policy: &mut policy,
-            yaw_ref: 0.0,
-        };
+        let mut controller = PolicyController::new(
+            self.frame,
+            &self.wrench_box,
+            &mut self.allocation,
+            &mut policy,
+            integral,
+        );
         fly_episodes(
             &self.airframe,
             &mut controller,
@@ -92,11 +95,13 @@ impl PolicyEvaluator {
         )
     }
 
-    /// The deterministic measure: success rate of the mean action on the
+    /// The deterministic measure: success rate of the mean action (the
+    /// net alone: what the training learns, the paper's setting) on the
     /// fixed episodes.
     pub fn deterministic(&mut self, learner: &Learner) -> Result<EvalReport, String> {
         self.evaluate(
             learner,
+            IntegralAction::OFF,
             DETERMINISTIC_EPISODES,
             DETERMINISTIC_DURATION_S,
             DETERMINISTIC_SEED,

@@ -22,7 +22,7 @@ pub use normalizer::RunningStats;
 pub use run::{
     BEST_CHECKPOINT, BEST_WINDOW, CANDIDATES, CONTROLLER_CHECKPOINT, Candidate, DET_CANDIDATES,
     DETERMINISTIC_GATE, ExportIterate, Setup, TrainError, TrainOptions, TrainOutcome,
-    VALIDATION_EPISODES, Validation, default_models_dir, guard_residual_bound, setup, train,
-    write_outputs,
+    VALIDATION_EPISODES, VALIDATION_INTEGRAL, Validation, default_models_dir, guard_residual_bound,
+    setup, train, write_outputs,
 };
 pub use trainer::{CurvePoint, IterationStats, Learner, Ppo, PpoConfig};

@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use wrenchpilot::Airframe;
+use wrenchpilot::daemon::IntegralAction;
 use wrenchpilot::policy::{AllocationKind, LibrarySelection, NetAllocator, ObservationFrame};
 
 use super::checkpoint::{self, CheckpointError};
@@ -90,8 +91,10 @@ pub enum ExportIterate {
     /// [`CANDIDATES`] of them) and after each new best deterministic
     /// success (the last [`DET_CANDIDATES`]); at the end each candidate and the last
     /// iterate fly [`VALIDATION_EPISODES`] episodes in the training's
-    /// fidelity (seeds unlike `eval`'s), and the one with the highest
-    /// success rate, then the lowest mean final error, is exported.
+    /// fidelity (seeds unlike `eval`'s) with the daemon's default integral
+    /// action ([`VALIDATION_INTEGRAL`]: as it will fly), and the one with
+    /// the highest success rate, then the lowest mean final error, is
+    /// exported.
     Best,
     /// The learner at the end of the run.
     Last,
@@ -136,7 +139,14 @@ pub const CANDIDATES: usize = 4;
 pub const DET_CANDIDATES: usize = 3;
 
 /// Episodes each candidate flies in validation (8 s each).
-pub const VALIDATION_EPISODES: usize = 200;
+pub const VALIDATION_EPISODES: usize = 1000;
+
+/// The integral action the candidates are validated with: the daemon's
+/// default. A net's own steady offset can sit at the 0.1 m success radius
+/// (hex_random's is about 9 cm), which the net alone would count as
+/// failure although the daemon flies it to the set-point; the training's
+/// deterministic measure stays the net alone.
+pub const VALIDATION_INTEGRAL: IntegralAction = wrenchpilot::daemon::DEFAULT_INTEGRAL;
 
 /// Added to the run's seed for the validation episodes, so that they are
 /// not `eval`'s (which starts at seed 0).
@@ -634,6 +644,7 @@ fn validate_candidates<'o>(
         let report = evaluator
             .evaluate(
                 learner,
+                VALIDATION_INTEGRAL,
                 VALIDATION_EPISODES,
                 8.0,
                 opts.seed.wrapping_add(VALIDATION_SEED),
@@ -786,10 +797,17 @@ pub fn write_outputs(
     )?;
     // The exported iterate, with its own checkpoint when it is not the last.
     remove_stale_best(out).map_err(io("remove stale best checkpoint"))?;
+    let mut validation_success = None;
     let (exported, exported_point) = if let Some((choice, rows)) = validated {
         let csv = out.join("validation.csv");
         write_validation(&csv, &rows).map_err(io("validation.csv"))?;
         written.push(csv);
+        // The exported learner's row: the chosen candidate's, or the last's.
+        let iteration = choice.map_or(learner.iteration, |c| c.learner.iteration);
+        validation_success = rows
+            .iter()
+            .find(|r| r.iteration == iteration)
+            .map(|r| r.success_rate);
         match choice {
             Some(c) => {
                 let dir = out.join(BEST_CHECKPOINT);
@@ -854,6 +872,7 @@ pub fn write_outputs(
             seed: opts.seed,
             wall_s: outcome.wall_s,
             success_rate: exported_point.map_or(f64::NAN, |p| p.success_rate),
+            validation_success_rate: validation_success,
             exported_iteration: exported_point.map(|p| p.iteration),
             init_from: setup.init_from.as_ref().map(|p| p.display().to_string()),
             selection: setup.selection.clone(),
