@@ -289,5 +289,15 @@ fn integral_action_removes_a_known_offset() {
     let on = settle(step, &af, 20.0);
     // 20 s at gain 0.5/s is ten time constants: e^-10 of 4.9 cm.
     assert!(on.norm() < 1e-3, "with integral action: {on:?}");
+    // Held (as the supervisor holds it at a trajectory's start), it
+    // integrates nothing: the offset is the one without it.
+    let mut step = ControlStep::new(&af, Bundle::load(&dir, &af).unwrap()).unwrap();
+    step.set_integral(wrenchpilot::daemon::DaemonConfig::default().integral());
+    step.hold_integral(true);
+    let held = settle(step, &af, 20.0);
+    assert!(
+        (held - off).norm() < 1e-9,
+        "held: {held:?}, without: {off:?}"
+    );
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -9,8 +9,9 @@ use std::path::PathBuf;
 
 use wrenchpilot::Airframe;
 use wrenchpilot::daemon::{
-    COMMAND_TOPIC, DaemonConfig, InputRecord, McapRecorder, RecordMeta, read_recording, replay,
-    replay_supervisor, replay_with, validate_bundle, validate_bundle_for, write_recording,
+    COMMAND_TOPIC, DaemonConfig, InputRecord, McapRecorder, REFERENCE_TOPIC, STATE_TOPIC,
+    SUPERVISOR_TOPIC, TIMING_TOPIC, read_recording, record_file, replay, replay_supervisor,
+    replay_with, validate_bundle, validate_bundle_for,
 };
 use wrenchpilot_sitl::fly::{FlyOptions, Scenario, fly_blocking};
 
@@ -19,6 +20,10 @@ fn root() -> PathBuf {
 }
 
 fn record(force_qp: bool, scenario: Scenario, name: &str) -> (PathBuf, usize) {
+    let dir = std::env::temp_dir().join(format!("wp-record-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = record_file(&dir.join(name));
+    let _ = std::fs::remove_file(&path);
     let mut o = FlyOptions::new(
         &root().join("params/airframes/quad_x.toml"),
         &root().join("models/quad_x"),
@@ -26,18 +31,11 @@ fn record(force_qp: bool, scenario: Scenario, name: &str) -> (PathBuf, usize) {
     );
     o.duration_s = Some(4.0);
     o.daemon.force_qp = force_qp;
+    // Recorded by the flight itself, with the configuration it flew (the
+    // trajectory among it: the replay holds the integral action where
+    // the supervisor did).
+    o.record = Some(path.clone());
     let f = fly_blocking(&o).unwrap();
-    let dir = std::env::temp_dir().join(format!("wp-record-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let path = dir.join(name);
-    let meta = RecordMeta {
-        airframe: "quad_x".into(),
-        bundle: "models/quad_x".into(),
-        step: o.daemon.step_settings(),
-        daemon: None,
-    };
-    let n = write_recording(&path, &meta, &f.ticks).unwrap();
-    assert_eq!(n as usize, f.ticks.len());
     (path, f.ticks.len())
 }
 
@@ -106,11 +104,19 @@ fn a_tampered_record_does_not_replay() {
         .unwrap()
         .map(|m| m.unwrap().channel.topic.clone())
         .collect();
-    // Four per tick (no model swap in this flight).
-    assert!(
-        topics.contains(COMMAND_TOPIC) && topics.len() == 4,
-        "{topics:?}"
-    );
+    // Four per tick and the supervisor's journal (no model swap in this
+    // flight).
+    let expected: std::collections::BTreeSet<String> = [
+        STATE_TOPIC,
+        REFERENCE_TOPIC,
+        COMMAND_TOPIC,
+        TIMING_TOPIC,
+        SUPERVISOR_TOPIC,
+    ]
+    .into_iter()
+    .map(String::from)
+    .collect();
+    assert_eq!(topics, expected);
 }
 
 #[test]

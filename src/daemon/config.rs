@@ -103,6 +103,13 @@ pub struct DaemonConfig {
     pub integral_limit_m: f64,
     /// Position error below which the integral action integrates, m.
     pub integral_radius_m: f64,
+    /// With the periodic correction (whose mean term carries the net's
+    /// own offset from the start), the integral action integrates nothing
+    /// during the trajectory's first period: the start from rest is a
+    /// transient of 0.1–0.5 m that is inside the radius from about 1 s on,
+    /// and the offset it would wind up lasts the action's time constant
+    /// into the figure (see [`DaemonConfig::integral_held_at`]).
+    pub integral_waits_first_period: bool,
     /// Substitute the QP for the allocation net on every tick (to measure
     /// the fallback).
     pub force_qp: bool,
@@ -169,6 +176,7 @@ impl Default for DaemonConfig {
             integral_gain: DEFAULT_INTEGRAL.gain,
             integral_limit_m: DEFAULT_INTEGRAL.limit_m,
             integral_radius_m: DEFAULT_INTEGRAL.radius_m,
+            integral_waits_first_period: true,
             force_qp: false,
             max_position_error_m: 5.0,
             max_speed_m_s: 15.0,
@@ -235,6 +243,21 @@ impl DaemonConfig {
             max_speed_m_s: self.max_speed_m_s,
             max_body_rate_rad_s: self.max_body_rate_rad_s,
         }
+    }
+
+    /// Whether the integral action holds its offset (integrates nothing)
+    /// `t` s after offboard control began: during the first period of a
+    /// periodic trajectory, with `integral_waits_first_period` and the
+    /// periodic correction wanted (a function of the settings alone, so a
+    /// replay knows it; should the correction fail to learn, the first
+    /// period is flown without either).
+    pub fn integral_held_at(&self, t: f64) -> bool {
+        self.integral_waits_first_period
+            && self.wants_periodic_correction()
+            && self
+                .trajectory
+                .period_s()
+                .is_some_and(|p| (0.0..p).contains(&t))
     }
 
     /// Whether a step flown with these settings wants the periodic
@@ -500,6 +523,34 @@ impl DaemonConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_integral_action_is_held_through_a_periodic_trajectorys_first_period() {
+        let liss = DaemonConfig {
+            trajectory: Trajectory::Lissajous,
+            ..DaemonConfig::default()
+        };
+        let period = Trajectory::Lissajous.period_s().unwrap();
+        assert!(liss.integral_held_at(0.0) && liss.integral_held_at(period - 1e-6));
+        assert!(!liss.integral_held_at(period) && !liss.integral_held_at(-1.0));
+        let off = DaemonConfig {
+            integral_waits_first_period: false,
+            ..liss.clone()
+        };
+        assert!(!off.integral_held_at(1.0));
+        let uncorrected = DaemonConfig {
+            periodic_correction: false,
+            ..liss.clone()
+        };
+        assert!(
+            !uncorrected.integral_held_at(1.0),
+            "nothing carries the offset"
+        );
+        assert!(
+            !DaemonConfig::default().integral_held_at(1.0),
+            "hover: never"
+        );
+    }
 
     #[test]
     fn the_shipped_daemon_toml_is_the_defaults_and_loads() {

@@ -572,6 +572,8 @@ fn write_loop(
 /// One recorded tick, as replay needs it.
 #[derive(Clone, Debug)]
 pub struct RecordedTick {
+    /// Time since offboard began, s (negative before).
+    pub t: f64,
     /// The state the step saw.
     pub state: VehicleEstimate,
     /// The reference.
@@ -621,10 +623,11 @@ pub fn read_recording(path: &Path) -> Result<Recording, RecordError> {
 
 /// Daemon settings added after records were first written: a record from
 /// before one existed was flown without it.
-const SETTINGS_ADDED_LATER: [&str; 3] = [
+const SETTINGS_ADDED_LATER: [&str; 4] = [
     "height_decoupling",
     "tracking_preview",
     "periodic_correction",
+    "integral_waits_first_period",
 ];
 
 /// The daemon configuration a record carries (JSON). A key the record does
@@ -732,6 +735,7 @@ pub fn parse_recording(bytes: &[u8], path: &Path) -> Result<Recording, RecordErr
             continue;
         };
         ticks.push(RecordedTick {
+            t: r.t,
             state: s.estimate(),
             reference: Reference {
                 position: Vector3::from(r.position),
@@ -780,7 +784,10 @@ mod tests {
         let now = serde_json::to_string(&DaemonConfig::default()).unwrap();
         let current = daemon_config_of(&now).unwrap();
         assert!(
-            current.height_decoupling && current.tracking_preview && current.periodic_correction
+            current.height_decoupling
+                && current.tracking_preview
+                && current.periodic_correction
+                && current.integral_waits_first_period
         );
         for key in SETTINGS_ADDED_LATER {
             let mut old: serde_json::Value = serde_json::from_str(&now).unwrap();
@@ -797,9 +804,13 @@ mod tests {
                     assert!(!old.tracking_preview);
                     restored.tracking_preview = true;
                 }
-                _ => {
+                "periodic_correction" => {
                     assert!(!old.periodic_correction);
                     restored.periodic_correction = true;
+                }
+                _ => {
+                    assert!(!old.integral_waits_first_period);
+                    restored.integral_waits_first_period = true;
                 }
             }
             assert_eq!(restored, DaemonConfig::default(), "{key}");

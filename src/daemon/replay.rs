@@ -93,6 +93,9 @@ pub fn replay_with(
             }
         };
         report.ticks += 1;
+        if let Some(config) = &recording.meta.daemon {
+            step.hold_integral(config.integral_held_at(t.t));
+        }
         let same = match step.step(&t.state, &t.reference, Duration::ZERO) {
             Ok(c) => {
                 let mut same = c.decision.name() == t.guard && c.motors == t.controls.len();

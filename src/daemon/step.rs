@@ -193,6 +193,8 @@ pub struct ControlStep {
     integral_offset: Vector3<f64>,
     /// Stamp of the last state integrated, µs (vehicle clock).
     integral_stamp: Option<u64>,
+    /// The integral action holds its offset ([`ControlStep::hold_integral`]).
+    integral_held: bool,
     frame: ObservationFrame,
     controller: OnnxNet,
     allocation: NetAllocator,
@@ -237,6 +239,7 @@ impl ControlStep {
             integral: IntegralAction::OFF,
             integral_offset: Vector3::zeros(),
             integral_stamp: None,
+            integral_held: false,
             frame: bundle.frame,
             guard: Guard::new(problem.clone(), bundle.meta.guard_residual_bound)?,
             problem,
@@ -477,6 +480,13 @@ impl ControlStep {
         self.reset();
     }
 
+    /// While `held`, the integral action keeps its offset and integrates
+    /// nothing (the supervisor holds it at a trajectory's start:
+    /// [`crate::daemon::DaemonConfig::integral_held_at`]).
+    pub fn hold_integral(&mut self, held: bool) {
+        self.integral_held = held;
+    }
+
     /// Clears what the step carries from tick to tick (the integral
     /// action's offset): call it when control (re)starts.
     pub fn reset(&mut self) {
@@ -493,6 +503,9 @@ impl ControlStep {
             _ => 0.0,
         };
         self.integral_stamp = Some(state.time_usec);
+        if self.integral_held {
+            return;
+        }
         let e = state.position - reference.position;
         self.integral.advance(&mut self.integral_offset, &e, dt);
     }

@@ -787,6 +787,7 @@ impl<'c> Supervisor<'c> {
             return;
         }
         let begin = self.now();
+        self.step.hold_integral(self.config.integral_held_at(t));
         let result = self.step.step(&s, &reference, begin.duration_since(at));
         let end = self.now();
         let compute = end.duration_since(begin).as_secs_f64();
