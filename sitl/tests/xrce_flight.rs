@@ -116,6 +116,12 @@ fn a_fifth_of_the_datagrams_lost_each_way_from_the_first_is_recovered_without_a_
         o.duration_s = Some(3.0);
         o.px4_time_sync = false;
         o.pacing = wrenchpilot_sitl::serve::Pacing::RealTime;
+        // A command and its acknowledgement both get through 64 % of the
+        // time at this loss: the default 5 attempts leave 0.6 % of the
+        // commands unacknowledged (more on a loaded machine, where a late
+        // ack counts as lost: seed 8 failed so once beside other flights),
+        // 10 leave 4e-5, what a user on such a link would set.
+        o.daemon.command_attempts = 10;
         o.link_faults = Some(wrenchpilot_sitl::serve::LinkFaults {
             drop: 0.2,
             seed,
