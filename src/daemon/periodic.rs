@@ -196,22 +196,52 @@ fn learn_at(
     // heading-frame net, the world's (identified facing east) otherwise.
     let frame_yaw = if heading_frame { yaw } else { 0.0 };
     let centre = Vector3::zeros();
+    // When a period is a whole number of ticks (5.5 s at any even rate)
+    // the flight is periodic in the tick index: the reference through the
+    // preview (151 taps), from the second period on (the first sees the
+    // trajectory's start), and the harmonics' phases are computed once,
+    // not every period (they were half of the learning's time).
+    let whole = (per_period as f64 * dt - period_s).abs() < 1e-9;
+    let phases: Vec<[Complex<f64>; TERMS]> = (0..if whole { per_period } else { 0 })
+        .map(|n| std::array::from_fn(|k| Complex::from_polar(1.0, -(k as f64) * w * n as f64 * dt)))
+        .collect();
+    let mut references = Vec::with_capacity(if whole { per_period } else { 0 });
     for period in 0..=PERIODIC_ITERATIONS {
         let mut sums: Harmonics = [Vector2::zeros(); TERMS];
         for n in 0..per_period {
             let t = (period * per_period + n) as f64 * dt;
-            let mut reference = trajectory
-                .at_with_preview(&centre, t, step.tracking_preview(), yaw)
-                .with_yaw(yaw);
-            reference.acceleration += correction.acceleration(t, 0.0);
+            let previewed = || {
+                trajectory
+                    .at_with_preview(&centre, t, step.tracking_preview(), yaw)
+                    .with_yaw(yaw)
+            };
+            let (mut reference, phase) = if whole {
+                let reference = match period {
+                    0 => previewed(),
+                    1 => {
+                        references.push(previewed());
+                        references[n]
+                    }
+                    _ => references[n],
+                };
+                (reference, phases[n])
+            } else {
+                let phase = std::array::from_fn(|k| Complex::from_polar(1.0, -(k as f64) * w * t));
+                (previewed(), phase)
+            };
+            // The correction so far, Re Σ D_k e^{ikωt}.
+            let mut asked = Vector2::zeros();
+            for (dk, p) in correction.table[0].iter().zip(&phase) {
+                asked += dk.map(|c| (c * p.conj()).re);
+            }
+            reference.acceleration += Vector3::new(asked.x, asked.y, 0.0);
             let state = body.estimate(1_000_000 + (t * 1e6).round() as u64);
             let e = (state.position - reference.position).xy();
             if !e.norm().is_finite() || e.norm() >= PERIODIC_MAX_ERROR_M {
                 return None;
             }
-            for (k, s) in sums.iter_mut().enumerate() {
-                let phase = Complex::from_polar(1.0, -(k as f64) * w * t);
-                *s += e.map(|x| Complex::new(x, 0.0)) * phase;
+            for (s, p) in sums.iter_mut().zip(&phase) {
+                *s += e.map(|x| Complex::new(x, 0.0)) * *p;
             }
             let command = step.step(&state, &reference, Duration::ZERO).ok()?;
             body.step(command.active_controls(), dt);

@@ -374,7 +374,7 @@ impl ControlStep {
     }
 
     /// Learns the [`PeriodicCorrection`] for `trajectory` flown at
-    /// `rate_hz` on the daemon's model of `airframe` (about 0.6 s of
+    /// `rate_hz` on the daemon's model of `airframe` (about 0.3 s of
     /// compute for the Lissajous at 250 Hz; needs
     /// the tracking preview identified). Returns whether it has one; a
     /// trajectory that is not periodic has none.

@@ -197,11 +197,13 @@ pub fn validate_bundle_for(
 ) -> Result<(ControlStep, BundleCheck), ValidationError> {
     let (mut step, check) = validate_bundle(airframe, dir)?;
     if config.wants_periodic_correction() {
+        let began = std::time::Instant::now();
         let learnt = step.learn_periodic_correction(airframe, config.trajectory, config.rate_hz);
         tracing::info!(
             bundle = %dir.display(),
             trajectory = %config.trajectory,
             learnt,
+            learn_s = began.elapsed().as_secs_f64(),
             "periodic correction"
         );
     }
