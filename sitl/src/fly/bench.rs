@@ -35,8 +35,15 @@ fn runtime() -> Result<tokio::runtime::Runtime, FlyError> {
 }
 
 /// The rows; `realtime_s` is the length of the real-time latency flight
-/// (60 s in the full benchmark).
-pub fn flight_rows(repo: &Path, realtime_s: f64) -> Result<Vec<BenchRow>, FlyError> {
+/// (60 s in the full benchmark), `hover_seeds` the hovers flown at each
+/// heading (plant seeds 1, 2, …; one hover's steady-state error is mostly
+/// its sensor noise's draw: four seeds at one heading spread over
+/// 1.7–2.6 mm, so a heading's error is their mean).
+pub fn flight_rows(
+    repo: &Path,
+    realtime_s: f64,
+    hover_seeds: usize,
+) -> Result<Vec<BenchRow>, FlyError> {
     let rt = runtime()?;
     let af_path = |n: &str| repo.join(format!("params/airframes/{n}.toml"));
     let models = |n: &str| repo.join(format!("models/{n}"));
@@ -221,9 +228,10 @@ pub fn flight_rows(repo: &Path, realtime_s: f64) -> Result<Vec<BenchRow>, FlyErr
         // `aided`: the daemon's defaults (feed-forward with the tracking
         // preview, height decoupling, integral action); otherwise the net
         // alone, as the paper flew it.
-        let flown = |scenario, yaw_deg: f64, aided: bool| {
+        let flown = |scenario, yaw_deg: f64, aided: bool, seed: u64| {
             let mut o = FlyOptions::new(&af_path(frame), &models(name), scenario);
             o.vehicle.start_yaw = yaw_deg.to_radians();
+            o.vehicle.seed = seed;
             o.daemon.feedforward = aided;
             o.daemon.height_decoupling = aided;
             if !aided {
@@ -235,8 +243,12 @@ pub fn flight_rows(repo: &Path, realtime_s: f64) -> Result<Vec<BenchRow>, FlyErr
         let mut liss = Vec::new();
         let mut height = Vec::new();
         for yaw in HEADINGS_DEG {
-            hover.push(flown(Scenario::Hover, yaw, true)?.steady_state_error);
-            let l = flown(Scenario::Lissajous, yaw, true)?;
+            let mut sum = 0.0;
+            for seed in 1..=hover_seeds as u64 {
+                sum += flown(Scenario::Hover, yaw, true, seed)?.steady_state_error;
+            }
+            hover.push(sum / hover_seeds.max(1) as f64);
+            let l = flown(Scenario::Lissajous, yaw, true, 1)?;
             liss.push(l.tracking_error_mean);
             height.push(l.height_error_max);
         }
@@ -244,12 +256,18 @@ pub fn flight_rows(repo: &Path, realtime_s: f64) -> Result<Vec<BenchRow>, FlyErr
         let best = |v: &[f64]| v.iter().copied().fold(f64::MAX, f64::min);
         rows.push(BenchRow::at_most(
             format!(
-                "{name} hover steady-state error, worst of 8 headings (best {:.4} m; high fidelity, lockstep)",
+                "{name} hover steady-state error, mean of {hover_seeds} seeds, worst of 8 headings (best {:.4} m; high fidelity, lockstep)",
                 best(&hover)
             ),
             worst(&hover),
             "m",
             0.02,
+        ));
+        rows.push(BenchRow::at_most(
+            format!("{name} hover: worst heading over best (each the mean of {hover_seeds} seeds)"),
+            worst(&hover) / best(&hover),
+            "×",
+            1.10,
         ));
         rows.push(BenchRow::at_most(
             format!(
@@ -261,12 +279,18 @@ pub fn flight_rows(repo: &Path, realtime_s: f64) -> Result<Vec<BenchRow>, FlyErr
             0.10,
         ));
         rows.push(BenchRow::at_most(
+            format!("{name} Lissajous: worst heading's tracking error over best"),
+            worst(&liss) / best(&liss),
+            "×",
+            1.10,
+        ));
+        rows.push(BenchRow::at_most(
             format!("{name} Lissajous largest height error, worst of 8 headings"),
             worst(&height),
             "m",
             0.03,
         ));
-        let paper = flown(Scenario::Lissajous, 0.0, false)?;
+        let paper = flown(Scenario::Lissajous, 0.0, false, 1)?;
         rows.push(BenchRow::new(
             format!(
                 "{name} Lissajous mean tracking error of the net alone: no feed-forward, height decoupling or integral action (the paper's setting; its real flights: {})",

@@ -106,8 +106,9 @@ enum Command {
         train: bool,
         /// Also fly the daemon against the vehicle: control-step compute,
         /// loopback latency over a real-time 60 s hover (10 s with
-        /// --quick), lockstep speed, hover and Lissajous error of quad_x and
-        /// hex_x.
+        /// --quick), lockstep speed, hover and Lissajous error of the four
+        /// shipped bundles at eight headings (each heading's hover the mean
+        /// of 24 seeds, 6 with --quick) and the worst heading over the best.
         #[arg(long)]
         flight: bool,
         /// Only the reliability table (issue #12): link faults through a
@@ -500,10 +501,15 @@ fn bench(
     );
     if flight {
         let realtime_s = if quick { 10.0 } else { 60.0 };
+        let hover_seeds = if quick { 6 } else { 24 };
         eprintln!(
-            "flying the daemon against the vehicle ({realtime_s:.0} s real time + lockstep flights) …"
+            "flying the daemon against the vehicle ({realtime_s:.0} s real time + lockstep flights, {hover_seeds} hovers per heading) …"
         );
-        rows.extend(wrenchpilot_sitl::fly::bench::flight_rows(repo, realtime_s)?);
+        rows.extend(wrenchpilot_sitl::fly::bench::flight_rows(
+            repo,
+            realtime_s,
+            hover_seeds,
+        )?);
     }
     if train {
         let seeds = wrenchpilot_sitl::train::ppo::BENCH_SEEDS;
