@@ -267,18 +267,7 @@ fn a_lissajous_flown_with_the_periodic_correction_replays_through_the_supervisor
     // The correction is learnt when the step is built; the supervisor's
     // replay builds its step as the daemon did (`validate_bundle_for` with
     // the recorded settings) and re-drives every reference exactly.
-    let dir = std::env::temp_dir().join(format!("wp-record-periodic-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let path = dir.join("periodic.mcap");
-    let _ = std::fs::remove_file(&path);
-    let mut o = FlyOptions::new(
-        &root().join("params/airframes/quad_x.toml"),
-        &root().join("models/quad_x"),
-        Scenario::Lissajous,
-    );
-    o.duration_s = Some(3.0);
-    o.record = Some(path.clone());
-    fly_blocking(&o).unwrap();
+    let (path, _) = record(false, Scenario::Lissajous, "periodic.mcap");
     let rec = read_recording(&path).unwrap();
     let config = rec
         .meta

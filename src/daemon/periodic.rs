@@ -73,14 +73,7 @@ impl PeriodicCorrection {
     /// The correction (world ENU, m/s²; vertical 0) at `t` seconds into the
     /// trajectory, the vehicle holding heading `yaw` (rad ENU).
     pub fn acceleration(&self, t: f64, yaw: f64) -> Vector3<f64> {
-        let d = self.harmonics_at(yaw);
-        let w = TAU / self.period_s;
-        let mut sum = Vector2::zeros();
-        for (k, dk) in d.iter().enumerate() {
-            let phase = Complex::from_polar(1.0, k as f64 * w * t);
-            sum += dk.map(|c| (c * phase).re);
-        }
-        Vector3::new(sum.x, sum.y, 0.0)
+        series(&self.harmonics_at(yaw), &phases(TAU / self.period_s, t))
     }
 
     /// The largest harmonic amplitude at any heading, m/s².
@@ -149,6 +142,22 @@ impl PeriodicCorrection {
     }
 }
 
+/// `e^{−ikωt}` for each term `k`: what a harmonic's amplitude is measured
+/// against at `t`.
+fn phases(w: f64, t: f64) -> [Complex<f64>; TERMS] {
+    std::array::from_fn(|k| Complex::from_polar(1.0, -(k as f64) * w * t))
+}
+
+/// The series `Re Σₖ D_k e^{ikωt}` (world ENU, m/s²; vertical 0), given
+/// [`phases`] at `t`.
+fn series(d: &Harmonics, phases: &[Complex<f64>; TERMS]) -> Vector3<f64> {
+    let mut sum = Vector2::zeros();
+    for (dk, p) in d.iter().zip(phases) {
+        sum += dk.map(|c| (c * p.conj()).re);
+    }
+    Vector3::new(sum.x, sum.y, 0.0)
+}
+
 /// Turns a world-frame complex 2-vector into the heading frame at `yaw`
 /// (or back, with `-yaw`).
 fn turn(v: &Vector2<Complex<f64>>, yaw: f64) -> Vector2<Complex<f64>> {
@@ -202,8 +211,8 @@ fn learn_at(
     // trajectory's start), and the harmonics' phases are computed once,
     // not every period (they were half of the learning's time).
     let whole = (per_period as f64 * dt - period_s).abs() < 1e-9;
-    let phases: Vec<[Complex<f64>; TERMS]> = (0..if whole { per_period } else { 0 })
-        .map(|n| std::array::from_fn(|k| Complex::from_polar(1.0, -(k as f64) * w * n as f64 * dt)))
+    let period_phases: Vec<[Complex<f64>; TERMS]> = (0..if whole { per_period } else { 0 })
+        .map(|n| phases(w, n as f64 * dt))
         .collect();
     let mut references = Vec::with_capacity(if whole { per_period } else { 0 });
     for period in 0..=PERIODIC_ITERATIONS {
@@ -224,17 +233,12 @@ fn learn_at(
                     }
                     _ => references[n],
                 };
-                (reference, phases[n])
+                (reference, period_phases[n])
             } else {
-                let phase = std::array::from_fn(|k| Complex::from_polar(1.0, -(k as f64) * w * t));
-                (previewed(), phase)
+                (previewed(), phases(w, t))
             };
-            // The correction so far, Re Σ D_k e^{ikωt}.
-            let mut asked = Vector2::zeros();
-            for (dk, p) in correction.table[0].iter().zip(&phase) {
-                asked += dk.map(|c| (c * p.conj()).re);
-            }
-            reference.acceleration += Vector3::new(asked.x, asked.y, 0.0);
+            // The correction so far.
+            reference.acceleration += series(&correction.table[0], &phase);
             let state = body.estimate(1_000_000 + (t * 1e6).round() as u64);
             let e = (state.position - reference.position).xy();
             if !e.norm().is_finite() || e.norm() >= PERIODIC_MAX_ERROR_M {
