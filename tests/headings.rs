@@ -202,8 +202,10 @@ fn tilted_on_the_set_point_the_decoupled_vertical_force_is_the_weight() {
 fn every_bundle_follows_the_lissajous_holding_its_height_at_four_headings() {
     // Lockstep, high fidelity, the daemon's defaults (feed-forward with the
     // tracking preview and the periodic correction, height decoupling,
-    // integral action): measured 2026-12-22, tracking 0.013–0.039 m and
-    // height within 5 mm at eight headings (without the decoupling the
+    // integral action, the figure's 1 s ramp from hover and its learnt
+    // start): measured 2026-12-22, tracking 0.003–0.010 m at eight
+    // headings (0.008–0.033 m when the figure started at full speed with no
+    // start correction) and height within 5 mm (without the decoupling the
     // height swung 3–9 cm; with the preview alone tracking was 0.04–0.12
     // m, with the per-axis lead instead 0.06–0.15 m).
     for (bundle, frame, _) in BUNDLES {
@@ -211,7 +213,7 @@ fn every_bundle_follows_the_lissajous_holding_its_height_at_four_headings() {
             let r = flight(bundle, frame, Scenario::Lissajous, deg);
             assert_eq!(r.end, EndReason::Completed, "{bundle} at {deg}°: {r:?}");
             assert!(
-                r.tracking_error_mean < 0.06,
+                r.tracking_error_mean < 0.02,
                 "{bundle} at {deg}°: tracking error {:.3} m",
                 r.tracking_error_mean
             );

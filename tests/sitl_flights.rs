@@ -93,6 +93,9 @@ fn quad_follows_the_lissajous_better_with_feedforward() {
     assert!(with.tracking_error_mean < 0.2, "{with:?}");
     assert!(with.tracking_error_max < 0.5, "{with:?}");
     let mut o = options("quad_x", Scenario::Lissajous);
+    o.daemon.trajectory_ramp_s = 0.0;
+    let full_speed = go(&o).report;
+    o.daemon.trajectory_ramp_s = wrenchpilot::daemon::LISSAJOUS_RAMP_S;
     o.daemon.periodic_correction = false;
     let preview = go(&o).report;
     o.daemon.tracking_preview = false;
@@ -100,11 +103,14 @@ fn quad_follows_the_lissajous_better_with_feedforward() {
     o.daemon.feedforward = false;
     let without = go(&o).report;
     assert!(without.tracking_error_mean < 0.6, "{without:?}");
-    // Measured 2026-12-22: 0.017 m with the periodic correction learnt on
-    // the daemon's model, 0.042 m with the tracking preview alone, 0.072 m
-    // with the per-axis lead instead, 0.38 m without the feed-forward.
+    // Measured 2026-12-22: 0.0030 m with the periodic and start
+    // corrections learnt on the daemon's model and the figure's 1 s ramp
+    // from hover, 0.0096 m started at full speed (no ramp, no start
+    // correction), 0.039 m with the tracking preview alone, 0.074 m with
+    // the per-axis lead instead, 0.35 m without the feed-forward.
     assert!(
         with.tracking_error_mean < 0.6 * preview.tracking_error_mean
+            && with.tracking_error_mean < 0.6 * full_speed.tracking_error_mean
             && preview.tracking_error_mean < 0.8 * lead.tracking_error_mean
             && lead.tracking_error_mean < 0.5 * without.tracking_error_mean,
         "corrected {} m, preview {} m, lead {} m, none {} m",

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use super::envelope::Envelope;
-use super::reference::Trajectory;
+use super::reference::{LISSAJOUS_RAMP_S, Trajectory};
 use super::step::{IntegralAction, StepSettings};
 
 /// Settings of one `wrenchpilot run`.
@@ -82,7 +82,7 @@ pub struct DaemonConfig {
     /// With the tracking preview, on a periodic trajectory (`lissajous`):
     /// add the correction learnt at start-up by flying the trajectory on
     /// the daemon's model of the vehicle (see `PeriodicCorrection`; about
-    /// 0.3 s more to start and to validate a swap).
+    /// 1 s more to start and to validate a swap).
     pub periodic_correction: bool,
     /// Height decoupled from horizontal manoeuvres: near the reference
     /// (within 0.5 m, fading out by 1 m) and near level (25°, out by 40°)
@@ -106,10 +106,15 @@ pub struct DaemonConfig {
     /// With the periodic correction (whose mean term carries the net's
     /// own offset from the start), the integral action integrates nothing
     /// during the trajectory's first period: the start from rest is a
-    /// transient of 0.1–0.5 m that is inside the radius from about 1 s on,
-    /// and the offset it would wind up lasts the action's time constant
-    /// into the figure (see [`DaemonConfig::integral_held_at`]).
+    /// transient (0.1–0.5 m when the Lissajous starts at full speed) that
+    /// is inside the radius from about 1 s on, and the offset it would
+    /// wind up lasts the action's time constant into the figure (see
+    /// [`DaemonConfig::integral_held_at`]).
     pub integral_waits_first_period: bool,
+    /// Time a trajectory takes to come up to speed from hover, s
+    /// (`Trajectory::clock`; 0 starts the Lissajous at its full 1.6 m/s,
+    /// as the daemon did before 2026-12-22).
+    pub trajectory_ramp_s: f64,
     /// Substitute the QP for the allocation net on every tick (to measure
     /// the fallback).
     pub force_qp: bool,
@@ -177,6 +182,7 @@ impl Default for DaemonConfig {
             integral_limit_m: DEFAULT_INTEGRAL.limit_m,
             integral_radius_m: DEFAULT_INTEGRAL.radius_m,
             integral_waits_first_period: true,
+            trajectory_ramp_s: LISSAJOUS_RAMP_S,
             force_qp: false,
             max_position_error_m: 5.0,
             max_speed_m_s: 15.0,
@@ -473,6 +479,13 @@ impl DaemonConfig {
             0.0,
             2.0,
             "must be within 0..=2 m",
+        )?;
+        range(
+            "trajectory_ramp_s",
+            self.trajectory_ramp_s,
+            0.0,
+            5.0,
+            "must be within 0..=5 s",
         )?;
         range(
             "max_position_error_m",

@@ -21,6 +21,7 @@ mod reference;
 mod replay;
 mod report;
 mod run;
+mod start_correction;
 mod step;
 mod supervisor;
 mod tick;
@@ -57,7 +58,8 @@ pub use record::{
     parse_recording, read_recording, record_file, write_recording,
 };
 pub use reference::{
-    LISSAJOUS_AMPLITUDE_X, LISSAJOUS_AMPLITUDE_Y, LISSAJOUS_PERIOD_S, Reference, Trajectory,
+    LISSAJOUS_AMPLITUDE_X, LISSAJOUS_AMPLITUDE_Y, LISSAJOUS_PERIOD_S, LISSAJOUS_RAMP_S, Reference,
+    Trajectory, TrajectoryClock,
 };
 pub use replay::{ReplayReport, SupervisorReplay, replay, replay_supervisor, replay_with};
 pub use report::{EndReason, FailsafeReason, Percentiles, RunReport, SwapCounts, TIMING_SAMPLES};

@@ -18,9 +18,18 @@
 //! right way. The mean (`k = 0`) is corrected too: the net's own offset,
 //! which in flight the integral action would otherwise carry.
 //!
+//! The loop on a large figure is not the one identified about hover, so
+//! the step is halved after a period whose error grew (and grows back
+//! after one whose error shrank), and the harmonics kept are those of the
+//! period flown closest.
+//!
+//! The start from hover is not periodic: after the harmonics, each
+//! heading learns a [start correction](super::start_correction) over the
+//! first seconds, on the same model, with the harmonics in place.
+//!
 //! The correction depends on how the trajectory's axes fall on the
 //! vehicle's: it is learnt at [`PERIODIC_HEADINGS`] headings and
-//! interpolated between them (linearly in each harmonic).
+//! interpolated between them (linearly in each harmonic and knot).
 
 use nalgebra::{Complex, ComplexField, Matrix2, Vector2, Vector3};
 use std::f64::consts::TAU;
@@ -28,7 +37,11 @@ use std::time::Duration;
 
 use super::preview::ClosedLoopResponse;
 use super::probe_flight::ProbeBody;
-use super::reference::Trajectory;
+use super::reference::{Reference, Trajectory};
+use super::start_correction::{
+    START_ITERATIONS, StartKnots, StartUpdate, start_knot_at, start_knots, start_sample_time,
+    start_samples,
+};
 use super::step::ControlStep;
 use crate::Airframe;
 
@@ -40,10 +53,12 @@ const TERMS: usize = PERIODIC_HARMONICS + 1;
 pub const PERIODIC_HEADINGS: usize = 8;
 /// Corrections per heading (one per period flown, after a first period
 /// that lets the start die out).
-pub const PERIODIC_ITERATIONS: usize = 6;
-/// The share of each Newton step taken (the next period's measurement
-/// still carries the last change's transient).
+pub const PERIODIC_ITERATIONS: usize = 12;
+/// The share of each Newton step taken at first (the next period's
+/// measurement still carries the last change's transient).
 const PERIODIC_STEP: f64 = 0.7;
+/// The least share taken after steps that made the error grow.
+const PERIODIC_MIN_STEP: f64 = 0.2;
 /// A learning flight further than this from its reference failed, m.
 const PERIODIC_MAX_ERROR_M: f64 = 1.0;
 /// A correction larger than this (m/s², any harmonic) is not trusted.
@@ -59,9 +74,13 @@ type Harmonics = [Vector2<Complex<f64>>; TERMS];
 #[derive(Clone, Debug, PartialEq)]
 pub struct PeriodicCorrection {
     trajectory: Trajectory,
+    /// The trajectory's ramp from rest, s ([`Trajectory::clock`]).
+    ramp_s: f64,
     period_s: f64,
     /// `[i]`: learnt with the vehicle holding heading `i · 2π / n`.
     table: Vec<Harmonics>,
+    /// `[i]`: the start correction at the same heading (world x, y).
+    start: Vec<StartKnots>,
 }
 
 impl PeriodicCorrection {
@@ -71,31 +90,51 @@ impl PeriodicCorrection {
     }
 
     /// The correction (world ENU, m/s²; vertical 0) at `t` seconds into the
-    /// trajectory, the vehicle holding heading `yaw` (rad ENU).
+    /// trajectory, the vehicle holding heading `yaw` (rad ENU). The
+    /// harmonics run on the trajectory's own clock and scale, as the
+    /// trajectory's acceleration does, with the square of its rate: a
+    /// trajectory coming up to speed gets them as it does its own figure
+    /// (the mean, the net's offset, is there at rest too).
+    /// Over the first
+    /// [`START_WINDOW_S`](super::start_correction::START_WINDOW_S) the
+    /// start correction adds to it.
     pub fn acceleration(&self, t: f64, yaw: f64) -> Vector3<f64> {
-        series(&self.harmonics_at(yaw), &phases(TAU / self.period_s, t))
+        let clock = self.trajectory.clock(t, self.ramp_s);
+        let (i, j, f) = self.neighbours(yaw);
+        let (a, b) = (&self.table[i], &self.table[j]);
+        let d: Harmonics = std::array::from_fn(|k| {
+            a[k] * Complex::new(1.0 - f, 0.0) + b[k] * Complex::new(f, 0.0)
+        });
+        let start =
+            start_knot_at(&self.start[i], t) * (1.0 - f) + start_knot_at(&self.start[j], t) * f;
+        series(
+            &d,
+            &phases(TAU / self.period_s, clock.tau),
+            clock.rate * clock.rate,
+        ) + Vector3::new(start.x, start.y, 0.0)
     }
 
-    /// The largest harmonic amplitude at any heading, m/s².
+    /// The largest harmonic amplitude or start knot at any heading, m/s².
     pub fn largest(&self) -> f64 {
-        self.table
+        let harmonics = self
+            .table
             .iter()
             .flat_map(|h| h.iter())
-            .map(|v| v.x.modulus().max(v.y.modulus()))
-            .fold(0.0, f64::max)
+            .map(|v| v.x.modulus().max(v.y.modulus()));
+        let knots = self.start.iter().flatten().map(|v| v.amax());
+        harmonics.chain(knots).fold(0.0, f64::max)
     }
 
-    fn harmonics_at(&self, yaw: f64) -> Harmonics {
+    /// The two learnt headings around `yaw` and the weight of the second.
+    fn neighbours(&self, yaw: f64) -> (usize, usize, f64) {
         let n = self.table.len();
         let x = yaw.rem_euclid(TAU) / TAU * n as f64;
         let i = (x.floor() as usize).min(n - 1);
-        let f = x - i as f64;
-        let (a, b) = (&self.table[i], &self.table[(i + 1) % n]);
-        std::array::from_fn(|k| a[k] * Complex::new(1.0 - f, 0.0) + b[k] * Complex::new(f, 0.0))
+        (i, (i + 1) % n, x - i as f64)
     }
 
     /// Learns the correction of `step` on `airframe` for `trajectory`
-    /// flown at `rate_hz` (none for a trajectory that is not periodic, or
+    /// (coming up to speed over `ramp_s`) flown at `rate_hz` (none for a trajectory that is not periodic, or
     /// when a learning flight fails or asks more than it can trust).
     /// `response` is the step's identified closed loop; the step's settings
     /// are left as they were and its state reset.
@@ -103,6 +142,7 @@ impl PeriodicCorrection {
         airframe: &Airframe,
         step: &mut ControlStep,
         trajectory: Trajectory,
+        ramp_s: f64,
         rate_hz: f64,
         response: &ClosedLoopResponse,
     ) -> Option<Self> {
@@ -112,8 +152,10 @@ impl PeriodicCorrection {
         let inverse: Vec<Matrix2<Complex<f64>>> = (0..TERMS)
             .map(|k| response.frequency_response(k as f64 * w).0.try_inverse())
             .collect::<Option<_>>()?;
+        let start_update = StartUpdate::new(response)?;
         let heading_frame = step.observes_heading_frame();
         let mut table = Vec::with_capacity(PERIODIC_HEADINGS);
+        let mut start = Vec::with_capacity(PERIODIC_HEADINGS);
         for i in 0..PERIODIC_HEADINGS {
             let yaw = i as f64 * TAU / PERIODIC_HEADINGS as f64;
             let learnt = step.with_identification_settings(|step| {
@@ -122,38 +164,44 @@ impl PeriodicCorrection {
                     step,
                     Flight {
                         trajectory,
+                        ramp_s,
                         period_s,
                         rate_hz,
                         yaw,
                         heading_frame,
                     },
                     &inverse,
+                    &start_update,
                 )
             });
-            table.push(learnt?);
+            let (harmonics, knots) = learnt?;
+            table.push(harmonics);
+            start.push(knots);
         }
         step.reset();
         let c = PeriodicCorrection {
             trajectory,
+            ramp_s,
             period_s,
             table,
+            start,
         };
         (c.largest() <= PERIODIC_MAX_CORRECTION).then_some(c)
     }
 }
 
-/// `e^{−ikωt}` for each term `k`: what a harmonic's amplitude is measured
-/// against at `t`.
-fn phases(w: f64, t: f64) -> [Complex<f64>; TERMS] {
-    std::array::from_fn(|k| Complex::from_polar(1.0, -(k as f64) * w * t))
+/// `e^{−ikωτ}` for each term `k`: what a harmonic's amplitude is measured
+/// against at the trajectory's time `τ`.
+fn phases(w: f64, tau: f64) -> [Complex<f64>; TERMS] {
+    std::array::from_fn(|k| Complex::from_polar(1.0, -(k as f64) * w * tau))
 }
 
-/// The series `Re Σₖ D_k e^{ikωt}` (world ENU, m/s²; vertical 0), given
-/// [`phases`] at `t`.
-fn series(d: &Harmonics, phases: &[Complex<f64>; TERMS]) -> Vector3<f64> {
-    let mut sum = Vector2::zeros();
-    for (dk, p) in d.iter().zip(phases) {
-        sum += dk.map(|c| (c * p.conj()).re);
+/// The series `D_0 + s Re Σ_{k≥1} D_k e^{ikωτ}` (world ENU, m/s²;
+/// vertical 0), given [`phases`] at `τ` and the harmonics' scale `s`.
+fn series(d: &Harmonics, phases: &[Complex<f64>; TERMS], scale: f64) -> Vector3<f64> {
+    let mut sum = d[0].map(|c| c.re);
+    for (dk, p) in d.iter().zip(phases).skip(1) {
+        sum += dk.map(|c| (c * p.conj()).re) * scale;
     }
     Vector3::new(sum.x, sum.y, 0.0)
 }
@@ -165,9 +213,15 @@ fn turn(v: &Vector2<Complex<f64>>, yaw: f64) -> Vector2<Complex<f64>> {
     Vector2::new(v.x * c + v.y * s, -v.x * s + v.y * c)
 }
 
+/// [`turn`] for a real 2-vector.
+fn turn_real(v: &Vector2<f64>, yaw: f64) -> Vector2<f64> {
+    turn(&v.map(|c| Complex::new(c, 0.0)), yaw).map(|c| c.re)
+}
+
 /// One learning flight.
 struct Flight {
     trajectory: Trajectory,
+    ramp_s: f64,
     period_s: f64,
     rate_hz: f64,
     /// The heading held, rad ENU.
@@ -177,15 +231,21 @@ struct Flight {
 }
 
 /// Flies `flight` on the model for `1 + PERIODIC_ITERATIONS` periods,
-/// correcting after each but the first.
+/// correcting the harmonics after each but the first; then
+/// [`START_ITERATIONS`] times its first
+/// [`START_WINDOW_S`](super::start_correction::START_WINDOW_S) +
+/// [`START_SETTLE_S`](super::start_correction::START_SETTLE_S) from hover, with the harmonics in place, correcting
+/// the start after each.
 fn learn_at(
     airframe: &Airframe,
     step: &mut ControlStep,
     flight: Flight,
     inverse: &[Matrix2<Complex<f64>>],
-) -> Option<Harmonics> {
+    start_update: &StartUpdate,
+) -> Option<(Harmonics, StartKnots)> {
     let Flight {
         trajectory,
+        ramp_s,
         period_s,
         rate_hz,
         yaw,
@@ -197,8 +257,10 @@ fn learn_at(
     step.reset();
     let mut correction = PeriodicCorrection {
         trajectory,
+        ramp_s,
         period_s,
         table: vec![[Vector2::zeros(); TERMS]],
+        start: vec![vec![Vector2::zeros(); start_knots()]],
     };
     let w = TAU / period_s;
     // The frame the identified response is in: the heading's for a
@@ -206,39 +268,38 @@ fn learn_at(
     let frame_yaw = if heading_frame { yaw } else { 0.0 };
     let centre = Vector3::zeros();
     // When a period is a whole number of ticks (5.5 s at any even rate)
-    // the flight is periodic in the tick index: the reference through the
-    // preview (151 taps), from the second period on (the first sees the
-    // trajectory's start), and the harmonics' phases are computed once,
-    // not every period (they were half of the learning's time).
+    // the flight is periodic in the tick index from the second period on
+    // (the first sees the trajectory's start): the reference through the
+    // preview (151 taps) and the harmonics' phases are then computed in
+    // the second period and reused, not every period (they were half of
+    // the learning's time).
     let whole = (per_period as f64 * dt - period_s).abs() < 1e-9;
-    let period_phases: Vec<[Complex<f64>; TERMS]> = (0..if whole { per_period } else { 0 })
-        .map(|n| phases(w, n as f64 * dt))
-        .collect();
-    let mut references = Vec::with_capacity(if whole { per_period } else { 0 });
+    let (mut gain, mut last_size) = (PERIODIC_STEP, f64::INFINITY);
+    // The harmonics of the period flown closest, and its error.
+    let mut best_harmonics = (f64::INFINITY, correction.table[0]);
+    let mut cached: Vec<(Reference, [Complex<f64>; TERMS], f64)> =
+        Vec::with_capacity(if whole { per_period } else { 0 });
     for period in 0..=PERIODIC_ITERATIONS {
         let mut sums: Harmonics = [Vector2::zeros(); TERMS];
         for n in 0..per_period {
             let t = (period * per_period + n) as f64 * dt;
-            let previewed = || {
-                trajectory
-                    .at_with_preview(&centre, t, step.tracking_preview(), yaw)
-                    .with_yaw(yaw)
+            let fresh = || {
+                let clock = trajectory.clock(t, ramp_s);
+                let reference = trajectory
+                    .at_with_preview(&centre, t, ramp_s, step.tracking_preview(), yaw)
+                    .with_yaw(yaw);
+                (reference, phases(w, clock.tau), clock.rate * clock.rate)
             };
-            let (mut reference, phase) = if whole {
-                let reference = match period {
-                    0 => previewed(),
-                    1 => {
-                        references.push(previewed());
-                        references[n]
-                    }
-                    _ => references[n],
-                };
-                (reference, period_phases[n])
-            } else {
-                (previewed(), phases(w, t))
+            let (mut reference, phase, scale) = match period {
+                1 if whole => {
+                    cached.push(fresh());
+                    cached[n]
+                }
+                2.. if whole => cached[n],
+                _ => fresh(),
             };
             // The correction so far.
-            reference.acceleration += series(&correction.table[0], &phase);
+            reference.acceleration += series(&correction.table[0], &phase, scale);
             let state = body.estimate(1_000_000 + (t * 1e6).round() as u64);
             let e = (state.position - reference.position).xy();
             if !e.norm().is_finite() || e.norm() >= PERIODIC_MAX_ERROR_M {
@@ -250,18 +311,97 @@ fn learn_at(
             let command = step.step(&state, &reference, Duration::ZERO).ok()?;
             body.step(command.active_controls(), dt);
         }
+        // The mean once, each harmonic's amplitude twice its share; in the
+        // response's frame.
+        let errors: Harmonics = std::array::from_fn(|k| {
+            let scale = if k == 0 { 1.0 } else { 2.0 } / per_period as f64;
+            turn(&(sums[k] * Complex::new(scale, 0.0)), frame_yaw)
+        });
+        let size = errors.iter().map(|e| e.norm_squared()).sum::<f64>().sqrt();
         if period == 0 {
             continue;
         }
-        for (k, s) in sums.iter().enumerate() {
-            // The mean once, each harmonic's amplitude twice its share.
-            let scale = if k == 0 { 1.0 } else { 2.0 } / per_period as f64;
-            let error = turn(&(s * Complex::new(scale, 0.0)), frame_yaw);
+        // The loop on the figure is not the one identified about hover
+        // (hex_x's own offset on it is 0.15 m, against 0.02 m at rest):
+        // where a step made the error grow the next one is halved, and
+        // where it shrank the next grows back by a quarter.
+        gain = if size > last_size {
+            (gain * 0.5).max(PERIODIC_MIN_STEP)
+        } else {
+            (gain * 1.25).min(PERIODIC_STEP)
+        };
+        last_size = size;
+        if size < best_harmonics.0 {
+            best_harmonics = (size, correction.table[0]);
+        }
+        for (k, error) in errors.iter().enumerate() {
             let step_k = inverse[k] * error;
-            correction.table[0][k] -= turn(&step_k, -frame_yaw) * Complex::new(PERIODIC_STEP, 0.0);
+            correction.table[0][k] -= turn(&step_k, -frame_yaw) * Complex::new(gain, 0.0);
         }
     }
-    Some(correction.table[0])
+    correction.table[0] = best_harmonics.1;
+    // The start, with the harmonics in place (`correction.acceleration`
+    // at heading 0 is its only entry: the start's knots and the harmonics
+    // as the flight will ask them). Each flight's knots are the best so
+    // far plus a step along the best flight's errors; a flight that does
+    // worse than the best halves the step.
+    // A trajectory that starts at full speed (no ramp) asks a step in
+    // velocity: the start is saturated, the lifted model does not hold,
+    // and learning it made quad_x's Lissajous worse (0.046 m against 0.011
+    // m without): it is learnt only with a ramp.
+    let mut best: Option<(f64, StartKnots, Vec<Vector2<f64>>)> = None;
+    let mut gain = 1.0;
+    let start_iterations = if ramp_s > 0.0 { START_ITERATIONS } else { 0 };
+    for _ in 0..start_iterations {
+        let mut body = ProbeBody::hovering(airframe, yaw)?;
+        step.reset();
+        let mut errors = Vec::with_capacity(start_samples());
+        let mut n = 0usize;
+        while errors.len() < start_samples() {
+            let t = n as f64 * dt;
+            n += 1;
+            let mut reference = trajectory
+                .at_with_preview(&centre, t, ramp_s, step.tracking_preview(), yaw)
+                .with_yaw(yaw);
+            reference.acceleration += correction.acceleration(t, 0.0);
+            let state = body.estimate(1_000_000 + (t * 1e6).round() as u64);
+            let e = (state.position - reference.position).xy();
+            if !e.norm().is_finite() || e.norm() >= PERIODIC_MAX_ERROR_M {
+                return None;
+            }
+            // Each knot's sample: the first tick at or past its end.
+            if t + 0.5 * dt >= start_sample_time(errors.len()) {
+                errors.push(turn_real(&e, frame_yaw));
+            }
+            let command = step.step(&state, &reference, Duration::ZERO).ok()?;
+            body.step(command.active_controls(), dt);
+        }
+        let size = errors.iter().map(|e| e.norm_squared()).sum::<f64>();
+        match &best {
+            Some((b, ..)) if size >= *b => gain *= 0.5,
+            _ => best = Some((size, correction.start[0].clone(), errors)),
+        }
+        let (_, knots, errors) = best.as_ref()?;
+        let change = start_update.change(errors);
+        for ((knot, from), change) in correction.start[0].iter_mut().zip(knots).zip(change) {
+            *knot = from + turn_real(&change, -frame_yaw) * gain;
+        }
+    }
+    let start_error_rms_m = best
+        .as_ref()
+        .map(|(size, _, errors)| (size / errors.len() as f64).sqrt());
+    tracing::debug!(
+        heading_deg = yaw.to_degrees(),
+        periodic_error_m = best_harmonics.0,
+        start_error_rms_m,
+        "periodic correction learnt at a heading"
+    );
+    if let Some((_, knots, _)) = best {
+        correction.start[0] = knots;
+    }
+    let [harmonics] = <[Harmonics; 1]>::try_from(correction.table).ok()?;
+    let [knots] = <[StartKnots; 1]>::try_from(correction.start).ok()?;
+    Some((harmonics, knots))
 }
 
 #[cfg(test)]
@@ -269,10 +409,13 @@ mod tests {
     use super::*;
 
     fn correction(table: Vec<Harmonics>) -> PeriodicCorrection {
+        let start = vec![vec![Vector2::zeros(); start_knots()]; table.len()];
         PeriodicCorrection {
             trajectory: Trajectory::Lissajous,
+            ramp_s: 0.0,
             period_s: 5.5,
             table,
+            start,
         }
     }
 
@@ -298,6 +441,37 @@ mod tests {
             assert_eq!(a.z, 0.0);
         }
         assert!((c.largest() - 0.4).abs() < 1e-12);
+    }
+
+    #[test]
+    fn while_the_trajectory_comes_up_to_speed_the_harmonics_scale_with_its_rate_squared() {
+        // Mean 0.1 in x; harmonic 1: 0.3 cos(ωτ) in x. A start knot of
+        // 0.5 in y over the window's first knot.
+        let mut h: Harmonics = [Vector2::zeros(); TERMS];
+        h[0].x = Complex::new(0.1, 0.0);
+        h[1].x = Complex::new(0.3, 0.0);
+        let mut c = correction(vec![h; PERIODIC_HEADINGS]);
+        c.ramp_s = 1.0;
+        c.start[3][0] = Vector2::new(0.0, 0.5);
+        let w = TAU / 5.5;
+        for t in [0.0, 0.25, 0.5, 0.9, 1.0, 3.0] {
+            let clock = Trajectory::Lissajous.clock(t, 1.0);
+            let a = c.acceleration(t, 0.0);
+            let x = 0.1 + clock.rate.powi(2) * 0.3 * (w * clock.tau).cos();
+            assert!((a.x - x).abs() < 1e-12, "{t}: {a}");
+            assert_eq!(a.y, 0.0);
+        }
+        // At rest only the mean; halfway the rate is ½, its square ¼.
+        assert!((c.acceleration(0.0, 0.0).x - 0.1).abs() < 1e-12);
+        let half = Trajectory::Lissajous.clock(0.5, 1.0);
+        assert!((half.rate - 0.5).abs() < 1e-12);
+        // The knot of heading 3 acts only there (and halfway to it) and
+        // only over its interval.
+        let step = TAU / PERIODIC_HEADINGS as f64;
+        assert!((c.acceleration(0.0, 3.0 * step).y - 0.5).abs() < 1e-12);
+        assert!((c.acceleration(0.0, 2.5 * step).y - 0.25).abs() < 1e-12);
+        assert_eq!(c.acceleration(0.5, 3.0 * step).y, 0.0);
+        assert!((c.largest() - 0.5).abs() < 1e-12);
     }
 
     #[test]

@@ -622,13 +622,24 @@ pub fn read_recording(path: &Path) -> Result<Recording, RecordError> {
 }
 
 /// Daemon settings added after records were first written: a record from
-/// before one existed was flown without it.
-const SETTINGS_ADDED_LATER: [&str; 4] = [
+/// before one existed was flown without it (switches off; the trajectory
+/// ramp 0 s, a Lissajous started at full speed).
+const SETTINGS_ADDED_LATER: [&str; 5] = [
     "height_decoupling",
     "tracking_preview",
     "periodic_correction",
     "integral_waits_first_period",
+    "trajectory_ramp_s",
 ];
+
+/// What a setting of [`SETTINGS_ADDED_LATER`] reads as in a record from
+/// before it existed.
+fn before_it_existed(key: &str) -> serde_json::Value {
+    match key {
+        "trajectory_ramp_s" => serde_json::Value::from(0.0),
+        _ => serde_json::Value::Bool(false),
+    }
+}
 
 /// The daemon configuration a record carries (JSON). A key the record does
 /// not have takes its default, except [`SETTINGS_ADDED_LATER`], which read
@@ -637,7 +648,7 @@ fn daemon_config_of(json: &str) -> Result<DaemonConfig, serde_json::Error> {
     let mut value: serde_json::Value = serde_json::from_str(json)?;
     if let Some(map) = value.as_object_mut() {
         for key in SETTINGS_ADDED_LATER {
-            map.entry(key).or_insert(serde_json::Value::Bool(false));
+            map.entry(key).or_insert_with(|| before_it_existed(key));
         }
     }
     serde_json::from_value(value)
@@ -788,6 +799,7 @@ mod tests {
                 && current.tracking_preview
                 && current.periodic_correction
                 && current.integral_waits_first_period
+                && current.trajectory_ramp_s > 0.0
         );
         for key in SETTINGS_ADDED_LATER {
             let mut old: serde_json::Value = serde_json::from_str(&now).unwrap();
@@ -807,6 +819,10 @@ mod tests {
                 "periodic_correction" => {
                     assert!(!old.periodic_correction);
                     restored.periodic_correction = true;
+                }
+                "trajectory_ramp_s" => {
+                    assert_eq!(old.trajectory_ramp_s, 0.0);
+                    restored.trajectory_ramp_s = crate::daemon::LISSAJOUS_RAMP_S;
                 }
                 _ => {
                     assert!(!old.integral_waits_first_period);

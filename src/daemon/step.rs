@@ -373,15 +373,16 @@ impl ControlStep {
         self.frame == ObservationFrame::Heading
     }
 
-    /// Learns the [`PeriodicCorrection`] for `trajectory` flown at
-    /// `rate_hz` on the daemon's model of `airframe` (about 0.3 s of
-    /// compute for the Lissajous at 250 Hz; needs
+    /// Learns the [`PeriodicCorrection`] for `trajectory` (coming up to
+    /// speed over `ramp_s`) flown at `rate_hz` on the daemon's model of
+    /// `airframe` (about 1 s of compute for the Lissajous at 250 Hz; needs
     /// the tracking preview identified). Returns whether it has one; a
     /// trajectory that is not periodic has none.
     pub fn learn_periodic_correction(
         &mut self,
         airframe: &Airframe,
         trajectory: Trajectory,
+        ramp_s: f64,
         rate_hz: f64,
     ) -> bool {
         self.periodic = None;
@@ -391,7 +392,8 @@ impl ControlStep {
         let Some(response) = self.closed_loop.take() else {
             return false;
         };
-        self.periodic = PeriodicCorrection::learn(airframe, self, trajectory, rate_hz, &response);
+        self.periodic =
+            PeriodicCorrection::learn(airframe, self, trajectory, ramp_s, rate_hz, &response);
         self.closed_loop = Some(response);
         self.periodic.is_some()
     }

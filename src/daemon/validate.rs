@@ -198,7 +198,12 @@ pub fn validate_bundle_for(
     let (mut step, check) = validate_bundle(airframe, dir)?;
     if config.wants_periodic_correction() {
         let began = std::time::Instant::now();
-        let learnt = step.learn_periodic_correction(airframe, config.trajectory, config.rate_hz);
+        let learnt = step.learn_periodic_correction(
+            airframe,
+            config.trajectory,
+            config.trajectory_ramp_s,
+            config.rate_hz,
+        );
         tracing::info!(
             bundle = %dir.display(),
             trajectory = %config.trajectory,

@@ -758,7 +758,9 @@ impl<'c> Supervisor<'c> {
             } else {
                 self.step.lead_preview()
             };
-            let mut r = trajectory.at_with_preview(&self.centre, t.max(0.0), preview, self.yaw_ref);
+            let ramp_s = self.config.trajectory_ramp_s;
+            let mut r =
+                trajectory.at_with_preview(&self.centre, t.max(0.0), ramp_s, preview, self.yaw_ref);
             if self.config.tracking_preview && self.config.periodic_correction {
                 if let Some(c) = self.step.periodic_correction(trajectory) {
                     r.acceleration += c.acceleration(t.max(0.0), self.yaw_ref);
@@ -766,7 +768,7 @@ impl<'c> Supervisor<'c> {
             }
             r
         } else {
-            trajectory.at(&self.centre, t.max(0.0))
+            trajectory.at(&self.centre, t.max(0.0), self.config.trajectory_ramp_s)
         }
         .with_yaw(self.yaw_ref);
         let envelope = if self.phase.has_control() {
