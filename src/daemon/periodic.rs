@@ -377,6 +377,12 @@ fn learn_at(
             body.step(command.active_controls(), dt);
         }
         let size = errors.iter().map(|e| e.norm_squared()).sum::<f64>();
+        tracing::trace!(
+            heading_deg = yaw.to_degrees(),
+            start_error_rms_m = (size / errors.len() as f64).sqrt(),
+            gain,
+            "start correction flight"
+        );
         match &best {
             Some((b, ..)) if size >= *b => gain *= 0.5,
             _ => best = Some((size, correction.start[0].clone(), errors)),
