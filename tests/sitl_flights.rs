@@ -103,7 +103,7 @@ fn quad_follows_the_lissajous_better_with_feedforward() {
     o.daemon.feedforward = false;
     let without = go(&o).report;
     assert!(without.tracking_error_mean < 0.6, "{without:?}");
-    // Measured 2026-12-22: 0.0030 m with the periodic and start
+    // Measured 2026-12-22 (twelve periodic steps): 0.0030 m with the periodic and start
     // corrections learnt on the daemon's model and the figure's 1 s ramp
     // from hover, 0.0096 m started at full speed (no ramp, no start
     // correction), 0.039 m with the tracking preview alone, 0.074 m with

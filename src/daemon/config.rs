@@ -82,7 +82,7 @@ pub struct DaemonConfig {
     /// With the tracking preview, on a periodic trajectory (`lissajous`):
     /// add the correction learnt at start-up by flying the trajectory on
     /// the daemon's model of the vehicle (see `PeriodicCorrection`; about
-    /// 1 s more to start and to validate a swap).
+    /// 1.4 s more to start and to validate a swap).
     pub periodic_correction: bool,
     /// Height decoupled from horizontal manoeuvres: near the reference
     /// (within 0.5 m, fading out by 1 m) and near level (25°, out by 40°)

@@ -53,7 +53,7 @@ const TERMS: usize = PERIODIC_HARMONICS + 1;
 pub const PERIODIC_HEADINGS: usize = 8;
 /// Corrections per heading (one per period flown, after a first period
 /// that lets the start die out).
-pub const PERIODIC_ITERATIONS: usize = 12;
+pub const PERIODIC_ITERATIONS: usize = 20;
 /// The share of each Newton step taken at first (the next period's
 /// measurement still carries the last change's transient).
 const PERIODIC_STEP: f64 = 0.7;

@@ -375,7 +375,7 @@ impl ControlStep {
 
     /// Learns the [`PeriodicCorrection`] for `trajectory` (coming up to
     /// speed over `ramp_s`) flown at `rate_hz` on the daemon's model of
-    /// `airframe` (about 1 s of compute for the Lissajous at 250 Hz; needs
+    /// `airframe` (about 1.4 s of compute for the Lissajous at 250 Hz; needs
     /// the tracking preview identified). Returns whether it has one; a
     /// trajectory that is not periodic has none.
     pub fn learn_periodic_correction(
