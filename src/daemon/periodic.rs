@@ -218,7 +218,8 @@ fn turn_real(v: &Vector2<f64>, yaw: f64) -> Vector2<f64> {
     turn(&v.map(|c| Complex::new(c, 0.0)), yaw).map(|c| c.re)
 }
 
-/// One learning flight.
+/// One heading's learning flights.
+#[derive(Clone, Copy)]
 struct Flight {
     trajectory: Trajectory,
     ramp_s: f64,
@@ -230,12 +231,49 @@ struct Flight {
     heading_frame: bool,
 }
 
-/// Flies `flight` on the model for `1 + PERIODIC_ITERATIONS` periods,
-/// correcting the harmonics after each but the first; then
-/// [`START_ITERATIONS`] times its first
-/// [`START_WINDOW_S`](super::start_correction::START_WINDOW_S) +
-/// [`START_SETTLE_S`](super::start_correction::START_SETTLE_S) from hover, with the harmonics in place, correcting
-/// the start after each.
+impl Flight {
+    /// The frame the identified response is in: the heading's for a
+    /// heading-frame net, the world's (identified facing east) otherwise.
+    fn frame_yaw(&self) -> f64 {
+        if self.heading_frame { self.yaw } else { 0.0 }
+    }
+
+    /// The trajectory's reference `t` s in, through the step's preview,
+    /// around the origin, holding the heading.
+    fn reference(&self, step: &ControlStep, t: f64) -> Reference {
+        self.trajectory
+            .at_with_preview(
+                &Vector3::zeros(),
+                t,
+                self.ramp_s,
+                step.tracking_preview(),
+                self.yaw,
+            )
+            .with_yaw(self.yaw)
+    }
+}
+
+/// One tick of a learning flight: the model's state `t` s in against
+/// `reference`, then the step's command flown on it for `dt`. The
+/// horizontal error (world, m), or `None` when the flight failed.
+fn learning_tick(
+    body: &mut ProbeBody,
+    step: &mut ControlStep,
+    reference: &Reference,
+    t: f64,
+    dt: f64,
+) -> Option<Vector2<f64>> {
+    let state = body.estimate(1_000_000 + (t * 1e6).round() as u64);
+    let e = (state.position - reference.position).xy();
+    if !e.norm().is_finite() || e.norm() >= PERIODIC_MAX_ERROR_M {
+        return None;
+    }
+    let command = step.step(&state, reference, Duration::ZERO).ok()?;
+    body.step(command.active_controls(), dt);
+    Some(e)
+}
+
+/// The harmonics, then the start, of one heading.
 fn learn_at(
     airframe: &Airframe,
     step: &mut ControlStep,
@@ -243,40 +281,43 @@ fn learn_at(
     inverse: &[Matrix2<Complex<f64>>],
     start_update: &StartUpdate,
 ) -> Option<(Harmonics, StartKnots)> {
-    let Flight {
-        trajectory,
-        ramp_s,
-        period_s,
-        rate_hz,
-        yaw,
-        heading_frame,
-    } = flight;
-    let dt = 1.0 / rate_hz;
-    let per_period = (period_s * rate_hz).round() as usize;
-    let mut body = ProbeBody::hovering(airframe, yaw)?;
+    let (harmonics, periodic_error_m) = learn_harmonics(airframe, step, flight, inverse)?;
+    let (knots, start_error_rms_m) = learn_start(airframe, step, flight, harmonics, start_update)?;
+    tracing::debug!(
+        heading_deg = flight.yaw.to_degrees(),
+        periodic_error_m,
+        start_error_rms_m,
+        "periodic correction learnt at a heading"
+    );
+    Some((harmonics, knots))
+}
+
+/// Flies `flight` on the model for `1 + PERIODIC_ITERATIONS` periods,
+/// correcting the harmonics after each but the first. The harmonics of
+/// the period flown closest, and that period's error (m).
+fn learn_harmonics(
+    airframe: &Airframe,
+    step: &mut ControlStep,
+    flight: Flight,
+    inverse: &[Matrix2<Complex<f64>>],
+) -> Option<(Harmonics, f64)> {
+    let dt = 1.0 / flight.rate_hz;
+    let per_period = (flight.period_s * flight.rate_hz).round() as usize;
+    let mut body = ProbeBody::hovering(airframe, flight.yaw)?;
     step.reset();
-    let mut correction = PeriodicCorrection {
-        trajectory,
-        ramp_s,
-        period_s,
-        table: vec![[Vector2::zeros(); TERMS]],
-        start: vec![vec![Vector2::zeros(); start_knots()]],
-    };
-    let w = TAU / period_s;
-    // The frame the identified response is in: the heading's for a
-    // heading-frame net, the world's (identified facing east) otherwise.
-    let frame_yaw = if heading_frame { yaw } else { 0.0 };
-    let centre = Vector3::zeros();
+    let mut harmonics: Harmonics = [Vector2::zeros(); TERMS];
+    let w = TAU / flight.period_s;
+    let frame_yaw = flight.frame_yaw();
     // When a period is a whole number of ticks (5.5 s at any even rate)
     // the flight is periodic in the tick index from the second period on
     // (the first sees the trajectory's start): the reference through the
     // preview (151 taps) and the harmonics' phases are then computed in
     // the second period and reused, not every period (they were half of
     // the learning's time).
-    let whole = (per_period as f64 * dt - period_s).abs() < 1e-9;
+    let whole = (per_period as f64 * dt - flight.period_s).abs() < 1e-9;
     let (mut gain, mut last_size) = (PERIODIC_STEP, f64::INFINITY);
     // The harmonics of the period flown closest, and its error.
-    let mut best_harmonics = (f64::INFINITY, correction.table[0]);
+    let mut best = (f64::INFINITY, harmonics);
     let mut cached: Vec<(Reference, [Complex<f64>; TERMS], f64)> =
         Vec::with_capacity(if whole { per_period } else { 0 });
     for period in 0..=PERIODIC_ITERATIONS {
@@ -284,10 +325,8 @@ fn learn_at(
         for n in 0..per_period {
             let t = (period * per_period + n) as f64 * dt;
             let fresh = || {
-                let clock = trajectory.clock(t, ramp_s);
-                let reference = trajectory
-                    .at_with_preview(&centre, t, ramp_s, step.tracking_preview(), yaw)
-                    .with_yaw(yaw);
+                let clock = flight.trajectory.clock(t, flight.ramp_s);
+                let reference = flight.reference(step, t);
                 (reference, phases(w, clock.tau), clock.rate * clock.rate)
             };
             let (mut reference, phase, scale) = match period {
@@ -299,17 +338,14 @@ fn learn_at(
                 _ => fresh(),
             };
             // The correction so far.
-            reference.acceleration += series(&correction.table[0], &phase, scale);
-            let state = body.estimate(1_000_000 + (t * 1e6).round() as u64);
-            let e = (state.position - reference.position).xy();
-            if !e.norm().is_finite() || e.norm() >= PERIODIC_MAX_ERROR_M {
-                return None;
-            }
+            reference.acceleration += series(&harmonics, &phase, scale);
+            let e = learning_tick(&mut body, step, &reference, t, dt)?;
             for (s, p) in sums.iter_mut().zip(&phase) {
                 *s += e.map(|x| Complex::new(x, 0.0)) * *p;
             }
-            let command = step.step(&state, &reference, Duration::ZERO).ok()?;
-            body.step(command.active_controls(), dt);
+        }
+        if period == 0 {
+            continue;
         }
         // The mean once, each harmonic's amplitude twice its share; in the
         // response's frame.
@@ -318,9 +354,6 @@ fn learn_at(
             turn(&(sums[k] * Complex::new(scale, 0.0)), frame_yaw)
         });
         let size = errors.iter().map(|e| e.norm_squared()).sum::<f64>().sqrt();
-        if period == 0 {
-            continue;
-        }
         // The loop on the figure is not the one identified about hover
         // (hex_x's own offset on it is 0.15 m, against 0.02 m at rest):
         // where a step made the error grow the next one is halved, and
@@ -331,54 +364,76 @@ fn learn_at(
             (gain * 1.25).min(PERIODIC_STEP)
         };
         last_size = size;
-        if size < best_harmonics.0 {
-            best_harmonics = (size, correction.table[0]);
+        if size < best.0 {
+            best = (size, harmonics);
         }
         for (k, error) in errors.iter().enumerate() {
             let step_k = inverse[k] * error;
-            correction.table[0][k] -= turn(&step_k, -frame_yaw) * Complex::new(gain, 0.0);
+            harmonics[k] -= turn(&step_k, -frame_yaw) * Complex::new(gain, 0.0);
         }
     }
-    correction.table[0] = best_harmonics.1;
-    // The start, with the harmonics in place (`correction.acceleration`
-    // at heading 0 is its only entry: the start's knots and the harmonics
-    // as the flight will ask them). Each flight's knots are the best so
-    // far plus a step along the best flight's errors; a flight that does
-    // worse than the best halves the step.
+    Some((best.1, best.0))
+}
+
+/// Flies the first seconds of `flight` from hover (the start window and
+/// its settling time, [`super::start_correction`]) [`START_ITERATIONS`]
+/// times with `harmonics` in place, correcting the start after each: each
+/// flight's knots are the best flight's plus a step along its errors,
+/// halved after a flight that did worse than the best. The best knots
+/// (world) and their RMS error (m; `None` when nothing was learnt).
+fn learn_start(
+    airframe: &Airframe,
+    step: &mut ControlStep,
+    flight: Flight,
+    harmonics: Harmonics,
+    start_update: &StartUpdate,
+) -> Option<(StartKnots, Option<f64>)> {
+    // The one-heading correction the flights ask, as the flight will ask
+    // it (`acceleration` at heading 0 is its only entry).
+    let mut correction = PeriodicCorrection {
+        trajectory: flight.trajectory,
+        ramp_s: flight.ramp_s,
+        period_s: flight.period_s,
+        table: vec![harmonics],
+        start: vec![vec![Vector2::zeros(); start_knots()]],
+    };
     // A trajectory that starts at full speed (no ramp) asks a step in
     // velocity: the start is saturated, the lifted model does not hold,
     // and learning it made quad_x's Lissajous worse (0.046 m against 0.011
     // m without): it is learnt only with a ramp.
+    if flight.ramp_s <= 0.0 {
+        return Some((correction.start.swap_remove(0), None));
+    }
+    let dt = 1.0 / flight.rate_hz;
+    let frame_yaw = flight.frame_yaw();
+    // The reference through the preview is the same every flight: computed
+    // in the first, reused after.
+    let mut references: Vec<Reference> = Vec::new();
     let mut best: Option<(f64, StartKnots, Vec<Vector2<f64>>)> = None;
     let mut gain = 1.0;
-    let start_iterations = if ramp_s > 0.0 { START_ITERATIONS } else { 0 };
-    for _ in 0..start_iterations {
-        let mut body = ProbeBody::hovering(airframe, yaw)?;
+    for _ in 0..START_ITERATIONS {
+        let mut body = ProbeBody::hovering(airframe, flight.yaw)?;
         step.reset();
         let mut errors = Vec::with_capacity(start_samples());
         let mut n = 0usize;
         while errors.len() < start_samples() {
             let t = n as f64 * dt;
-            n += 1;
-            let mut reference = trajectory
-                .at_with_preview(&centre, t, ramp_s, step.tracking_preview(), yaw)
-                .with_yaw(yaw);
-            reference.acceleration += correction.acceleration(t, 0.0);
-            let state = body.estimate(1_000_000 + (t * 1e6).round() as u64);
-            let e = (state.position - reference.position).xy();
-            if !e.norm().is_finite() || e.norm() >= PERIODIC_MAX_ERROR_M {
-                return None;
+            if n == references.len() {
+                references.push(flight.reference(step, t));
             }
-            // Each knot's sample: the first tick at or past its end.
+            let mut reference = references[n];
+            n += 1;
+            reference.acceleration += correction.acceleration(t, 0.0);
+            let e = learning_tick(&mut body, step, &reference, t, dt)?;
+            // Each knot's sample: the error at the first tick at or past
+            // its end.
             if t + 0.5 * dt >= start_sample_time(errors.len()) {
                 errors.push(turn_real(&e, frame_yaw));
             }
-            let command = step.step(&state, &reference, Duration::ZERO).ok()?;
-            body.step(command.active_controls(), dt);
         }
         let size = errors.iter().map(|e| e.norm_squared()).sum::<f64>();
         tracing::trace!(
-            heading_deg = yaw.to_degrees(),
+            heading_deg = flight.yaw.to_degrees(),
             start_error_rms_m = (size / errors.len() as f64).sqrt(),
             gain,
             "start correction flight"
@@ -393,21 +448,8 @@ fn learn_at(
             *knot = from + turn_real(&change, -frame_yaw) * gain;
         }
     }
-    let start_error_rms_m = best
-        .as_ref()
-        .map(|(size, _, errors)| (size / errors.len() as f64).sqrt());
-    tracing::debug!(
-        heading_deg = yaw.to_degrees(),
-        periodic_error_m = best_harmonics.0,
-        start_error_rms_m,
-        "periodic correction learnt at a heading"
-    );
-    if let Some((_, knots, _)) = best {
-        correction.start[0] = knots;
-    }
-    let [harmonics] = <[Harmonics; 1]>::try_from(correction.table).ok()?;
-    let [knots] = <[StartKnots; 1]>::try_from(correction.start).ok()?;
-    Some((harmonics, knots))
+    let (size, knots, errors) = best?;
+    Some((knots, Some((size / errors.len() as f64).sqrt())))
 }
 
 #[cfg(test)]
