@@ -29,7 +29,14 @@ use super::preview::ClosedLoopResponse;
 /// How long the correction acts after the trajectory starts, s.
 pub const START_WINDOW_S: f64 = 3.0;
 /// Its knot spacing (the correction is held constant over each), s.
-pub const START_KNOT_S: f64 = 0.02;
+///
+/// Coarse on purpose: the lifted model is identified about hover, and on
+/// the figure the loop's response to fast knot-to-knot content is the part
+/// it predicts worst. On 20 ms knots the learning stalled or bounced at
+/// some headings (hex_x's RMS start error on the model stayed at 0.010 m
+/// at 90° and 0.015 m at 315°); on 0.2 s knots it falls steadily at every
+/// heading, to 0.0025 m or less (0.1 s knots still stalled at 315°).
+pub const START_KNOT_S: f64 = 0.2;
 /// Error samples are taken this long beyond the window too, s (so that
 /// the correction does not push its error past the window's end).
 pub const START_SETTLE_S: f64 = 1.0;
@@ -216,27 +223,33 @@ mod tests {
 
     /// On a linear loop (the lifted model is then exact up to the knots'
     /// sampling) the learning removes a start transient: the error of a
-    /// loop asked to follow a reference that leaves at 1 m/s, simulated
-    /// independently of `G` by fine Euler steps, falls below a tenth
-    /// within six flights.
+    /// loop asked to follow a reference that comes up to 1 m/s over a
+    /// second (as a trajectory's ramp does), simulated independently of
+    /// `G` by fine Euler steps, falls below a tenth within six flights.
     #[test]
     fn on_a_linear_loop_the_iteration_removes_the_start_transient() {
         let (kp, kd) = (9.0, 5.0);
         let response = second_order(kp, kd, 0.004, 6.0);
         let update = StartUpdate::new(&response).expect("regular");
         // The error e = p − p_ref of a vehicle at rest while the reference
-        // leaves at v0: ë = c − kp e − kd ė, e(0) = 0, ė(0) = −v0.
+        // comes up to v0 over `ramp` s on a quintic smoothstep (the loop is
+        // not told its acceleration a_ref): ë = c − kp e − kd ė − a_ref,
+        // e(0) = ė(0) = 0.
         let fly = |knots: &StartKnots| -> (Vec<Vector2<f64>>, f64) {
-            let v0 = Vector2::new(1.0, -0.5);
+            let (v0, ramp) = (Vector2::new(1.0, -0.5), 1.0);
+            let a_ref = |t: f64| {
+                let x = (t / ramp).clamp(0.0, 1.0);
+                v0 * (30.0 * x * x * (1.0 - x) * (1.0 - x) / ramp)
+            };
             let dt = 1e-4;
-            let (mut e, mut v) = (Vector2::zeros(), -v0);
+            let (mut e, mut v) = (Vector2::zeros(), Vector2::zeros());
             let mut samples = Vec::new();
             let (mut t, mut sum, mut count) = (0.0, 0.0, 0);
             for n in 0..start_samples() {
                 let until = start_sample_time(n);
                 while t < until - 1e-9 {
                     let c = start_knot_at(knots, t);
-                    let a = c - e * kp - v * kd;
+                    let a = c - e * kp - v * kd - a_ref(t);
                     v += a * dt;
                     e += v * dt;
                     t += dt;
