@@ -14,7 +14,8 @@
 //!   ends included;
 //! - flight quality: hover steady-state and Lissajous tracking error (and
 //!   the Lissajous' largest height error), high fidelity, quad_x, quad_x_constrained, hex_x and
-//!   hex_random, each the worst of eight headings; the paper's setting (no
+//!   hex_random, each the worst of eight headings (each heading the mean
+//!   of several noise seeds); the paper's setting (no
 //!   feed-forward) beside its real flights.
 
 use std::path::Path;
@@ -239,6 +240,9 @@ pub fn flight_rows(
             }
             rt.block_on(fly(&o)).map(|f| f.report)
         };
+        // Half as many Lissajous flights as hovers (each learns its
+        // correction first).
+        let liss_seeds = (hover_seeds as u64 / 2).max(1);
         let mut hover = Vec::new();
         let mut liss = Vec::new();
         let mut height = Vec::new();
@@ -248,9 +252,17 @@ pub fn flight_rows(
                 sum += flown(Scenario::Hover, yaw, true, seed)?.steady_state_error;
             }
             hover.push(sum / hover_seeds.max(1) as f64);
-            let l = flown(Scenario::Lissajous, yaw, true, 1)?;
-            liss.push(l.tracking_error_mean);
-            height.push(l.height_error_max);
+            // The Lissajous' tracking error at one heading is a few mm, of
+            // which the plant's noise moves ±15 % from seed to seed: each
+            // heading is the mean of a few seeds (its height the worst).
+            let (mut sum, mut highest) = (0.0, 0.0f64);
+            for seed in 1..=liss_seeds {
+                let l = flown(Scenario::Lissajous, yaw, true, seed)?;
+                sum += l.tracking_error_mean;
+                highest = highest.max(l.height_error_max);
+            }
+            liss.push(sum / liss_seeds as f64);
+            height.push(highest);
         }
         let worst = |v: &[f64]| v.iter().copied().fold(f64::MIN, f64::max);
         let best = |v: &[f64]| v.iter().copied().fold(f64::MAX, f64::min);
@@ -271,7 +283,7 @@ pub fn flight_rows(
         ));
         rows.push(BenchRow::at_most(
             format!(
-                "{name} Lissajous mean tracking error with feed-forward, tracking preview and height decoupling, worst of 8 headings (best {:.3} m)",
+                "{name} Lissajous mean tracking error with feed-forward, tracking preview and height decoupling, mean of {liss_seeds} seeds, worst of 8 headings (best {:.4} m)",
                 best(&liss)
             ),
             worst(&liss),
@@ -279,7 +291,9 @@ pub fn flight_rows(
             0.10,
         ));
         rows.push(BenchRow::at_most(
-            format!("{name} Lissajous: worst heading's tracking error over best"),
+            format!(
+                "{name} Lissajous: worst heading's tracking error over best (each the mean of {liss_seeds} seeds)"
+            ),
             worst(&liss) / best(&liss),
             "×",
             1.10,
