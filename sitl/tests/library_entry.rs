@@ -17,6 +17,7 @@ fn an_entry_is_trained_recorded_and_resumed_without_retraining() {
         seeds: vec![0, 1],
         max_steps: 40_000,
         target_success: 0.95,
+        past_goal_steps: 0,
         n_envs: 16,
         alloc_samples: 2_000,
     };
@@ -83,6 +84,7 @@ fn a_small_library_builds_and_a_second_run_trains_nothing() {
             seeds: vec![0],
             max_steps: 20_000,
             target_success: 0.95,
+            past_goal_steps: 0,
             n_envs: 16,
             alloc_samples: 2_000,
         },

@@ -592,6 +592,7 @@ fn tiny_training() -> wrenchpilot_sitl::library::EntrySettings {
         seeds: vec![0],
         max_steps: 20_000,
         target_success: 0.95,
+        past_goal_steps: 0,
         n_envs: 16,
         alloc_samples: 2_000,
     }

@@ -71,6 +71,7 @@ fn settings() -> BuildSettings {
             seeds: vec![0],
             max_steps: 20_000,
             target_success: 0.95,
+            past_goal_steps: 0,
             n_envs: 16,
             alloc_samples: 2_000,
         },

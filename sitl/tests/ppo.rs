@@ -414,6 +414,62 @@ fn a_jump_start_flies_the_deterministic_measure_from_the_first_check() {
 }
 
 #[test]
+fn past_the_goal_the_run_ends_with_its_best_iterate_from_the_goal_on() {
+    // A goal every learner meets (0 % success) is met at the first check
+    // of a jump-start; the run then trains three checks further and ends
+    // with the weights of the check that scored best from the goal on,
+    // under the whole run's counters and curve. A run stopped at that
+    // iteration (training is deterministic for a seed) has the same
+    // weights, bit for bit.
+    let every = ppo::DETERMINISTIC_EVERY;
+    let mut opts = options(32, "past-goal");
+    let per_iteration = (32 * opts.ppo.rollout_steps) as u64;
+    opts.max_steps = every * per_iteration;
+    let mut scratch = ppo::setup(&opts).unwrap();
+    ppo::train(&mut scratch, &opts, |_| {}).unwrap();
+    let dir = opts.out.join("checkpoint");
+    checkpoint::save(&dir, &scratch.ppo.learner, None, &toml::Table::new()).unwrap();
+    let mut past = opts.clone();
+    past.init_from = Some(dir);
+    past.target_success = Some(0.0);
+    past.past_goal_steps = 3 * every * per_iteration;
+    past.max_steps = 100 * every * per_iteration;
+    let mut run = ppo::setup(&past).unwrap();
+    let outcome = ppo::train(&mut run, &past, |_| {}).unwrap();
+    assert_eq!(outcome.stopped, "target success");
+    let reached = outcome.reached.expect("the goal is met");
+    assert_eq!(reached.iteration, every);
+    let learner = &run.ppo.learner;
+    assert_eq!(learner.iteration, 4 * every, "three checks past the goal");
+    assert_eq!(learner.env_steps, 4 * every * per_iteration);
+    assert_eq!(learner.curve.len() as u64, learner.iteration);
+    let checks: Vec<_> = learner
+        .curve
+        .iter()
+        .filter(|p| p.iteration >= every && p.det_success.is_finite())
+        .collect();
+    assert_eq!(checks.len(), 4, "{checks:?}");
+    let settled = outcome.settled.expect("a settled iterate");
+    assert_eq!(settled.iteration % every, 0);
+    let best = checks
+        .iter()
+        .map(|p| p.det_success)
+        .fold(f64::MIN, f64::max);
+    assert_eq!(settled.det_success, best);
+    let mut stop = past.clone();
+    stop.target_success = None;
+    stop.past_goal_steps = 0;
+    stop.max_steps = settled.env_steps;
+    let mut again = ppo::setup(&stop).unwrap();
+    ppo::train(&mut again, &stop, |_| {}).unwrap();
+    assert_eq!(again.ppo.learner.iteration, settled.iteration);
+    assert_eq!(again.ppo.learner.actor.params(), learner.actor.params());
+    assert_eq!(again.ppo.learner.critic.params(), learner.critic.params());
+    assert_eq!(again.ppo.learner.log_std, learner.log_std);
+    std::fs::remove_dir_all(&opts.out).ok();
+}
+
+#[test]
 fn init_tilt_widens_the_training_starts_and_nothing_else() {
     // `train --init-tilt-deg 75`: the training's episodes start tilted up
     // to 75° in roll and pitch; every other bound of the distribution is

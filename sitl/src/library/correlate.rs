@@ -255,6 +255,8 @@ pub fn correlate_runs(
             &settings,
         );
         opts.init_from = Some(source_ck);
+        // A measuring run stops at its goal (entries train past theirs).
+        opts.past_goal_steps = 0;
         let mut st = setup(&opts).map_err(|e| err(e.to_string()))?;
         train(&mut st, &opts, |_| {}).map_err(|e| err(e.to_string()))?;
         let curve = det_success_curve(&st.ppo.learner.curve);

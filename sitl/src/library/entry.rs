@@ -48,11 +48,25 @@ pub struct EntrySettings {
     pub max_steps: u64,
     /// The goal: deterministic success (0–1) a run stops at.
     pub target_success: f64,
+    /// Interactions a run trains on past the goal, ending with its best
+    /// iterate from the goal on (`TrainOptions::past_goal_steps`; 0 in
+    /// entries built before it existed: they stopped at the goal).
+    #[serde(default)]
+    pub past_goal_steps: u64,
     /// Environments.
     pub n_envs: usize,
     /// Labelled wrenches for the allocation net.
     pub alloc_samples: usize,
 }
+
+/// Interactions an entry trains on past its goal. An entry that stops the
+/// first time it meets the goal sits at its edge: `quad_s1_000` so built,
+/// re-initialized on its own airframe, fell from 96 % deterministic
+/// success to 0 % before it met the goal again 1.31 M interactions later,
+/// and jump-started held-out quad_random in 1.15–1.47 M; trained 3 M past
+/// its goal it jump-started quad_random to the goal at the first check
+/// (0.16 M) in each of three seeds (README, library).
+pub const LIBRARY_PAST_GOAL_STEPS: u64 = 3_000_000;
 
 impl EntrySettings {
     /// The library's settings: 3 seeds, 95 % deterministic success within
@@ -63,6 +77,7 @@ impl EntrySettings {
             seeds: vec![0, 1, 2],
             max_steps: 20_000_000,
             target_success: 0.95,
+            past_goal_steps: LIBRARY_PAST_GOAL_STEPS,
             n_envs: 1024,
             alloc_samples: 20_000,
         }
@@ -232,6 +247,7 @@ pub(super) fn run_options(
     opts.seed = seed;
     opts.max_steps = settings.max_steps;
     opts.target_success = Some(settings.target_success);
+    opts.past_goal_steps = settings.past_goal_steps;
     opts.n_envs = settings.n_envs;
     opts.export = ExportIterate::Last;
     opts

@@ -317,6 +317,9 @@ pub fn savings(
                 };
                 let run_dir = dir.join(format!("{vname}-seed-{seed}"));
                 let mut opts = run_options(af_path, run_dir, &alloc_dir, seed, &settings.training);
+                // A measuring run stops at its goal: what comes after it
+                // measures nothing here.
+                opts.past_goal_steps = 0;
                 if let Some(sel) = &selection {
                     opts.init_from = Some(
                         super::select::entry_checkpoint(library, &sel.entry)

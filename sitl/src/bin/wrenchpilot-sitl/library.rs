@@ -271,6 +271,11 @@ pub struct EntryArgs {
     /// The goal: deterministic success a run stops at.
     #[arg(long, default_value_t = 0.95, value_parser = wrenchpilot::arg_range::real(0.01, 1.0))]
     target_success: f64,
+    /// Interactions each entry's run trains on past the goal, ending with
+    /// its best iterate from the goal on (0: stop at the goal; the runs of
+    /// `savings` and `correlate` measure and always stop at it).
+    #[arg(long, default_value_t = EntrySettings::library().past_goal_steps, value_parser = wrenchpilot::arg_range::count(0, 10_000_000_000))]
+    past_goal_steps: u64,
     /// Environments.
     #[arg(long, default_value_t = 1024, value_parser = wrenchpilot::arg_range::size(1, 4096))]
     n_envs: usize,
@@ -285,6 +290,7 @@ impl EntryArgs {
             seeds: (0..self.seeds as u64).collect(),
             max_steps: self.max_steps,
             target_success: self.target_success,
+            past_goal_steps: self.past_goal_steps,
             n_envs: self.n_envs,
             alloc_samples: self.alloc_samples,
         }
@@ -349,6 +355,12 @@ fn paper_cmd(args: &PaperArgs, repo: &Path) -> Result<()> {
         seeds,
         max_steps: budget(steps),
         target_success: 0.95,
+        // The quick run keeps to its few minutes.
+        past_goal_steps: if args.quick {
+            1_000_000
+        } else {
+            EntrySettings::library().past_goal_steps
+        },
         n_envs: 1024,
         alloc_samples: EntrySettings::library().alloc_samples,
     };

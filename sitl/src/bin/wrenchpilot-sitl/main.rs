@@ -275,6 +275,11 @@ struct TrainArgs {
     /// reaches this (0–1).
     #[arg(long, value_parser = wrenchpilot::arg_range::real(0.0, 1.0))]
     target_success: Option<f64>,
+    /// With `--target-success`: interactions to train on past the goal,
+    /// ending with the best iterate from the goal on (highest deterministic
+    /// success, then lowest final error; 0: stop at the goal).
+    #[arg(long, default_value_t = 0, value_parser = wrenchpilot::arg_range::count(0, 100_000_000_000))]
+    past_goal_steps: u64,
     /// Parallel environments.
     #[arg(long, default_value_t = 4096, value_parser = wrenchpilot::arg_range::size(1, 65_536))]
     n_envs: usize,
@@ -771,6 +776,7 @@ fn train_controller(args: &TrainArgs) -> Result<()> {
     opts.max_steps = args.max_steps;
     opts.target_reward = args.target_reward;
     opts.target_success = args.target_success;
+    opts.past_goal_steps = args.past_goal_steps;
     opts.anneal = args.anneal;
     opts.export = args.export;
     opts.n_envs = args.n_envs;

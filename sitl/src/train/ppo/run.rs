@@ -64,6 +64,15 @@ pub struct TrainOptions {
     /// fixed episodes over the full yaw circle, `PolicyEvaluator`) reaches
     /// this (0–1).
     pub target_success: Option<f64>,
+    /// With `target_success`: interactions trained on after the target is
+    /// first met (0: stop there). The run then keeps, of the iterates whose
+    /// deterministic measure was flown from the goal on, the one with the
+    /// highest success and then the lowest final error, and ends with its
+    /// weights, optimizer state and statistics (the run's counters and
+    /// curve kept): a policy library entry that stops the first time it
+    /// meets the goal sits at its edge, and jump-starts from it spend most
+    /// of their fine-tuning finishing that entry's own convergence.
+    pub past_goal_steps: u64,
     /// Lower the learning rate's cap linearly from `lr_max` to 10 % of it
     /// over `max_steps` (default off: measured on hex_x in high fidelity it
     /// ended at 15 cm offset against 2.5 cm without).
@@ -214,6 +223,7 @@ impl TrainOptions {
             max_steps: 20_000_000,
             target_reward: None,
             target_success: None,
+            past_goal_steps: 0,
             anneal: false,
             n_envs: 4096,
             init_tilt: None,
@@ -457,6 +467,10 @@ pub struct TrainOutcome {
     pub reached: Option<CurvePoint>,
     /// The candidate iterates (see [`ExportIterate::Best`]), oldest first.
     pub candidates: Vec<Candidate>,
+    /// With [`TrainOptions::past_goal_steps`]: the point of the iterate the
+    /// run ended with (from the goal on, the best by the deterministic
+    /// measure).
+    pub settled: Option<CurvePoint>,
 }
 
 /// Fraction of the success target the iteration's stochastic success must
@@ -490,9 +504,16 @@ pub fn train(
     let mut candidates: Vec<Candidate> = Vec::new();
     let mut det_candidates: Vec<Candidate> = Vec::new();
     let mut best_det: Option<(f64, f64)> = None;
+    // From the goal on (`past_goal_steps`): until when, and the best
+    // iterate flown so far with its (success, final error) and point.
+    let mut settling: Option<(u64, (f64, f64), Learner, CurvePoint)> = None;
     let stopped = loop {
         if ppo.learner.env_steps >= opts.max_steps {
-            break "max steps";
+            break if reached.is_some() {
+                "target success"
+            } else {
+                "max steps"
+            };
         }
         if opts.anneal {
             let progress = ppo.learner.env_steps as f64 / opts.max_steps.max(1) as f64;
@@ -500,6 +521,7 @@ pub fn train(
         }
         let stats = ppo.iterate()?;
         let mut p = stats.point.expect("an iteration records a point");
+        let mut det_score = None;
         // With a success target, a run from scratch flies the measure only
         // once the iteration's own (stochastic) success has reached half of
         // it: far from the target it cannot stop the run, and each
@@ -525,6 +547,14 @@ pub fn train(
             } else {
                 f64::INFINITY
             };
+            if let Some((_, best, learner, point)) = &mut settling
+                && (report.success_rate > best.0 || (report.success_rate == best.0 && err < best.1))
+            {
+                *best = (report.success_rate, err);
+                *learner = ppo.learner.clone();
+                *point = p;
+            }
+            det_score = Some((report.success_rate, err));
             if opts.export == ExportIterate::Best
                 && best_det.is_none_or(|(s, e)| {
                     report.success_rate > s || (report.success_rate == s && err < e)
@@ -575,9 +605,25 @@ pub fn train(
             });
         }
         if let Some(t) = opts.target_success
+            && reached.is_none()
             && p.det_success >= t
         {
             reached = Some(p);
+            if opts.past_goal_steps == 0 {
+                break "target success";
+            }
+            let score = det_score.unwrap_or((p.det_success, f64::INFINITY));
+            settling = Some((
+                ppo.learner.env_steps + opts.past_goal_steps,
+                score,
+                ppo.learner.clone(),
+                p,
+            ));
+        }
+        if settling
+            .as_ref()
+            .is_some_and(|(until, ..)| ppo.learner.env_steps >= *until)
+        {
             break "target success";
         }
         if let Some(t) = opts.target_reward
@@ -596,6 +642,18 @@ pub fn train(
         }
     }
     candidates.sort_by_key(|c| c.learner.iteration);
+    // Past the goal, the run ends with the best iterate's weights, moments
+    // and statistics, under the run's own counters and curve.
+    let settled = settling.map(|(_, _, mut best, point)| {
+        if best.iteration != ppo.learner.iteration {
+            best.curve = std::mem::take(&mut ppo.learner.curve);
+            best.env_steps = ppo.learner.env_steps;
+            best.iteration = ppo.learner.iteration;
+            best.disc_return = std::mem::take(&mut ppo.learner.disc_return);
+            ppo.learner = best;
+        }
+        point
+    });
     Ok(TrainOutcome {
         stopped,
         env_steps: ppo.learner.env_steps,
@@ -603,6 +661,7 @@ pub fn train(
         last: ppo.learner.curve.last().copied(),
         reached,
         candidates,
+        settled,
     })
 }
 
@@ -820,7 +879,7 @@ pub fn write_outputs(
             None => (learner, outcome.last),
         }
     } else {
-        (learner, outcome.last)
+        (learner, outcome.settled.or(outcome.last))
     };
     // Controller.
     let spec = crate::onnx::ExportSpec::new(
