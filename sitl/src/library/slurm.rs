@@ -75,6 +75,8 @@ fn entry_flags(settings: &BuildSettings) -> Result<Vec<String>, BuildError> {
         e.max_steps.to_string(),
         "--target-success".into(),
         e.target_success.to_string(),
+        "--past-goal-steps".into(),
+        e.past_goal_steps.to_string(),
         "--n-envs".into(),
         e.n_envs.to_string(),
         "--alloc-samples".into(),
