@@ -473,6 +473,12 @@ pub struct TrainOutcome {
     pub settled: Option<CurvePoint>,
 }
 
+/// Whether a deterministic result `(success, final error)` ranks above
+/// another: the higher success, then the lower final error.
+fn beats(a: (f64, f64), b: (f64, f64)) -> bool {
+    a.0 > b.0 || (a.0 == b.0 && a.1 < b.1)
+}
+
 /// Fraction of the success target the iteration's stochastic success must
 /// reach before the deterministic measure is flown (with a target, in a run
 /// from scratch).
@@ -548,7 +554,7 @@ pub fn train(
                 f64::INFINITY
             };
             if let Some((_, best, learner, point)) = &mut settling
-                && (report.success_rate > best.0 || (report.success_rate == best.0 && err < best.1))
+                && beats((report.success_rate, err), *best)
             {
                 *best = (report.success_rate, err);
                 *learner = ppo.learner.clone();
@@ -556,9 +562,7 @@ pub fn train(
             }
             det_score = Some((report.success_rate, err));
             if opts.export == ExportIterate::Best
-                && best_det.is_none_or(|(s, e)| {
-                    report.success_rate > s || (report.success_rate == s && err < e)
-                })
+                && best_det.is_none_or(|b| beats((report.success_rate, err), b))
             {
                 best_det = Some((report.success_rate, err));
                 if det_candidates.len() == DET_CANDIDATES {
@@ -723,9 +727,7 @@ fn validate_candidates<'o>(
         } else {
             f64::INFINITY
         };
-        if best.is_none_or(|(_, s, e)| {
-            report.success_rate > s || (report.success_rate == s && err < e)
-        }) {
+        if best.is_none_or(|(_, s, e)| beats((report.success_rate, err), (s, e))) {
             best = Some((k, report.success_rate, err));
         }
         rows.push(Validation {
