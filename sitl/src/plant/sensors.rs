@@ -50,6 +50,16 @@ impl SensorNoise {
         body_rates: 0.0,
     };
 
+    /// Every σ times `factor` (0: [`SensorNoise::OFF`]).
+    pub fn scaled(&self, factor: f64) -> SensorNoise {
+        SensorNoise {
+            position: self.position * factor,
+            velocity: self.velocity * factor,
+            attitude: self.attitude * factor,
+            body_rates: self.body_rates * factor,
+        }
+    }
+
     /// True when every σ is finite and ≥ 0.
     pub fn is_valid(&self) -> bool {
         [self.position, self.velocity, self.attitude, self.body_rates]

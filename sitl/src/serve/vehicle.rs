@@ -35,7 +35,7 @@ use wrenchpilot::link::{
 
 use crate::env::{GeometricController, GeometricGains};
 use crate::plant::{
-    CommandDelay, Fidelity, Gusts, Plant, PlantConfig, PlantError, VehicleState, Wind,
+    CommandDelay, Fidelity, Gusts, Plant, PlantConfig, PlantError, SensorNoise, VehicleState, Wind,
 };
 
 /// How long a setpoint keeps offboard alive, and how recent one must be to
@@ -111,6 +111,10 @@ pub struct VehicleConfig {
     /// motors (state age, link, autopilot, ESC), s; 0 by default. Applied
     /// per physics step ([`CommandDelay`]), so it adds to the link's own.
     pub command_delay_s: f64,
+    /// Noise on the state the vehicle reports, at high fidelity (low
+    /// fidelity reports the true state). [`SensorNoise::OFF`] shows what
+    /// of a flight's error is deterministic.
+    pub sensor_noise: SensorNoise,
 }
 
 /// What a simulated pilot does with the mode switch, each on the wall
@@ -142,6 +146,7 @@ impl Default for VehicleConfig {
             start_offboard: false,
             offboard_timeout_s: OFFBOARD_TIMEOUT_S,
             command_delay_s: 0.0,
+            sensor_noise: SensorNoise::default(),
         }
     }
 }
@@ -250,7 +255,9 @@ impl SimVehicle {
         let wind = config.faults.gusts.map(Wind::new);
         let mut plant = Plant::new(
             airframe,
-            PlantConfig::new(config.fidelity, dt).with_seed(config.seed),
+            PlantConfig::new(config.fidelity, dt)
+                .with_seed(config.seed)
+                .with_sensor_noise(config.sensor_noise),
         )?;
         let problem = AllocationProblem::from_airframe(airframe);
         let hover = Flyability::of(airframe)
@@ -1022,6 +1029,48 @@ mod tests {
             a[3][0] - a[0][0] > 0.01,
             "a change the tolerance cannot hide"
         );
+    }
+
+    #[test]
+    fn with_its_sensor_noise_off_the_vehicle_reports_its_true_position() {
+        // Hovering in hold at a start off the origin; ODOMETRY is NED.
+        let largest_report_error = |noise: SensorNoise| {
+            let mut v = SimVehicle::new(
+                &quad(),
+                VehicleConfig {
+                    start_armed: true,
+                    start: Vector3::new(1.0, -2.0, 3.0),
+                    sensor_noise: noise,
+                    ..VehicleConfig::default()
+                },
+            )
+            .unwrap();
+            let t0 = Instant::now();
+            let mut worst = 0.0f64;
+            for k in 0..250 {
+                v.step().unwrap();
+                let mut out = Vec::new();
+                v.outgoing(t0 + Duration::from_millis(4 * k), true, &mut out);
+                let truth = v.truth().last().unwrap().state.position;
+                for m in &out {
+                    if let MavMessage::ODOMETRY(o) = m {
+                        let enu = Vector3::new(o.y as f64, o.x as f64, -o.z as f64);
+                        worst = worst.max((enu - truth).norm());
+                    }
+                }
+            }
+            worst
+        };
+        // f32 on the wire: well under a micrometre at a few metres.
+        let off = largest_report_error(SensorNoise::OFF);
+        assert!(off < 1e-6, "{off} m");
+        // The default's 1 cm σ per axis shows in a second of reports.
+        let default = largest_report_error(SensorNoise::default());
+        assert!(default > 0.01, "{default} m");
+        // Scaled: σ × factor.
+        let half = SensorNoise::default().scaled(0.5);
+        assert_eq!(half.position, 0.005);
+        assert_eq!(SensorNoise::default().scaled(0.0), SensorNoise::OFF);
     }
 
     #[test]

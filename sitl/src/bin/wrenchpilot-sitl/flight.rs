@@ -12,7 +12,7 @@ use wrenchpilot::Airframe;
 use wrenchpilot::daemon::{DaemonConfig, EndReason};
 use wrenchpilot::link::{LinkAddress, Peer, open, udp_halves};
 use wrenchpilot_sitl::fly::{FlyOptions, Scenario, fly, plot};
-use wrenchpilot_sitl::plant::Fidelity;
+use wrenchpilot_sitl::plant::{Fidelity, SensorNoise};
 use wrenchpilot_sitl::serve::{Pacing, SimVehicle, VehicleConfig, serve};
 
 #[derive(clap::Args, Debug)]
@@ -78,6 +78,12 @@ pub struct FlyArgs {
     /// tolerates. Deterministic in lockstep.
     #[arg(long, default_value_t = 0.0, value_parser = wrenchpilot::arg_range::real(0.0, 100.0))]
     command_delay: f64,
+    /// The plant's sensor noise (high fidelity) as a multiple of its
+    /// default σ (position 1 cm, velocity 2 cm/s, attitude 0.29°, rates
+    /// 0.01 rad/s; within [0, 10]): 0 flies on the true state, to tell
+    /// what of an error is deterministic.
+    #[arg(long, default_value_t = 1.0, value_parser = wrenchpilot::arg_range::real(0.0, 10.0))]
+    sensor_noise: f64,
     /// MAVLink 2 signing key file for both ends (mode 0600; see `wrenchpilot
     /// run --signing-key`).
     #[arg(long)]
@@ -119,6 +125,7 @@ pub fn fly_cmd(args: &FlyArgs, shipped: &Shipped) -> Result<()> {
     opts.vehicle.seed = args.seed;
     opts.vehicle.start_yaw = args.yaw.to_radians();
     opts.vehicle.command_delay_s = args.command_delay * 1e-3;
+    opts.vehicle.sensor_noise = SensorNoise::default().scaled(args.sensor_noise);
     opts.record = args.record.clone();
     if let Some(g) = &args.gusts {
         opts.vehicle.faults.gusts = Some(parse_gusts(g, args.seed)?);
