@@ -1,7 +1,8 @@
 //! The validation's probe body (`wrenchpilot::daemon::ProbeBody`: rigid
-//! body and motor lag, semi-implicit Euler) against the SITL plant (RK4,
-//! high fidelity, true state): the same start and the same motor commands
-//! give the same flight to within integration error.
+//! body and motor lag, RK4 with the lagged thrust exact at its stages)
+//! against the SITL plant (the same scheme, written independently for
+//! lanes of vehicles; high fidelity, true state): the same start and the
+//! same motor commands give the same flight.
 
 use nalgebra::{UnitQuaternion, Vector3};
 use wrenchpilot::Airframe;
@@ -73,22 +74,25 @@ fn difference(name: &str, substeps: usize) -> (f64, f64, f64) {
 
 #[test]
 fn the_probe_body_flies_as_the_plant_does() {
-    for name in ["quad_x", "hex_random"] {
-        // Finely stepped, the two models agree: what remains is the
-        // plant's RK4 against Euler.
-        let (dp, dq, dw) = difference(name, 10);
-        assert!(
-            dp < 0.003 && dq < 0.003 && dw < 0.01,
-            "{name}: {dp} m, {dq} rad, {dw} rad/s"
-        );
-        // At the control rate (what validation flies) the integration
-        // error is centimetres after a second: small beside the probe
-        // bounds (0.15 m).
+    for name in ["quad_x", "hex_x", "hex_random"] {
+        // At the control rate (what validation and the learning flights
+        // fly) the two are the same integration: what is left after a
+        // second is rounding. (Semi-implicit Euler, before, was 2 cm off
+        // here, and its phase lead left millimetres of the Lissajous
+        // uncorrected in flight.)
         let (dp, dq, dw) = difference(name, 1);
         assert!(
-            dp < 0.025 && dq < 0.02 && dw < 0.05,
+            dp < 1e-9 && dq < 1e-9 && dw < 1e-9,
             "{name}: {dp} m, {dq} rad, {dw} rad/s"
         );
-        eprintln!("{name}: at 250 Hz {dp:.4} m, {dq:.4} rad, {dw:.4} rad/s");
+        // Stepped finer than the plant, the probe body converges to the
+        // same flight: the difference is the plant's own integration
+        // error at 250 Hz (fourth order: micrometres).
+        let (dp, dq, dw) = difference(name, 10);
+        assert!(
+            dp < 1e-7 && dq < 1e-7 && dw < 1e-6,
+            "{name}: {dp} m, {dq} rad, {dw} rad/s"
+        );
+        eprintln!("{name}: stepped 10x finer {dp:.2e} m, {dq:.2e} rad, {dw:.2e} rad/s");
     }
 }

@@ -6,7 +6,7 @@
 //! Each probe starts the vehicle near its set-point (a few decimetres off,
 //! tilted by 10°, at one of eight headings) and flies the whole control
 //! step against a noise-free rigid body with first-order motor lag (the
-//! paper's eqs. 2–5, integrated semi-implicitly at the control rate; the
+//! paper's eqs. 2–5, integrated by RK4 at the control rate; the
 //! SITL plant is the full model and a test compares the two). The bundle
 //! passes when every probe stays within [`PROBE_MAX_EXCURSION_M`] and ends
 //! within [`PROBE_SETTLED_M`] of the set-point, slower than
@@ -14,7 +14,7 @@
 
 use std::time::Duration;
 
-use nalgebra::{UnitQuaternion, Vector3};
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use serde::Serialize;
 
 use super::body_model::BodyModel;
@@ -65,7 +65,10 @@ impl ProbeFlight {
 }
 
 /// The noise-free body a probe flies: rigid body (eqs. 2–5) with
-/// first-order motor lag, semi-implicit Euler.
+/// first-order motor lag, classic RK4 with the lagged thrust exact at its
+/// stages (the SITL plant's scheme: the corrections learnt on this body
+/// are flown on the vehicle, and semi-implicit Euler's half-step phase
+/// lead at 250 Hz left millimetres of the figure uncorrected).
 pub struct ProbeBody {
     problem: AllocationProblem,
     model: BodyModel,
@@ -134,13 +137,61 @@ impl ProbeBody {
                 lo[i]
             };
         }
-        self.model.lag(&mut self.thrust, &self.target, dt);
-        let wrench = self.problem.achieved(&self.thrust);
-        let (a, w_dot) = self.model.accelerations(&self.q, &self.w, &wrench);
-        self.v += a * dt;
-        self.p += self.v * dt;
-        self.w += w_dot * dt;
-        self.q *= UnitQuaternion::from_scaled_axis(self.w * dt);
+        // The thrust over the step, exact for the held target: at its
+        // start, halfway and at its end (the RK4 stages', as the plant's).
+        let start = self.problem.achieved(&self.thrust);
+        self.model.lag(&mut self.thrust, &self.target, 0.5 * dt);
+        let mid = self.problem.achieved(&self.thrust);
+        self.model.lag(&mut self.thrust, &self.target, 0.5 * dt);
+        let end = self.problem.achieved(&self.thrust);
+        let x = BodyState {
+            p: self.p,
+            v: self.v,
+            q: *self.q.quaternion(),
+            w: self.w,
+        };
+        let d = |x: &BodyState, wrench: &crate::wrench::Wrench| {
+            let q = UnitQuaternion::new_normalize(x.q);
+            let (a, w_dot) = self.model.accelerations(&q, &x.w, wrench);
+            BodyState {
+                p: x.v,
+                v: a,
+                q: x.q * Quaternion::from_parts(0.0, x.w) * 0.5,
+                w: w_dot,
+            }
+        };
+        let k1 = d(&x, &start);
+        let k2 = d(&x.plus(&k1, 0.5 * dt), &mid);
+        let k3 = d(&x.plus(&k2, 0.5 * dt), &mid);
+        let k4 = d(&x.plus(&k3, dt), &end);
+        let sum = k1.plus(&k2, 2.0).plus(&k3, 2.0).plus(&k4, 1.0);
+        let next = x.plus(&sum, dt / 6.0);
+        self.p = next.p;
+        self.v = next.v;
+        self.q = UnitQuaternion::new_normalize(next.q);
+        self.w = next.w;
+    }
+}
+
+/// A [`ProbeBody`]'s state as RK4 carries it between stages (the
+/// quaternion unnormalized until the step ends).
+#[derive(Clone, Copy)]
+struct BodyState {
+    p: Vector3<f64>,
+    v: Vector3<f64>,
+    q: Quaternion<f64>,
+    w: Vector3<f64>,
+}
+
+impl BodyState {
+    /// `self + h·d`, entry by entry.
+    fn plus(&self, d: &BodyState, h: f64) -> BodyState {
+        BodyState {
+            p: self.p + d.p * h,
+            v: self.v + d.v * h,
+            q: self.q + d.q * h,
+            w: self.w + d.w * h,
+        }
     }
 }
 
