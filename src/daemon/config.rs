@@ -81,8 +81,8 @@ pub struct DaemonConfig {
     pub tracking_preview: bool,
     /// With the tracking preview, on a periodic trajectory (`lissajous`):
     /// add the correction learnt at start-up by flying the trajectory on
-    /// the daemon's model of the vehicle (see `PeriodicCorrection`; about
-    /// 1.4 s more to start and to validate a swap).
+    /// the daemon's model of the vehicle (see `PeriodicCorrection`; 1.1–1.8
+    /// s more to start and to validate a swap on a 2-core x86 machine).
     pub periodic_correction: bool,
     /// Height decoupled from horizontal manoeuvres: near the reference
     /// (within 0.5 m, fading out by 1 m) and near level (25°, out by 40°)

@@ -21,6 +21,7 @@ mod reference;
 mod replay;
 mod report;
 mod run;
+mod secant;
 mod start_correction;
 mod step;
 mod supervisor;
@@ -40,7 +41,8 @@ pub use latency::{LatencyCompensation, MAX_LATENCY_S};
 pub use mavlink_link::{MavlinkSink, MavlinkSource, open_mavlink};
 pub use mcap_lengths::first_bad_record;
 pub use periodic::{
-    PERIODIC_HARMONICS, PERIODIC_HEADINGS, PERIODIC_ITERATIONS, PeriodicCorrection,
+    PERIODIC_HARMONICS, PERIODIC_HEADINGS, PERIODIC_ITERATIONS, PERIODIC_SETTLE_PERIODS,
+    PeriodicCorrection,
 };
 pub use preview::{
     ClosedLoopResponse, IDENTIFY_FLIGHT_S, IDENTIFY_RATE_HZ, IDENTIFY_STEP_ACCELERATION,
@@ -64,6 +66,7 @@ pub use reference::{
 pub use replay::{ReplayReport, SupervisorReplay, replay, replay_supervisor, replay_with};
 pub use report::{EndReason, FailsafeReason, Percentiles, RunReport, SwapCounts, TIMING_SAMPLES};
 pub use run::{DaemonControl, ModelSwap, PX4_ODOMETRY_HZ, RunError, run, run_on_link};
+pub use secant::SecantModel;
 pub use step::{
     ControlStep, IntegralAction, MAX_INTEGRAL_DT_S, MAX_MOTORS, MAX_OBSERVED_ERROR_M,
     MAX_OBSERVED_HEADING_ERROR, MAX_OBSERVED_RATE, MAX_OBSERVED_SPEED, MotorCommand,

@@ -19,9 +19,17 @@
 //! which in flight the integral action would otherwise carry.
 //!
 //! The loop on a large figure is not the one identified about hover, so
-//! the step is halved after a period whose error grew (and grows back
-//! after one whose error shrank), and the harmonics kept are those of the
-//! period flown closest.
+//! the linear model is refined by a secant after each period measured
+//! ([`SecantModel`]: the harmonics couple on the figure, which the hover
+//! model's one block per harmonic does not know), the step is halved
+//! after a period whose error grew (and grows back after one whose error
+//! shrank), each correction's transient is flown out for
+//! [`PERIODIC_SETTLE_PERIODS`] before the next period is measured, and
+//! the harmonics kept are those of the period flown closest.
+//!
+//! The model is integrated as the SITL plant is (RK4): on semi-implicit
+//! Euler's, the harmonics learnt left 1–2 mm of the figure's own
+//! frequencies in the plant's noise-free flights.
 //!
 //! The start from hover is not periodic: after the harmonics, each
 //! heading learns a [start correction](super::start_correction) over the
@@ -31,13 +39,14 @@
 //! vehicle's: it is learnt at [`PERIODIC_HEADINGS`] headings and
 //! interpolated between them (linearly in each harmonic and knot).
 
-use nalgebra::{Complex, ComplexField, Matrix2, Vector2, Vector3};
+use nalgebra::{Complex, ComplexField, DMatrix, DVector, Matrix2, Vector2, Vector3};
 use std::f64::consts::TAU;
 use std::time::Duration;
 
 use super::preview::ClosedLoopResponse;
 use super::probe_flight::ProbeBody;
 use super::reference::{Reference, Trajectory};
+use super::secant::SecantModel;
 use super::start_correction::{
     START_ITERATIONS, StartKnots, StartUpdate, start_knot_at, start_knots, start_sample_time,
     start_samples,
@@ -46,14 +55,18 @@ use super::step::ControlStep;
 use crate::Airframe;
 
 /// Harmonics of the trajectory's frequency corrected (0, the mean, … this).
-pub const PERIODIC_HARMONICS: usize = 4;
+pub const PERIODIC_HARMONICS: usize = 6;
 /// Entries per heading: the mean and each harmonic.
 const TERMS: usize = PERIODIC_HARMONICS + 1;
 /// Headings the correction is learnt at, evenly spaced over the circle.
 pub const PERIODIC_HEADINGS: usize = 8;
-/// Corrections per heading (one per period flown, after a first period
-/// that lets the start die out).
+/// Corrections per heading (each after a measured period; the first
+/// period, which sees the start, is not measured).
 pub const PERIODIC_ITERATIONS: usize = 20;
+/// Periods flown unmeasured after each correction: its transient. Measured
+/// right after a change, hex_x's error bounced between periods by 3×
+/// where the change was small.
+pub const PERIODIC_SETTLE_PERIODS: usize = 1;
 /// The share of each Newton step taken at first (the next period's
 /// measurement still carries the last change's transient).
 const PERIODIC_STEP: f64 = 0.7;
@@ -148,10 +161,14 @@ impl PeriodicCorrection {
     ) -> Option<Self> {
         let period_s = trajectory.period_s()?;
         let w = TAU / period_s;
-        // The inverse of H_c at each harmonic, heading frame.
-        let inverse: Vec<Matrix2<Complex<f64>>> = (0..TERMS)
-            .map(|k| response.frequency_response(k as f64 * w).0.try_inverse())
-            .collect::<Option<_>>()?;
+        // H_c at each harmonic, in the response's frame (regular: the
+        // learning steps through its inverse).
+        let harmonic_response: Vec<Matrix2<Complex<f64>>> = (0..TERMS)
+            .map(|k| response.frequency_response(k as f64 * w).0)
+            .collect();
+        if !harmonic_jacobian(&harmonic_response).lu().is_invertible() {
+            return None;
+        }
         let start_update = StartUpdate::new(response)?;
         let heading_frame = step.observes_heading_frame();
         let mut table = Vec::with_capacity(PERIODIC_HEADINGS);
@@ -170,7 +187,7 @@ impl PeriodicCorrection {
                         yaw,
                         heading_frame,
                     },
-                    &inverse,
+                    &harmonic_response,
                     &start_update,
                 )
             });
@@ -278,10 +295,10 @@ fn learn_at(
     airframe: &Airframe,
     step: &mut ControlStep,
     flight: Flight,
-    inverse: &[Matrix2<Complex<f64>>],
+    response: &[Matrix2<Complex<f64>>],
     start_update: &StartUpdate,
 ) -> Option<(Harmonics, StartKnots)> {
-    let (harmonics, periodic_error_m) = learn_harmonics(airframe, step, flight, inverse)?;
+    let (harmonics, periodic_error_m) = learn_harmonics(airframe, step, flight, response)?;
     let (knots, start_error_rms_m) = learn_start(airframe, step, flight, harmonics, start_update)?;
     tracing::debug!(
         heading_deg = flight.yaw.to_degrees(),
@@ -292,14 +309,16 @@ fn learn_at(
     Some((harmonics, knots))
 }
 
-/// Flies `flight` on the model for `1 + PERIODIC_ITERATIONS` periods,
-/// correcting the harmonics after each but the first. The harmonics of
-/// the period flown closest, and that period's error (m).
+/// Flies `flight` on the model for `1 + PERIODIC_ITERATIONS ·
+/// (1 + PERIODIC_SETTLE_PERIODS)` periods, correcting the harmonics after
+/// each measured one by a Newton step on the identified loop as the
+/// flights have refined it ([`SecantModel`]). The harmonics of the period
+/// flown closest, and that period's error (m).
 fn learn_harmonics(
     airframe: &Airframe,
     step: &mut ControlStep,
     flight: Flight,
-    inverse: &[Matrix2<Complex<f64>>],
+    response: &[Matrix2<Complex<f64>>],
 ) -> Option<(Harmonics, f64)> {
     let dt = 1.0 / flight.rate_hz;
     let per_period = (flight.period_s * flight.rate_hz).round() as usize;
@@ -320,7 +339,12 @@ fn learn_harmonics(
     let mut best = (f64::INFINITY, harmonics);
     let mut cached: Vec<(Reference, [Complex<f64>; TERMS], f64)> =
         Vec::with_capacity(if whole { per_period } else { 0 });
-    for period in 0..=PERIODIC_ITERATIONS {
+    // The model of how the errors answer the harmonics, refined by each
+    // period measured; and the harmonics and errors measured last.
+    let mut model = SecantModel::new(harmonic_jacobian(response));
+    let mut last: Option<(DVector<f64>, DVector<f64>)> = None;
+    let periods = 1 + PERIODIC_ITERATIONS * (1 + PERIODIC_SETTLE_PERIODS);
+    for period in 0..periods {
         let mut sums: Harmonics = [Vector2::zeros(); TERMS];
         for n in 0..per_period {
             let t = (period * per_period + n) as f64 * dt;
@@ -344,7 +368,9 @@ fn learn_harmonics(
                 *s += e.map(|x| Complex::new(x, 0.0)) * *p;
             }
         }
-        if period == 0 {
+        // The first period sees the start; after a correction, the next
+        // PERIODIC_SETTLE_PERIODS let its transient die out.
+        if period == 0 || period % (1 + PERIODIC_SETTLE_PERIODS) != 0 {
             continue;
         }
         // The mean once, each harmonic's amplitude twice its share; in the
@@ -367,12 +393,83 @@ fn learn_harmonics(
         if size < best.0 {
             best = (size, harmonics);
         }
-        for (k, error) in errors.iter().enumerate() {
-            let step_k = inverse[k] * error;
-            harmonics[k] -= turn(&step_k, -frame_yaw) * Complex::new(gain, 0.0);
+        // In the response's frame, as real vectors.
+        let x = pack(&std::array::from_fn(|k| turn(&harmonics[k], frame_yaw)));
+        let e = pack(&errors);
+        if let Some((x0, e0)) = &last {
+            model.update(&(&x - x0), &(&e - e0));
+        }
+        let Some(newton) = model.jacobian().clone().lu().solve(&e) else {
+            break;
+        };
+        let next = unpack(&(&x - newton * gain));
+        last = Some((x, e));
+        for (h, n) in harmonics.iter_mut().zip(&next) {
+            *h = turn(n, -frame_yaw);
         }
     }
     Some((best.1, best.0))
+}
+
+/// Length of a [`pack`]ed harmonics vector: the mean's two real entries,
+/// then each harmonic's two complex ones.
+const PACKED: usize = 2 + 4 * (TERMS - 1);
+
+/// Harmonics as one real vector: the mean's x and y, then for each
+/// harmonic `k` the real parts of x and y and their imaginary parts.
+fn pack(h: &Harmonics) -> DVector<f64> {
+    let mut v = DVector::zeros(PACKED);
+    v[0] = h[0].x.re;
+    v[1] = h[0].y.re;
+    for (k, d) in h.iter().enumerate().skip(1) {
+        let o = 2 + 4 * (k - 1);
+        v[o] = d.x.re;
+        v[o + 1] = d.y.re;
+        v[o + 2] = d.x.im;
+        v[o + 3] = d.y.im;
+    }
+    v
+}
+
+/// The harmonics a [`pack`]ed vector holds.
+fn unpack(v: &DVector<f64>) -> Harmonics {
+    std::array::from_fn(|k| {
+        if k == 0 {
+            Vector2::new(Complex::new(v[0], 0.0), Complex::new(v[1], 0.0))
+        } else {
+            let o = 2 + 4 * (k - 1);
+            Vector2::new(
+                Complex::new(v[o], v[o + 2]),
+                Complex::new(v[o + 1], v[o + 3]),
+            )
+        }
+    })
+}
+
+/// The [`pack`]ed errors' answer to the [`pack`]ed harmonics on the
+/// identified loop: harmonic `k` answers through `H_c(kω)` alone (the
+/// mean through its real part), so the matrix is block diagonal, each
+/// complex 2×2 block written as the real 4×4 `[Re −Im; Im Re]`.
+fn harmonic_jacobian(response: &[Matrix2<Complex<f64>>]) -> DMatrix<f64> {
+    let mut j = DMatrix::zeros(PACKED, PACKED);
+    for a in 0..2 {
+        for b in 0..2 {
+            j[(a, b)] = response[0][(a, b)].re;
+        }
+    }
+    for (k, h) in response.iter().enumerate().take(TERMS).skip(1) {
+        let o = 2 + 4 * (k - 1);
+        for a in 0..2 {
+            for b in 0..2 {
+                let c = h[(a, b)];
+                j[(o + a, o + b)] = c.re;
+                j[(o + a, o + 2 + b)] = -c.im;
+                j[(o + 2 + a, o + b)] = c.im;
+                j[(o + 2 + a, o + 2 + b)] = c.re;
+            }
+        }
+    }
+    j
 }
 
 /// Flies the first seconds of `flight` from hover (the start window and
@@ -411,6 +508,8 @@ fn learn_start(
     let mut references: Vec<Reference> = Vec::new();
     let mut best: Option<(f64, StartKnots, Vec<Vector2<f64>>)> = None;
     let mut gain = 1.0;
+    // This heading's own model, refined by its flights.
+    let mut update = start_update.clone();
     for _ in 0..START_ITERATIONS {
         let mut body = ProbeBody::hovering(airframe, flight.yaw)?;
         step.reset();
@@ -438,12 +537,24 @@ fn learn_start(
             gain,
             "start correction flight"
         );
+        // What this flight's knots changed from the best flight's did to
+        // the errors (response frame).
+        if let Some((_, knots, best_errors)) = &best {
+            let du: StartKnots = correction.start[0]
+                .iter()
+                .zip(knots)
+                .map(|(a, b)| turn_real(&(a - b), frame_yaw))
+                .collect();
+            let de: Vec<Vector2<f64>> =
+                errors.iter().zip(best_errors).map(|(a, b)| a - b).collect();
+            update.secant(&du, &de);
+        }
         match &best {
             Some((b, ..)) if size >= *b => gain *= 0.5,
             _ => best = Some((size, correction.start[0].clone(), errors)),
         }
         let (_, knots, errors) = best.as_ref()?;
-        let change = start_update.change(errors);
+        let change = update.change(errors);
         for ((knot, from), change) in correction.start[0].iter_mut().zip(knots).zip(change) {
             *knot = from + turn_real(&change, -frame_yaw) * gain;
         }
@@ -541,6 +652,39 @@ mod tests {
         assert!((c.acceleration(0.0, -0.5 * step).x - 3.5).abs() < 1e-9);
         let last = (PERIODIC_HEADINGS - 1) as f64;
         assert!((c.acceleration(0.0, (last + 0.25) * step).x - 0.75 * last).abs() < 1e-9);
+    }
+
+    #[test]
+    fn the_packed_jacobian_is_the_complex_response_harmonic_by_harmonic() {
+        // Harmonics and responses with every entry distinct.
+        let c = |a: f64, b: f64| Complex::new(a, b);
+        let h: Harmonics = std::array::from_fn(|k| {
+            let k = k as f64;
+            if k == 0.0 {
+                Vector2::new(c(0.3, 0.0), c(-0.7, 0.0))
+            } else {
+                Vector2::new(c(k, -0.5 * k), c(0.25 - k, 0.1 * k))
+            }
+        });
+        assert_eq!(unpack(&pack(&h)), h);
+        let response: Vec<Matrix2<Complex<f64>>> = (0..TERMS)
+            .map(|k| {
+                let k = k as f64;
+                Matrix2::new(c(1.0 + k, 0.2), c(-0.3, k), c(0.5, -k), c(2.0, 0.1 * k))
+            })
+            .collect();
+        // The real block-diagonal matrix on the packed vector against the
+        // complex product per harmonic (the mean through the real part).
+        let got = unpack(&(harmonic_jacobian(&response) * pack(&h)));
+        for k in 0..TERMS {
+            let r = if k == 0 {
+                response[0].map(|z| c(z.re, 0.0))
+            } else {
+                response[k]
+            };
+            let want = r * h[k];
+            assert!((got[k] - want).norm() < 1e-12, "{k}: {} vs {want}", got[k]);
+        }
     }
 
     #[test]

@@ -21,10 +21,13 @@
 //! `U ← U − s (GᵀG + R)⁻¹ Gᵀ E`, where `R` keeps the step small where the
 //! loop barely responds and penalizes knot-to-knot jumps (and the last
 //! knot against zero, so the correction fades out by the window's end).
+//! `G` is the hover loop's; each flight refines it by a secant
+//! ([`SecantModel`]) from what its knots' change did to the errors.
 
 use nalgebra::{DMatrix, DVector, Vector2};
 
 use super::preview::ClosedLoopResponse;
+use super::secant::SecantModel;
 
 /// How long the correction acts after the trajectory starts, s.
 pub const START_WINDOW_S: f64 = 3.0;
@@ -40,8 +43,10 @@ pub const START_KNOT_S: f64 = 0.2;
 /// Error samples are taken this long beyond the window too, s (so that
 /// the correction does not push its error past the window's end).
 pub const START_SETTLE_S: f64 = 1.0;
-/// Learning flights from hover per heading.
-pub const START_ITERATIONS: usize = 8;
+/// Learning flights from hover per heading (hex_x's start error at 90° on
+/// the model: 7.0 mm after 8 on the hover `G` alone, 1.8 mm after 8 and
+/// 1.3 mm after 16 with the secant-refined one).
+pub const START_ITERATIONS: usize = 16;
 /// The share of each Newton step taken.
 const START_STEP: f64 = 0.8;
 /// Ridge on the knots, relative to the mean diagonal of `GᵀG`.
@@ -86,6 +91,11 @@ pub struct StartUpdate {
     /// `s (GᵀG + R)⁻¹ Gᵀ`: `2 · knots` rows (knot `m`, axis `i` at
     /// `2m + i`), `2 · samples` columns (likewise).
     gain: DMatrix<f64>,
+    /// The lifted loop `G` (`2 · samples` rows, `2 · knots` columns),
+    /// refined by the flights ([`StartUpdate::secant`]).
+    model: SecantModel,
+    /// `R`: the ridge and smoothness terms.
+    regularization: DMatrix<f64>,
 }
 
 impl StartUpdate {
@@ -114,7 +124,7 @@ impl StartUpdate {
         if !scale.is_finite() || scale <= 0.0 {
             return None;
         }
-        let mut a = gtg;
+        let mut a = gtg.clone();
         for k in 0..2 * knots {
             a[(k, k)] += START_RIDGE * scale;
         }
@@ -133,8 +143,30 @@ impl StartUpdate {
                 }
             }
         }
+        let regularization = &a - &gtg;
         let gain = a.cholesky()?.solve(&g.transpose()) * START_STEP;
-        Some(StartUpdate { gain })
+        Some(StartUpdate {
+            gain,
+            model: SecantModel::new(g),
+            regularization,
+        })
+    }
+
+    /// Refines `G` from two flights ([`SecantModel::update`]): `du` the
+    /// knots' change from one to the other, `de` the change of the errors
+    /// (both in the response's frame, ordered as [`StartUpdate::change`]
+    /// gives them). The step is then the damped Newton step on that `G`.
+    pub fn secant(&mut self, du: &[Vector2<f64>], de: &[Vector2<f64>]) {
+        let flat = |v: &[Vector2<f64>]| {
+            DVector::from_iterator(v.len() * 2, v.iter().flat_map(|v| [v.x, v.y]))
+        };
+        if !self.model.update(&flat(du), &flat(de)) {
+            return;
+        }
+        let g = self.model.jacobian();
+        if let Some(c) = (g.transpose() * g + &self.regularization).cholesky() {
+            self.gain = c.solve(&g.transpose()) * START_STEP;
+        }
     }
 
     /// The change of the knots that `errors` (one per sample, m, in the

@@ -375,9 +375,9 @@ impl ControlStep {
 
     /// Learns the [`PeriodicCorrection`] for `trajectory` (coming up to
     /// speed over `ramp_s`) flown at `rate_hz` on the daemon's model of
-    /// `airframe` (about 1.4 s of compute for the Lissajous at 250 Hz; needs
-    /// the tracking preview identified). Returns whether it has one; a
-    /// trajectory that is not periodic has none.
+    /// `airframe` (1.1–1.8 s of compute on a 2-core x86 for the Lissajous
+    /// at 250 Hz; needs the tracking preview identified). Returns whether
+    /// it has one; a trajectory that is not periodic has none.
     pub fn learn_periodic_correction(
         &mut self,
         airframe: &Airframe,
