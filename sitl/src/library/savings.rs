@@ -36,6 +36,11 @@ pub enum Variant {
     Sparse,
     /// The best by `m_r` over the other rotor count.
     Cross,
+    /// The best by `m_r` over every entry, any rotor count (`train
+    /// --library --library-any-rotor-count`): not one of the paper's
+    /// variants; the box axes are the body wrench axes on every airframe,
+    /// so a policy's commands mean the same whatever its rotor count.
+    All,
     /// A learned entry of the airframe's rotor count at random.
     Random,
 }
@@ -47,6 +52,7 @@ impl Variant {
             Variant::Full => "full",
             Variant::Sparse => "sparse",
             Variant::Cross => "cross",
+            Variant::All => "all",
             Variant::Random => "random",
         }
     }
@@ -285,6 +291,7 @@ pub fn savings(
                             Variant::Full => r.rotors == rotors,
                             Variant::Sparse => r.rotors == rotors && r.neighbour.is_none(),
                             Variant::Cross => r.rotors != rotors,
+                            Variant::All => true,
                             Variant::Random => unreachable!(),
                         };
                         let sel = match select_among(

@@ -157,7 +157,7 @@ pub struct SavingsArgs {
         long,
         value_enum,
         value_delimiter = ',',
-        default_value = "full,sparse,cross,random"
+        default_value = "full,sparse,cross,random,all"
     )]
     variants: Vec<wrenchpilot_sitl::library::Variant>,
     #[command(flatten)]
