@@ -487,7 +487,7 @@ fn m_r_s_first_environments_start_where_a_smaller_flight_s_do() {
 }
 
 #[test]
-fn a_library_jump_start_scores_its_own_rotor_count_unless_told_otherwise() {
+fn a_library_jump_start_scores_every_rotor_count_unless_told_otherwise() {
     use wrenchpilot_sitl::train::ppo::{self, TrainOptions};
     let dir = std::env::temp_dir().join(format!("wp-jump-rotors-{}", std::process::id()));
     hand_made_library_of(
@@ -501,18 +501,20 @@ fn a_library_jump_start_scores_its_own_rotor_count_unless_told_otherwise() {
     opts.n_envs = 16;
     opts.reward = RewardKind::PositionOnly;
     opts.library = Some(dir.clone());
-    let err = ppo::setup(&opts).err().expect("no quad entry").to_string();
-    assert!(
-        err.contains("only the entries with 4 rotors")
-            && err.contains("--library-any-rotor-count")
-            && err.contains("dropped: discarded"),
-        "{err}"
-    );
-    opts.library_any_rotor_count = true;
+    // By default the quad is jump-started from the hexarotor entry.
     let s = ppo::setup(&opts).unwrap();
     let sel = s.selection.expect("a selection");
     assert_eq!(sel.entry, "hex");
     assert_eq!((sel.rotors, sel.m_r_envs), (None, Some(64)));
+    // Told to keep to its rotor count, it finds no learned quad entry.
+    opts.library_same_rotor_count = true;
+    let err = ppo::setup(&opts).err().expect("no quad entry").to_string();
+    assert!(
+        err.contains("only the entries with 4 rotors")
+            && err.contains("--library-same-rotor-count")
+            && err.contains("dropped: discarded"),
+        "{err}"
+    );
     std::fs::remove_dir_all(&dir).ok();
 }
 

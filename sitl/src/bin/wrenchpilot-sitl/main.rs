@@ -254,12 +254,17 @@ struct TrainArgs {
     /// Jump-start from a policy library (`library build`): initialize from
     /// the entry whose policy earns the highest return on this airframe
     /// (m_r, flown through its allocation net); the interactions that
-    /// costs are counted in the run's. Only entries of the airframe's
-    /// rotor count are scored, as the paper keeps one library per rotor
-    /// count.
+    /// costs are counted in the run's. Entries of every rotor count are
+    /// scored (see `--library-same-rotor-count`).
     #[arg(long)]
     library: Option<PathBuf>,
-    /// With `--library`: score the entries of every rotor count.
+    /// With `--library`: score only the entries of the airframe's rotor
+    /// count, as the paper keeps one library per rotor count (the default
+    /// until 2026-12-24).
+    #[arg(long, requires = "library", conflicts_with = "library_any_rotor_count")]
+    library_same_rotor_count: bool,
+    /// With `--library`: score the entries of every rotor count (the
+    /// default since 2026-12-24; kept for the scripts that pass it).
     #[arg(long, requires = "library")]
     library_any_rotor_count: bool,
     #[arg(long, default_value_t = 0)]
@@ -771,7 +776,7 @@ fn train_controller(args: &TrainArgs) -> Result<()> {
     opts.init_from = args.init_from.clone();
     opts.resume = args.resume.clone();
     opts.library = args.library.clone();
-    opts.library_any_rotor_count = args.library_any_rotor_count;
+    opts.library_same_rotor_count = args.library_same_rotor_count;
     opts.seed = args.seed;
     opts.max_steps = args.max_steps;
     opts.target_reward = args.target_reward;

@@ -48,12 +48,15 @@ pub struct TrainOptions {
     /// `init_from`; the interactions spent scoring count as the run's
     /// first (its curve starts there, `max_steps` includes them).
     pub library: Option<PathBuf>,
-    /// Score the library's entries of every rotor count, not only the
-    /// airframe's own (the paper keeps one library per rotor count; here
-    /// quad_random jump-started from m_r's hexarotor choice took a median
-    /// 3.55 M interactions, scored unscreened, against 1.44 M from m_r's
-    /// choice among the quads: README, library).
-    pub library_any_rotor_count: bool,
+    /// Score only the library's entries of the airframe's own rotor count
+    /// (the paper keeps one library per rotor count). By default every
+    /// entry is scored: on six held-out airframes (`results/library/held_out`,
+    /// 2026-12-24) m_r over the whole library chose the same entry as over
+    /// the airframe's own rotor count for every quad and saved a median 76 %
+    /// of the hexes' interactions against 41 % (hex_random: m_r ranks
+    /// `quad_s1_000` first, 0.32–0.49 M to the goal against 0.47–3.74 M
+    /// from the best hex).
+    pub library_same_rotor_count: bool,
     /// Seed.
     pub seed: u64,
     /// Stop after this many environment interactions.
@@ -217,7 +220,7 @@ impl TrainOptions {
             randomization: None,
             init_from: None,
             library: None,
-            library_any_rotor_count: false,
+            library_same_rotor_count: false,
             resume: None,
             seed: 0,
             max_steps: 20_000_000,
@@ -344,7 +347,7 @@ pub fn setup(opts: &TrainOptions) -> Result<Setup, TrainError> {
         }
         Some(library) => {
             let rotors = airframe.rotor_count();
-            let any = opts.library_any_rotor_count;
+            let any = !opts.library_same_rotor_count;
             let sel = crate::library::select_among(
                 library,
                 &airframe,
@@ -358,7 +361,7 @@ pub fn setup(opts: &TrainOptions) -> Result<Setup, TrainError> {
                 message: match e {
                     crate::library::SelectError::Empty(..) if !any => format!(
                         "{e}; only the entries with {rotors} rotors were considered \
-                         (--library-any-rotor-count scores every rotor count)"
+                         (without --library-same-rotor-count every rotor count is scored)"
                     ),
                     e => e.to_string(),
                 },
