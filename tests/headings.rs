@@ -13,6 +13,7 @@ use wrenchpilot::daemon::{ControlStep, EndReason, Reference};
 use wrenchpilot::link::VehicleEstimate;
 use wrenchpilot::policy::Bundle;
 use wrenchpilot_sitl::fly::{FlyOptions, Scenario, fly};
+use wrenchpilot_sitl::plant::SensorNoise;
 
 /// Eight headings, degrees ENU (90 = north = PX4's yaw 0).
 const HEADINGS_DEG: [f64; 8] = [0.0, 45.0, 90.0, 135.0, 180.0, -135.0, -90.0, -45.0];
@@ -95,12 +96,24 @@ fn flight(
     scenario: Scenario,
     yaw_deg: f64,
 ) -> wrenchpilot_sitl::fly::FlyReport {
+    flight_with_noise(bundle, frame, scenario, yaw_deg, SensorNoise::default())
+}
+
+/// [`flight`] with the plant's sensor noise set.
+fn flight_with_noise(
+    bundle: &str,
+    frame: &str,
+    scenario: Scenario,
+    yaw_deg: f64,
+    noise: SensorNoise,
+) -> wrenchpilot_sitl::fly::FlyReport {
     let mut o = FlyOptions::new(
         &root().join(format!("params/airframes/{frame}.toml")),
         &root().join("models").join(bundle),
         scenario,
     );
     o.vehicle.start_yaw = yaw_deg.to_radians();
+    o.vehicle.sensor_noise = noise;
     // Lockstep: the vehicle waits for each setpoint, so a tick the machine
     // delays (these flights run side by side on two cores; a 23 ms stall
     // was seen) is no missed deadline of the flight. Deadlines are what
@@ -223,5 +236,24 @@ fn every_bundle_follows_the_lissajous_holding_its_height_at_four_headings() {
                 r.height_error_max
             );
         }
+    }
+}
+
+#[test]
+fn on_the_true_state_the_lissajous_is_flown_to_within_two_millimetres_at_every_heading() {
+    // What is deterministic of the figure's error: the plant's sensor
+    // noise off, everything else as flown. hex_x, the bundle whose
+    // heading spread was largest, measured 2026-12-24: 0.4, 1.2, 0.6 and
+    // 1.1 mm at 0, 90, 180 and −90°; before the daemon's model was
+    // integrated as the plant is and the correction carried the 5th and
+    // 6th harmonics, 2.3, 4.1, 2.2 and 3.8 mm.
+    for deg in [0.0, 90.0, 180.0, -90.0] {
+        let r = flight_with_noise("hex_x", "hex_x", Scenario::Lissajous, deg, SensorNoise::OFF);
+        assert_eq!(r.end, EndReason::Completed, "hex_x at {deg}°: {r:?}");
+        assert!(
+            r.tracking_error_mean < 0.002,
+            "hex_x at {deg}°: tracking error {:.4} m on the true state",
+            r.tracking_error_mean
+        );
     }
 }
