@@ -15,8 +15,9 @@
 //! - flight quality: hover steady-state and Lissajous tracking error (and
 //!   the Lissajous' largest height error), high fidelity, quad_x, quad_x_constrained, hex_x and
 //!   hex_random, each the worst of eight headings (each heading the mean
-//!   of several noise seeds); the paper's setting (no
-//!   feed-forward) beside its real flights.
+//!   of several noise seeds), and for reference the Lissajous on the true
+//!   state (sensor noise off: the deterministic part); the paper's setting
+//!   (no feed-forward) beside its real flights.
 
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -26,6 +27,7 @@ use wrenchpilot::daemon::{Percentiles, validate_bundle};
 
 use super::{FlyError, FlyOptions, Scenario, Transport, fly};
 use crate::bench::BenchRow;
+use crate::plant::SensorNoise;
 use crate::serve::Pacing;
 
 fn runtime() -> Result<tokio::runtime::Runtime, FlyError> {
@@ -229,16 +231,20 @@ pub fn flight_rows(
         // `aided`: the daemon's defaults (feed-forward with the tracking
         // preview, height decoupling, integral action); otherwise the net
         // alone, as the paper flew it.
-        let flown = |scenario, yaw_deg: f64, aided: bool, seed: u64| {
+        let flown_with = |scenario, yaw_deg: f64, aided: bool, seed: u64, noise: SensorNoise| {
             let mut o = FlyOptions::new(&af_path(frame), &models(name), scenario);
             o.vehicle.start_yaw = yaw_deg.to_radians();
             o.vehicle.seed = seed;
+            o.vehicle.sensor_noise = noise;
             o.daemon.feedforward = aided;
             o.daemon.height_decoupling = aided;
             if !aided {
                 o.daemon.integral_gain = 0.0;
             }
             rt.block_on(fly(&o)).map(|f| f.report)
+        };
+        let flown = |scenario, yaw_deg: f64, aided: bool, seed: u64| {
+            flown_with(scenario, yaw_deg, aided, seed, SensorNoise::default())
         };
         // Half as many Lissajous flights as hovers (each learns its
         // correction first).
@@ -303,6 +309,26 @@ pub fn flight_rows(
             worst(&height),
             "m",
             0.03,
+        ));
+        // What of the Lissajous' error is deterministic: one flight per
+        // heading on the true state (the ratio above is then the loop's
+        // answer to the noise on top of this).
+        let mut exact = Vec::new();
+        for yaw in HEADINGS_DEG {
+            exact.push(
+                flown_with(Scenario::Lissajous, yaw, true, 1, SensorNoise::OFF)?
+                    .tracking_error_mean,
+            );
+        }
+        rows.push(BenchRow::new(
+            format!(
+                "{name} Lissajous on the true state (sensor noise off), worst of 8 headings (best {:.2} mm, worst over best {:.2}; reference)",
+                best(&exact) * 1e3,
+                worst(&exact) / best(&exact)
+            ),
+            worst(&exact) * 1e3,
+            "mm",
+            None,
         ));
         let paper = flown(Scenario::Lissajous, 0.0, false, 1)?;
         rows.push(BenchRow::new(
