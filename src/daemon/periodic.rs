@@ -161,12 +161,14 @@ impl PeriodicCorrection {
     ) -> Option<Self> {
         let period_s = trajectory.period_s()?;
         let w = TAU / period_s;
-        // H_c at each harmonic, in the response's frame (regular: the
-        // learning steps through its inverse).
+        // H_c at each harmonic, in the response's frame, as the packed
+        // harmonics' Jacobian (regular: the learning steps through its
+        // inverse).
         let harmonic_response: Vec<Matrix2<Complex<f64>>> = (0..TERMS)
             .map(|k| response.frequency_response(k as f64 * w).0)
             .collect();
-        if !harmonic_jacobian(&harmonic_response).lu().is_invertible() {
+        let jacobian = harmonic_jacobian(&harmonic_response);
+        if !jacobian.clone().lu().is_invertible() {
             return None;
         }
         let start_update = StartUpdate::new(response)?;
@@ -187,7 +189,7 @@ impl PeriodicCorrection {
                         yaw,
                         heading_frame,
                     },
-                    &harmonic_response,
+                    &jacobian,
                     &start_update,
                 )
             });
@@ -295,10 +297,10 @@ fn learn_at(
     airframe: &Airframe,
     step: &mut ControlStep,
     flight: Flight,
-    response: &[Matrix2<Complex<f64>>],
+    jacobian: &DMatrix<f64>,
     start_update: &StartUpdate,
 ) -> Option<(Harmonics, StartKnots)> {
-    let (harmonics, periodic_error_m) = learn_harmonics(airframe, step, flight, response)?;
+    let (harmonics, periodic_error_m) = learn_harmonics(airframe, step, flight, jacobian)?;
     let (knots, start_error_rms_m) = learn_start(airframe, step, flight, harmonics, start_update)?;
     tracing::debug!(
         heading_deg = flight.yaw.to_degrees(),
@@ -318,7 +320,7 @@ fn learn_harmonics(
     airframe: &Airframe,
     step: &mut ControlStep,
     flight: Flight,
-    response: &[Matrix2<Complex<f64>>],
+    jacobian: &DMatrix<f64>,
 ) -> Option<(Harmonics, f64)> {
     let dt = 1.0 / flight.rate_hz;
     let per_period = (flight.period_s * flight.rate_hz).round() as usize;
@@ -341,7 +343,7 @@ fn learn_harmonics(
         Vec::with_capacity(if whole { per_period } else { 0 });
     // The model of how the errors answer the harmonics, refined by each
     // period measured; and the harmonics and errors measured last.
-    let mut model = SecantModel::new(harmonic_jacobian(response));
+    let mut model = SecantModel::new(jacobian.clone());
     let mut last: Option<(DVector<f64>, DVector<f64>)> = None;
     let periods = 1 + PERIODIC_ITERATIONS * (1 + PERIODIC_SETTLE_PERIODS);
     for period in 0..periods {

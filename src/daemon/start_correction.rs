@@ -157,10 +157,7 @@ impl StartUpdate {
     /// (both in the response's frame, ordered as [`StartUpdate::change`]
     /// gives them). The step is then the damped Newton step on that `G`.
     pub fn secant(&mut self, du: &[Vector2<f64>], de: &[Vector2<f64>]) {
-        let flat = |v: &[Vector2<f64>]| {
-            DVector::from_iterator(v.len() * 2, v.iter().flat_map(|v| [v.x, v.y]))
-        };
-        if !self.model.update(&flat(du), &flat(de)) {
+        if !self.model.update(&flatten(du), &flatten(de)) {
             return;
         }
         let g = self.model.jacobian();
@@ -172,12 +169,17 @@ impl StartUpdate {
     /// The change of the knots that `errors` (one per sample, m, in the
     /// response's frame) ask for, in the same frame.
     pub fn change(&self, errors: &[Vector2<f64>]) -> StartKnots {
-        let e = DVector::from_iterator(errors.len() * 2, errors.iter().flat_map(|v| [v.x, v.y]));
-        let du = &self.gain * e;
+        let du = &self.gain * flatten(errors);
         (0..du.len() / 2)
             .map(|m| -Vector2::new(du[2 * m], du[2 * m + 1]))
             .collect()
     }
+}
+
+/// `v` as one vector, entry `n`'s x and y at `2n` and `2n + 1` (the
+/// order of [`StartUpdate`]'s rows and columns).
+fn flatten(v: &[Vector2<f64>]) -> DVector<f64> {
+    DVector::from_iterator(v.len() * 2, v.iter().flat_map(|v| [v.x, v.y]))
 }
 
 /// A sampled step response at `tau` s (zero before the step, held after

@@ -36,8 +36,8 @@ pub enum Variant {
     Sparse,
     /// The best by `m_r` over the other rotor count.
     Cross,
-    /// The best by `m_r` over every entry, any rotor count (`train
-    /// --library --library-any-rotor-count`): not one of the paper's
+    /// The best by `m_r` over every entry, any rotor count (what `train
+    /// --library` does by default): not one of the paper's
     /// variants; the box axes are the body wrench axes on every airframe,
     /// so a policy's commands mean the same whatever its rotor count.
     All,
