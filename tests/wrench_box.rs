@@ -415,9 +415,11 @@ fn the_whitened_box_against_the_principal_one_on_every_table_ii_airframe() {
     // Version 3's box against the version-2 box each shipped net stores
     // (box volume / hull volume, both in their own frames). Measured: the
     // same on quad_x, quad_x_tilt10 and hex_x (16, 16, 8); looser on
-    // hex_x_tilt10 (149 against 129), hex_random (90 against 60) and
-    // quad_random (14.8 against 6.3): the price of a frame that does not
-    // follow the principal axes. Bounded here so it cannot grow unseen.
+    // hex_x_tilt10 (149 against 129), hex_random (90 against 60) and the
+    // hand-drawn quad_random (14.8 against 6.3) before it was sampled again
+    // (2026-12-24; its nets are version 3 now, ratio 1): the price of a
+    // frame that does not follow the principal axes. Bounded here so it
+    // cannot grow unseen.
     use wrenchpilot::policy::{AllocationKind, AllocationMeta};
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
     let mut worst: f64 = 0.0;

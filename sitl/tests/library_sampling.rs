@@ -216,3 +216,102 @@ fn sampled_neighbours_read_each_command_as_nearly_the_same_wrench() {
     }
     assert!(worst < 0.3, "worst relative difference {worst:.3}");
 }
+
+/// `library sample … --name NAME` through the built binary, into a fresh
+/// directory; returns that directory and the command's output.
+fn sample_named(tag: &str, args: &[&str]) -> (PathBuf, std::process::Output) {
+    let dir = std::env::temp_dir().join(format!(
+        "wrenchpilot-sitl-sample-{}-{tag}",
+        std::process::id()
+    ));
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_wrenchpilot-sitl"))
+        .current_dir(root())
+        .args(["library", "sample"])
+        .args(args)
+        .arg("--out")
+        .arg(&dir)
+        .output()
+        .unwrap();
+    (dir, out)
+}
+
+#[test]
+fn the_table_ii_random_quadrotor_is_rebuilt_byte_for_byte_by_the_command_in_its_header() {
+    // hex_random is not sampled yet (README, `library sample`).
+    let family = "quad";
+    let name = format!("{family}_random");
+    let committed =
+        std::fs::read_to_string(root().join(format!("params/airframes/{name}.toml"))).unwrap();
+    // The header's second line is the command that made the file.
+    let command = committed.lines().nth(1).unwrap();
+    let expected = format!(
+        "# wrenchpilot-sitl library sample --sampling params/sampling.toml --family {family} --count 1 --neighbours 0 --seed 3 --out params/airframes --name {name}"
+    );
+    assert_eq!(command, expected, "{name}: the recorded command");
+    let (dir, out) = sample_named(
+        &name,
+        &[
+            "--family",
+            family,
+            "--count",
+            "1",
+            "--neighbours",
+            "0",
+            "--seed",
+            "3",
+            "--name",
+            &name,
+        ],
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rebuilt = std::fs::read_to_string(dir.join(format!("{name}.toml"))).unwrap();
+    let rebuilt = rebuilt.replace(&dir.display().to_string(), "params/airframes");
+    assert_eq!(
+        rebuilt, committed,
+        "{name}: rebuilt from its header's command"
+    );
+    // Only the airframe: OUT may be params/airframes itself.
+    let files: Vec<_> = std::fs::read_dir(&dir).unwrap().collect();
+    assert_eq!(files.len(), 1, "{name}: {files:?}");
+    // The draws do not depend on the name: the same airframe as base 0
+    // of seed 3 under its library name.
+    let set = Sampler::new(&config(), family)
+        .unwrap()
+        .sample(1, 0, 3)
+        .unwrap();
+    let mut drawn = set.samples[0].params.clone();
+    assert_eq!(drawn.name, format!("{family}_s3_000"));
+    drawn.name.clone_from(&name);
+    let header: String = committed
+        .lines()
+        .take(3)
+        .map(|l| format!("{l}\n"))
+        .collect();
+    assert_eq!(
+        airframe_toml(&drawn, &header),
+        committed,
+        "{name}: base 0 of seed 3"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_name_is_refused_for_more_than_one_airframe() {
+    for extra in [
+        ["--count", "2", "--neighbours", "0"],
+        ["--count", "1", "--neighbours", "1"],
+    ] {
+        let mut args = vec!["--family", "quad", "--name", "x"];
+        args.extend(extra);
+        let (dir, out) = sample_named("refused", &args);
+        assert!(!out.status.success());
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains("--name names one airframe"), "{err}");
+        assert!(!dir.exists(), "nothing written");
+    }
+}

@@ -317,6 +317,14 @@ pub struct SampleArgs {
     /// Output directory (created; existing sample files are replaced).
     #[arg(long)]
     out: PathBuf,
+    /// Name the one airframe written NAME (with `--count 1 --neighbours
+    /// 0`) instead of FAMILY_sSEED_000: how Table II's `quad_random` was
+    /// made. The draws do not depend
+    /// on the name. Only the airframe file is written (no samples.csv or
+    /// sampling-report.toml beside it; the rejections are printed), so OUT
+    /// can be params/airframes.
+    #[arg(long)]
+    name: Option<String>,
 }
 
 /// Iterations between progress lines when the bar is hidden.
@@ -621,16 +629,26 @@ fn select_cmd(args: &SelectArgs, repo: &Path) -> Result<()> {
 fn sample_cmd(args: &SampleArgs, repo: &Path) -> Result<()> {
     let config = SamplingConfig::load(&args.sampling, repo)?;
     let sampler = Sampler::new(&config, &args.family)?;
+    if args.name.is_some() && (args.count != 1 || args.neighbours != 0) {
+        anyhow::bail!(
+            "--name names one airframe: give it with --count 1 --neighbours 0 (have --count {} --neighbours {})",
+            args.count,
+            args.neighbours
+        );
+    }
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
     let command = format!(
-        "wrenchpilot-sitl library sample --sampling {} --family {} --count {} --neighbours {} --seed {} --out {}",
+        "wrenchpilot-sitl library sample --sampling {} --family {} --count {} --neighbours {} --seed {} --out {}{}",
         args.sampling.display(),
         args.family,
         args.count,
         args.neighbours,
         args.seed,
-        args.out.display()
+        args.out.display(),
+        args.name
+            .as_ref()
+            .map_or(String::new(), |n| format!(" --name {n}"))
     );
     let bar = ProgressBar::new(args.count as u64);
     bar.set_style(
@@ -647,7 +665,12 @@ fn sample_cmd(args: &SampleArgs, repo: &Path) -> Result<()> {
     // One base (and its neighbours) at a time: the bar moves, and each
     // base's draws do not depend on the others'.
     for k in 0..args.count {
-        let set = sampler.sample_one(k, args.neighbours, args.seed)?;
+        let mut set = sampler.sample_one(k, args.neighbours, args.seed)?;
+        if let Some(name) = &args.name {
+            for s in &mut set.samples {
+                s.params.name.clone_from(name);
+            }
+        }
         for (r, n) in &set.rejected {
             *rejected.entry(r.clone()).or_default() += n;
         }
@@ -656,8 +679,13 @@ fn sample_cmd(args: &SampleArgs, repo: &Path) -> Result<()> {
                 None => format!("base {}", s.base),
                 Some(j) => format!("neighbour {j} of base {}", s.base),
             };
+            let purpose = if args.name.is_some() {
+                "from the policy library's distribution"
+            } else {
+                "for the policy library"
+            };
             let header = format!(
-                "# Sampled for the policy library (sitl/src/library/sampling.rs):\n# {command}\n# {which}, accepted at draw {}. Inertia omitted: the point-mass model.\n",
+                "# Sampled {purpose} (sitl/src/library/sampling.rs):\n# {command}\n# {which}, accepted at draw {}. Inertia omitted: the point-mass model.\n",
                 s.attempts
             );
             let text = airframe_toml(&s.params, &header);
@@ -689,15 +717,17 @@ fn sample_cmd(args: &SampleArgs, repo: &Path) -> Result<()> {
         bar.inc(1);
     }
     bar.finish();
-    std::fs::write(args.out.join("samples.csv"), &csv)?;
-    let mut report = format!(
-        "# {command}\nfamily = \"{}\"\nbases = {}\nneighbours = {}\nseed = {}\nsamples = {written}\n\n[rejected]\n",
-        args.family, args.count, args.neighbours, args.seed
-    );
-    for (r, n) in &rejected {
-        let _ = writeln!(report, "{r} = {n}");
+    if args.name.is_none() {
+        std::fs::write(args.out.join("samples.csv"), &csv)?;
+        let mut report = format!(
+            "# {command}\nfamily = \"{}\"\nbases = {}\nneighbours = {}\nseed = {}\nsamples = {written}\n\n[rejected]\n",
+            args.family, args.count, args.neighbours, args.seed
+        );
+        for (r, n) in &rejected {
+            let _ = writeln!(report, "{r} = {n}");
+        }
+        std::fs::write(args.out.join("sampling-report.toml"), &report)?;
     }
-    std::fs::write(args.out.join("sampling-report.toml"), &report)?;
     wrenchpilot::outln!(
         "{written} airframes of family {} in {} (rejected draws: {})",
         args.family,
