@@ -312,3 +312,57 @@ fn a_tick_with_the_feed_forward_allocates_nothing() {
     let n = allocations() - start;
     assert_eq!(n, 0, "{n} allocations in 200 ticks");
 }
+
+#[test]
+fn the_height_decoupling_never_makes_the_guard_replace_the_net() {
+    // Seeded states inside the decoupling's reach (within 0.8 m of the
+    // set-point, tilted up to 35°, up to 2 m/s and 3 rad/s, any heading):
+    // a tick the guard replaces with the decoupling on, it replaces
+    // without it too. Before the decoupling yielded, the guard replaced
+    // hex_random's net (fully actuated, braking with lateral force) on the
+    // decoupled collective often enough for the daemon's failsafe to end
+    // 2 % of `eval`'s episodes (20 of 1000, 2026-12-24; 20–25 % with a
+    // candidate trained for a resampled hex_random).
+    use rand::rngs::StdRng;
+    use rand::{Rng, SeedableRng};
+    for name in ["quad_x", "hex_x", "hex_random"] {
+        let mut plain = step_for(name);
+        let mut decoupled = step_for(name);
+        decoupled.set_height_decoupling(true);
+        assert!(decoupled.vertical_law().is_some(), "{name}: no law");
+        let mut rng = StdRng::seed_from_u64(24);
+        let mut sym = |a: f64| rng.random_range(-a..a);
+        let (mut changed, mut replaced) = (0, 0);
+        for k in 0..2000 {
+            let tilt = Vector3::new(sym(1.0), sym(1.0), 0.0);
+            let angle = 35f64.to_radians() * sym(1.0).abs();
+            let yaw =
+                UnitQuaternion::from_axis_angle(&Vector3::z_axis(), sym(std::f64::consts::PI));
+            let axis = nalgebra::Unit::new_normalize(tilt + Vector3::new(1e-9, 0.0, 0.0));
+            let p = Vector3::new(sym(0.46), sym(0.46), sym(0.46));
+            let state = VehicleEstimate {
+                time_usec: k,
+                position: p,
+                velocity: Vector3::new(sym(1.15), sym(1.15), sym(1.15)),
+                attitude: yaw * UnitQuaternion::from_axis_angle(&axis, angle),
+                body_rates: Vector3::new(sym(1.7), sym(1.7), sym(1.7)),
+            };
+            plain.reset();
+            decoupled.reset();
+            let hold = Reference::hold(Vector3::zeros());
+            let a = plain.step(&state, &hold, Duration::ZERO).unwrap();
+            let b = decoupled.step(&state, &hold, Duration::ZERO).unwrap();
+            if b.decision.is_fallback() {
+                replaced += 1;
+                assert!(
+                    a.decision.is_fallback(),
+                    "{name}, state {k}: replaced only when decoupled ({state:?})"
+                );
+            }
+            changed += usize::from(b.wrench.0[2] != a.wrench.0[2]);
+        }
+        println!("{name}: decoupled collective on {changed} of 2000, replaced on {replaced}");
+        // The decoupling did act on a good share of them.
+        assert!(changed > 500, "{name}: {changed}");
+    }
+}

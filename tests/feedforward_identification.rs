@@ -256,7 +256,9 @@ fn settle(step: ControlStep, af: &Airframe, seconds: f64) -> Vector3<f64> {
     plant
         .reset_with_thrusts(VehicleState::at_rest(Vector3::zeros()), &hover)
         .unwrap();
-    let mut c = StepController::new(step);
+    let failsafe =
+        wrenchpilot_sitl::eval::guard_failsafe_of(&wrenchpilot::daemon::DaemonConfig::default());
+    let mut c = StepController::new(step, failsafe);
     c.reset(0.0);
     let mut u = vec![0.0; af.rotor_count()];
     for k in 0..(seconds / dt) as usize {

@@ -8,8 +8,9 @@ use std::time::Duration;
 
 use nalgebra::{UnitQuaternion, Vector3};
 use wrenchpilot::Airframe;
+use wrenchpilot::allocation::Allocator;
 use wrenchpilot::allocation::Flyability;
-use wrenchpilot::daemon::{ControlStep, EndReason, Reference};
+use wrenchpilot::daemon::{ControlStep, EndReason, GuardDecision, Reference};
 use wrenchpilot::link::VehicleEstimate;
 use wrenchpilot::policy::Bundle;
 use wrenchpilot_sitl::fly::{FlyOptions, Scenario, fly};
@@ -176,6 +177,14 @@ fn tilted_on_the_set_point_the_decoupled_vertical_force_is_the_weight() {
         let weight = af.mass * wrenchpilot::airframe::GRAVITY;
         let p = Vector3::new(3.0, -2.0, 1.5);
         let mut net_worst = 0.0f64;
+        let mut yielded = 0;
+        let mut own = load();
+        let guard = wrenchpilot::daemon::Guard::new(
+            wrenchpilot::allocation::AllocationProblem::from_airframe(&af),
+            own.meta.guard_residual_bound,
+        )
+        .unwrap();
+        let mut u = vec![0.0; af.rotor_count()];
         for deg in HEADINGS_DEG {
             for axis in [
                 Vector3::x(),
@@ -194,20 +203,41 @@ fn tilted_on_the_set_point_the_decoupled_vertical_force_is_the_weight() {
                 };
                 let reference = Reference::hold(p).with_yaw(yaw);
                 decoupled.reset();
+                net.reset();
                 let c = decoupled.step(&state, &reference, Duration::ZERO).unwrap();
+                let n = net.step(&state, &reference, Duration::ZERO).unwrap();
+                net_worst = net_worst.max(((q * n.wrench.force()).z - weight).abs() / weight);
+                if c.wrench.0 == n.wrench.0 && n.decision == GuardDecision::Net {
+                    // The decoupling yielded, which it may only where the
+                    // guard would replace the net's thrusts for its
+                    // collective: checked here with a guard and net of
+                    // our own on the law's wrench (clipped to the box as
+                    // the step clips it).
+                    let mut w = law.decouple(&n.wrench, &q, &Vector3::zeros(), 0.0, 0.0);
+                    let (lo, hi) = own.meta.wrench_box.collective_range(&w);
+                    w.0[2] = w.0[2].clamp(lo, hi);
+                    let ok = own.allocation.allocate_into(&w, &mut u).is_ok();
+                    assert!(
+                        !guard.accepts(&w, &u, ok),
+                        "{bundle} at {deg}°, tilted about {axis:?}: yielded on a wrench the guard takes"
+                    );
+                    yielded += 1;
+                    continue;
+                }
                 let vertical = (q * c.wrench.force()).z;
                 assert!(
                     (vertical - weight).abs() < 1e-9 * weight,
                     "{bundle} at {deg}°, tilted about {axis:?}: {vertical} N, weight {weight} N"
                 );
-                let n = net.step(&state, &reference, Duration::ZERO).unwrap();
-                net_worst = net_worst.max(((q * n.wrench.force()).z - weight).abs() / weight);
             }
         }
         println!(
-            "{bundle}: the net alone is off the weight by up to {:.1} %",
+            "{bundle}: the net alone is off the weight by up to {:.1} %; the decoupling yielded on {yielded} of 24",
             100.0 * net_worst
         );
+        // Measured 2026-12-24: none yield but hex_random's, all 24 of which
+        // do (fully actuated, it asks lateral force and torque to level
+        // itself, and with the weight's collective that leaves its set).
     }
 }
 

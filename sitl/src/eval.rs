@@ -10,7 +10,11 @@
 //! origin. Success: the vehicle is within
 //! [`SUCCESS_RADIUS`] from 5 s to the end and never crashed ([`CrashRule`]).
 //! Settling time: the first time after which `e` stays within the radius
-//! (successful episodes only). Episode `k`'s initial state and plant noise
+//! (successful episodes only). A controller that carries the daemon's guard
+//! also carries its failsafe rule ([`FallbackWindow`]): an episode in which
+//! the guard replaced the net on more than `max_fallback_fraction` of a
+//! second's ticks ends there as a failsafe, no success, as the daemon would
+//! have handed the vehicle back. Episode `k`'s initial state and plant noise
 //! are seeded from `seed` and `k` alone: the same seed flies the same
 //! episodes whatever flies them.
 
@@ -21,10 +25,12 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use serde::Serialize;
 use wrenchpilot::Airframe;
+use wrenchpilot::allocation::AllocationProblem;
 use wrenchpilot::allocation::WrenchBox;
 use wrenchpilot::allocation::{Allocator, Flyability};
 use wrenchpilot::daemon::{
-    ControlStep, IntegralAction, MAX_INTEGRAL_DT_S, Reference, StepSettings,
+    ControlStep, DaemonConfig, FallbackWindow, Guard, GuardDecision, IntegralAction,
+    MAX_INTEGRAL_DT_S, Reference,
 };
 use wrenchpilot::link::VehicleEstimate;
 use wrenchpilot::policy::{Bundle, NetAllocator, OBSERVATION_WIDTH, ObservationFrame};
@@ -37,6 +43,9 @@ use crate::plant::{Fidelity, Plant, PlantConfig, VehicleState};
 /// Time from which an episode must stay within the success radius, s.
 pub const SUCCESS_AFTER_S: f64 = 5.0;
 
+/// The episodes' control period, s (100 Hz, the training's).
+pub const EPISODE_DT_S: f64 = 0.01;
+
 /// What `eval` reports.
 #[derive(Clone, Debug, Serialize)]
 pub struct EvalReport {
@@ -44,10 +53,11 @@ pub struct EvalReport {
     pub episodes: usize,
     /// Fraction of successful episodes.
     pub success_rate: f64,
-    /// Mean final position error of the episodes that did not crash, m.
+    /// Mean final position error of the episodes that did not crash (or
+    /// end in a failsafe), m.
     pub final_error_mean: f64,
-    /// 95th percentile of the final position error, m (a crash counts as
-    /// infinite; JSON null then).
+    /// 95th percentile of the final position error, m (a crash or a
+    /// failsafe counts as infinite; JSON null then).
     pub final_error_p95: f64,
     /// Mean settling time of the successful episodes, s (NaN if none).
     pub settling_time_mean: f64,
@@ -56,6 +66,13 @@ pub struct EvalReport {
     pub final_offset_mean: [f64; 3],
     /// Episodes that crashed.
     pub crashes: usize,
+    /// Episodes the daemon would have handed back because the guard
+    /// replaced the net too often ([`FallbackWindow`]; 0 for a controller
+    /// without the guard).
+    pub failsafes: usize,
+    /// Ticks on which the guard replaced the net, as a fraction of the
+    /// ticks flown (0 without the guard).
+    pub guard_fallback_fraction: f64,
     /// Plant fidelity.
     pub fidelity: String,
     /// Episode length, s.
@@ -91,12 +108,14 @@ pub struct EpisodeOutcome {
     pub final_error_m: f64,
     /// When it last left the success radius, s (its settling time).
     pub last_outside_s: f64,
+    /// When the guard's failsafe rule ended it, s (NaN if it did not).
+    pub failsafe_time_s: f64,
     /// Within the success radius from 5 s to the end and no crash.
     pub success: bool,
 }
 
 /// The columns [`write_outcomes_csv`] writes, in order.
-pub const OUTCOME_COLUMNS: &str = "episode,heading_deg,start_distance_m,start_tilt_deg,start_heading_error_deg,start_speed_m_s,start_body_rate_rad_s,success,crash,crash_time_s,final_error_m,last_outside_s";
+pub const OUTCOME_COLUMNS: &str = "episode,heading_deg,start_distance_m,start_tilt_deg,start_heading_error_deg,start_speed_m_s,start_body_rate_rad_s,success,crash,crash_time_s,final_error_m,last_outside_s,failsafe_time_s";
 
 /// Writes one CSV row per episode ([`OUTCOME_COLUMNS`]; `crash` is empty
 /// or a [`CrashKind::name`]).
@@ -108,7 +127,7 @@ pub fn write_outcomes_csv(
     for o in outcomes {
         writeln!(
             out,
-            "{},{:.2},{:.4},{:.2},{:.2},{:.4},{:.4},{},{},{:.2},{:.4},{:.2}",
+            "{},{:.2},{:.4},{:.2},{:.2},{:.4},{:.4},{},{},{:.2},{:.4},{:.2},{:.2}",
             o.episode,
             o.heading_deg,
             o.start_distance_m,
@@ -120,7 +139,8 @@ pub fn write_outcomes_csv(
             o.crash.map_or("", CrashKind::name),
             o.crash_time_s,
             o.final_error_m,
-            o.last_outside_s
+            o.last_outside_s,
+            o.failsafe_time_s
         )?;
     }
     Ok(())
@@ -134,19 +154,41 @@ pub trait EpisodeController {
     /// One control period: `seen` (the measured state) at time `t` (s since
     /// the episode began) → `thrusts` (N; the plant clamps to the bounds).
     fn thrusts(&mut self, seen: &VehicleState, t: f64, thrusts: &mut [f64]) -> Result<(), String>;
+    /// What the guard did on the last tick (`None`: no guard flies these
+    /// thrusts).
+    fn guard_decision(&self) -> Option<GuardDecision> {
+        None
+    }
+    /// The daemon's failsafe rule over the guard's decisions, fresh, for a
+    /// new episode (`None`: not applied).
+    fn guard_failsafe(&self) -> Option<FallbackWindow> {
+        None
+    }
+}
+
+/// The failsafe rule of the daemon `config` at the episodes' rate.
+pub fn guard_failsafe_of(config: &DaemonConfig) -> FallbackWindow {
+    FallbackWindow::new(1.0 / EPISODE_DT_S, config.max_fallback_fraction)
 }
 
 /// The daemon's control step as an episode controller (set-point at the
-/// origin, heading east).
+/// origin, heading east), with the daemon's guard failsafe rule.
 pub struct StepController {
     step: ControlStep,
     yaw_ref: f64,
+    failsafe: FallbackWindow,
+    decision: Option<GuardDecision>,
 }
 
 impl StepController {
-    /// Wraps a built step.
-    pub fn new(step: ControlStep) -> Self {
-        StepController { step, yaw_ref: 0.0 }
+    /// Wraps a built step, with the failsafe rule of `failsafe`.
+    pub fn new(step: ControlStep, failsafe: FallbackWindow) -> Self {
+        StepController {
+            step,
+            yaw_ref: 0.0,
+            failsafe,
+            decision: None,
+        }
     }
 }
 
@@ -154,6 +196,7 @@ impl EpisodeController for StepController {
     fn reset(&mut self, yaw_ref: f64) {
         self.step.reset();
         self.yaw_ref = yaw_ref;
+        self.decision = None;
     }
 
     fn thrusts(&mut self, seen: &VehicleState, t: f64, thrusts: &mut [f64]) -> Result<(), String> {
@@ -170,7 +213,18 @@ impl EpisodeController for StepController {
             .step(&estimate, &reference, Duration::from_secs_f64(t))
             .map_err(|e| e.to_string())?;
         thrusts.copy_from_slice(&c.thrusts[..thrusts.len()]);
+        self.decision = Some(c.decision);
         Ok(())
+    }
+
+    fn guard_decision(&self) -> Option<GuardDecision> {
+        self.decision
+    }
+
+    fn guard_failsafe(&self) -> Option<FallbackWindow> {
+        let mut w = self.failsafe;
+        w.reset();
+        Some(w)
     }
 }
 
@@ -179,7 +233,9 @@ pub type Policy<'a> = dyn FnMut(&[f32; OBSERVATION_WIDTH]) -> Result<[f64; 6], S
 
 /// A policy flown through a box and an allocation net, without the guard
 /// (the training's view of the vehicle), optionally with the daemon's
-/// integral action ([`IntegralAction::advance`], the same rule).
+/// integral action ([`IntegralAction::advance`], the same rule) and with
+/// the daemon's guard and its failsafe rule ([`Self::with_guard`]: the
+/// thrusts then are what the daemon flies).
 pub struct PolicyController<'a, 'p> {
     /// Frame of the policy's observation.
     pub frame: ObservationFrame,
@@ -198,6 +254,9 @@ pub struct PolicyController<'a, 'p> {
     /// last tick, s (cleared by `reset`).
     offset: Vector3<f64>,
     last_t: Option<f64>,
+    /// The guard, its failsafe rule and its last decision.
+    guard: Option<(Guard, FallbackWindow)>,
+    decision: Option<GuardDecision>,
 }
 
 impl<'a, 'p> PolicyController<'a, 'p> {
@@ -219,7 +278,22 @@ impl<'a, 'p> PolicyController<'a, 'p> {
             yaw_ref: 0.0,
             offset: Vector3::zeros(),
             last_t: None,
+            guard: None,
+            decision: None,
         }
+    }
+
+    /// The same flown through the daemon's guard for `problem` with the
+    /// bundle's `residual_bound` (N and N·m), and its `failsafe` rule.
+    pub fn with_guard(
+        mut self,
+        problem: AllocationProblem,
+        residual_bound: f64,
+        failsafe: FallbackWindow,
+    ) -> Result<Self, String> {
+        let guard = Guard::new(problem, residual_bound).map_err(|e| e.to_string())?;
+        self.guard = Some((guard, failsafe));
+        Ok(self)
     }
 }
 
@@ -228,6 +302,7 @@ impl EpisodeController for PolicyController<'_, '_> {
         self.yaw_ref = yaw_ref;
         self.offset = Vector3::zeros();
         self.last_t = None;
+        self.decision = None;
     }
 
     fn thrusts(&mut self, seen: &VehicleState, t: f64, thrusts: &mut [f64]) -> Result<(), String> {
@@ -248,30 +323,48 @@ impl EpisodeController for PolicyController<'_, '_> {
         );
         let c = (self.policy)(&o)?.map(|x| x.clamp(-1.0, 1.0));
         let w = self.wrench_box.to_wrench(&c);
-        self.allocation
-            .allocate_into(&w, thrusts)
-            .map_err(|e| e.to_string())
+        let net = self.allocation.allocate_into(&w, thrusts);
+        match &mut self.guard {
+            None => net.map_err(|e| e.to_string()),
+            Some((guard, _)) => {
+                self.decision = Some(guard.check(&w, thrusts, net.is_ok()));
+                Ok(())
+            }
+        }
+    }
+
+    fn guard_decision(&self) -> Option<GuardDecision> {
+        self.decision
+    }
+
+    fn guard_failsafe(&self) -> Option<FallbackWindow> {
+        self.guard.as_ref().map(|(_, w)| {
+            let mut w = *w;
+            w.reset();
+            w
+        })
     }
 }
 
-/// Flies the bundle through the daemon's control step with `settings`
-/// (guard included; never the feed-forward: the set-point does not move)
-/// for `episodes` episodes of `duration_s` (≥ 5 s) seconds.
+/// Flies the bundle through the daemon's control step with the control-step
+/// settings of `config` (guard included, with `config`'s failsafe rule;
+/// never the feed-forward: the set-point does not move) for `episodes`
+/// episodes of `duration_s` (≥ 5 s) seconds.
 pub fn evaluate(
     airframe: &Airframe,
     bundle: Bundle,
-    settings: &StepSettings,
+    config: &DaemonConfig,
     fidelity: Fidelity,
     episodes: usize,
     duration_s: f64,
     seed: u64,
 ) -> Result<EvalReport, String> {
     let mut step = ControlStep::new(airframe, bundle).map_err(|e| e.to_string())?;
-    step.configure(&StepSettings {
+    step.configure(&wrenchpilot::daemon::StepSettings {
         feedforward: false,
-        ..*settings
+        ..config.step_settings()
     });
-    let mut controller = StepController::new(step);
+    let mut controller = StepController::new(step, guard_failsafe_of(config));
     fly_episodes(
         airframe,
         &mut controller,
@@ -351,7 +444,7 @@ pub fn fly_episodes(
     duration_s: f64,
     seed: u64,
 ) -> Result<EvalReport, String> {
-    let dt = 0.01;
+    let dt = EPISODE_DT_S;
     let steps = (duration_s / dt).round() as usize;
     let after = (SUCCESS_AFTER_S / dt).round() as usize;
     let init = InitDistribution::default();
@@ -363,6 +456,7 @@ pub fn fly_episodes(
     let n = airframe.rotor_count();
     let mut u = vec![0.0; n];
     let (mut finals, mut settle, mut successes, mut crashes) = (Vec::new(), Vec::new(), 0, 0);
+    let (mut failsafes, mut fallback_ticks, mut ticks) = (0, 0u64, 0u64);
     let mut offset = Vector3::zeros();
     let mut outcomes = Vec::with_capacity(episodes);
     for ep in 0..episodes {
@@ -380,6 +474,7 @@ pub fn fly_episodes(
             .reset_with_thrusts(start, &hover)
             .map_err(|e| e.to_string())?;
         controller.reset(heading);
+        let mut failsafe = controller.guard_failsafe();
         let mut outcome = EpisodeOutcome {
             episode: ep,
             heading_deg: heading.to_degrees(),
@@ -396,15 +491,27 @@ pub fn fly_episodes(
             crash_time_s: f64::NAN,
             final_error_m: f64::INFINITY,
             last_outside_s: 0.0,
+            failsafe_time_s: f64::NAN,
             success: false,
         };
         let mut last_outside = 0usize;
         let mut crashed = false;
+        let mut handed_back = false;
         let mut err = 0.0;
         let mut last = Vector3::zeros();
         for k in 0..steps {
             let seen = plant.measured_state();
             controller.thrusts(&seen, k as f64 * dt, &mut u)?;
+            if let Some(d) = controller.guard_decision() {
+                ticks += 1;
+                fallback_ticks += u64::from(d.is_unforced_fallback());
+                if failsafe.as_mut().and_then(|w| w.tick(d)).is_some() {
+                    // The daemon hands back before this tick is sent.
+                    handed_back = true;
+                    outcome.failsafe_time_s = k as f64 * dt;
+                    break;
+                }
+            }
             plant.step(&u).map_err(|e| e.to_string())?;
             let s = plant.state();
             err = s.position.norm();
@@ -420,6 +527,12 @@ pub fn fly_episodes(
             }
         }
         outcome.last_outside_s = last_outside as f64 * dt;
+        if handed_back {
+            failsafes += 1;
+            finals.push(f64::INFINITY);
+            outcomes.push(outcome);
+            continue;
+        }
         if crashed {
             crashes += 1;
             finals.push(f64::INFINITY);
@@ -455,6 +568,12 @@ pub fn fly_episodes(
         settling_time_mean: mean(&settle),
         final_offset_mean: (offset / finite.len().max(1) as f64).into(),
         crashes,
+        failsafes,
+        guard_fallback_fraction: if ticks == 0 {
+            0.0
+        } else {
+            fallback_ticks as f64 / ticks as f64
+        },
         fidelity: fidelity.name().into(),
         duration_s,
         outcomes,

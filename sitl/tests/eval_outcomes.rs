@@ -9,9 +9,10 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use wrenchpilot::Airframe;
 use wrenchpilot::allocation::Flyability;
+use wrenchpilot::daemon::{FallbackReason, FallbackWindow, GuardDecision};
 use wrenchpilot_sitl::env::{CrashKind, CrashRule, InitDistribution};
 use wrenchpilot_sitl::eval::{
-    EpisodeController, OUTCOME_COLUMNS, fly_episodes, write_outcomes_csv,
+    EPISODE_DT_S, EpisodeController, OUTCOME_COLUMNS, fly_episodes, write_outcomes_csv,
 };
 use wrenchpilot_sitl::plant::{Fidelity, Plant, PlantConfig, VehicleState};
 
@@ -137,5 +138,93 @@ fn the_crash_rule_names_the_limit_a_state_breaks() {
     for (s, kind) in cases {
         assert_eq!(rule.violation(&s, &s.position), kind, "{s:?}");
         assert_eq!(rule.crashed(&s, &s.position), kind.is_some(), "{s:?}");
+    }
+}
+
+/// Rotors off, with a scripted guard: decision `k` of an episode is
+/// `script(k)`, under the daemon's failsafe rule with `window_hz`
+/// (windows of `EPISODE_DT_S` ticks per second of that rate).
+struct ScriptedGuard {
+    script: fn(usize) -> GuardDecision,
+    k: usize,
+    window: FallbackWindow,
+}
+
+impl EpisodeController for ScriptedGuard {
+    fn reset(&mut self, _yaw_ref: f64) {
+        self.k = 0;
+    }
+    fn thrusts(&mut self, seen: &VehicleState, t: f64, u: &mut [f64]) -> Result<(), String> {
+        self.k = (t / EPISODE_DT_S).round() as usize;
+        RotorsOff.thrusts(seen, t, u)
+    }
+    fn guard_decision(&self) -> Option<GuardDecision> {
+        Some((self.script)(self.k))
+    }
+    fn guard_failsafe(&self) -> Option<FallbackWindow> {
+        Some(self.window)
+    }
+}
+
+#[test]
+fn an_episode_the_guard_keeps_replacing_ends_as_the_daemons_failsafe() {
+    // Windows of 20 ticks (0.2 s at the episodes' 100 Hz), half may fall
+    // back: long before a vehicle with its rotors off leaves the bounds.
+    let af = quad();
+    let window = FallbackWindow::new(0.2 / EPISODE_DT_S, 0.5);
+    let episodes = 4;
+    let fly = |script: fn(usize) -> GuardDecision| {
+        let mut c = ScriptedGuard {
+            script,
+            k: 0,
+            window,
+        };
+        fly_episodes(&af, &mut c, Fidelity::Low, episodes, 6.0, 11).unwrap()
+    };
+
+    // Every tick replaced: every episode is handed back at the end of the
+    // first window, before the 20th tick is flown.
+    let r = fly(|_| qp_residual());
+    assert_eq!((r.failsafes, r.crashes, r.success_rate), (episodes, 0, 0.0));
+    assert_eq!(r.guard_fallback_fraction, 1.0);
+    for o in &r.outcomes {
+        assert!((o.failsafe_time_s - 0.19).abs() < 1e-9, "{o:?}");
+        assert!(o.crash.is_none() && !o.success && o.final_error_m.is_infinite());
+    }
+    assert!(r.final_error_mean.is_nan() && r.final_error_p95.is_infinite());
+    let mut csv = Vec::new();
+    write_outcomes_csv(&mut csv, &r.outcomes).unwrap();
+    let text = String::from_utf8(csv).unwrap();
+    assert!(OUTCOME_COLUMNS.ends_with(",failsafe_time_s"));
+    for line in text.lines().skip(1) {
+        assert!(line.ends_with(",0.19"), "{line}");
+    }
+
+    // Half of every window: the rule holds, the episodes fly on (and
+    // crash, the rotors being off); so do forced fallbacks.
+    for (script, fraction) in [
+        (half as fn(usize) -> GuardDecision, 0.5),
+        (|_| GuardDecision::Qp(FallbackReason::Forced), 0.0),
+    ] {
+        let r = fly(script);
+        assert_eq!((r.failsafes, r.crashes), (0, episodes));
+        assert!((r.guard_fallback_fraction - fraction).abs() < 0.02, "{r:?}");
+        assert!(r.outcomes.iter().all(|o| o.failsafe_time_s.is_nan()));
+    }
+
+    // Without a guard nothing is counted (the first test's controller).
+    let r = fly_episodes(&af, &mut RotorsOff, Fidelity::Low, 2, 6.0, 11).unwrap();
+    assert_eq!((r.failsafes, r.guard_fallback_fraction), (0, 0.0));
+}
+
+fn qp_residual() -> GuardDecision {
+    GuardDecision::Qp(FallbackReason::Residual)
+}
+
+fn half(k: usize) -> GuardDecision {
+    if k % 2 == 0 {
+        qp_residual()
+    } else {
+        GuardDecision::Net
     }
 }

@@ -23,8 +23,8 @@ fn shipped_bundles_load_and_hover() {
         let af =
             Airframe::load(&root.join(format!("params/airframes/{}.toml", meta.airframe))).unwrap();
         let bundle = Bundle::load(&dir, &af).unwrap_or_else(|e| panic!("{e}"));
-        let settings = wrenchpilot::daemon::DaemonConfig::default().step_settings();
-        let r = evaluate(&af, bundle, &settings, Fidelity::High, 20, 8.0, 5).unwrap();
+        let config = wrenchpilot::daemon::DaemonConfig::default();
+        let r = evaluate(&af, bundle, &config, Fidelity::High, 20, 8.0, 5).unwrap();
         println!(
             "{}: success {:.0}%, final error {:.3} m, settling {:.2} s",
             dir.display(),

@@ -73,6 +73,59 @@ impl GuardDecision {
     }
 }
 
+/// Window over which guard fallbacks are counted, s.
+pub const FALLBACK_WINDOW_S: f64 = 1.0;
+
+/// The daemon's failsafe rule over the guard's decisions: ticks are
+/// counted in consecutive windows of [`FALLBACK_WINDOW_S`] at the control
+/// rate, and a window in which more than `max_fraction` of the ticks fell
+/// back for a reason of the net's own
+/// ([`GuardDecision::is_unforced_fallback`]) trips it. The supervisor
+/// hands the vehicle back then; `wrenchpilot-sitl eval` and training's
+/// validation end the episode there, so what they count as flown is what
+/// the daemon flies.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FallbackWindow {
+    window_ticks: u32,
+    max_fraction: f64,
+    ticks: u32,
+    fallbacks: u32,
+}
+
+impl FallbackWindow {
+    /// The rule at `rate_hz` (ticks per second) with the daemon's
+    /// `max_fallback_fraction`.
+    pub fn new(rate_hz: f64, max_fraction: f64) -> Self {
+        FallbackWindow {
+            window_ticks: (FALLBACK_WINDOW_S * rate_hz).ceil().max(1.0) as u32,
+            max_fraction,
+            ticks: 0,
+            fallbacks: 0,
+        }
+    }
+
+    /// Counts one tick's `decision`; at the end of a window that trips the
+    /// rule, its `(fallbacks, ticks)`. Either way a full window starts over.
+    pub fn tick(&mut self, decision: GuardDecision) -> Option<(u32, u32)> {
+        self.ticks += 1;
+        if decision.is_unforced_fallback() {
+            self.fallbacks += 1;
+        }
+        if self.ticks < self.window_ticks {
+            return None;
+        }
+        let counted = (self.fallbacks, self.ticks);
+        self.reset();
+        (counted.0 as f64 > self.max_fraction * counted.1 as f64).then_some(counted)
+    }
+
+    /// A new window from the next tick (a new engagement, a new episode).
+    pub fn reset(&mut self) {
+        self.ticks = 0;
+        self.fallbacks = 0;
+    }
+}
+
 /// Counts of guard decisions since start.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
 pub struct GuardCounts {
@@ -160,6 +213,18 @@ impl Guard {
         decision
     }
 
+    /// Whether [`check`](Self::check) would keep the net's `thrusts` for
+    /// `wrench` (no fallback forced): finite, within the bounds' tolerance,
+    /// and, clipped, within the residual bound. Leaves them as they are.
+    pub fn accepts(&self, wrench: &Wrench, thrusts: &[f64], net_ok: bool) -> bool {
+        let mut clipped = [0.0; crate::daemon::MAX_MOTORS];
+        let Some(clipped) = clipped.get_mut(..thrusts.len()) else {
+            return false;
+        };
+        clipped.copy_from_slice(thrusts);
+        self.judge(wrench, clipped, net_ok).is_none()
+    }
+
     /// `None` when the net's thrusts pass; they are clipped to the bounds.
     fn judge(&self, wrench: &Wrench, thrusts: &mut [f64], net_ok: bool) -> Option<FallbackReason> {
         if !net_ok || thrusts.iter().any(|t| !t.is_finite()) {
@@ -208,5 +273,54 @@ impl Guard {
             *t = t.clamp(lo[i], hi[i]);
         }
         true
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const NET: GuardDecision = GuardDecision::Net;
+    const QP: GuardDecision = GuardDecision::Qp(FallbackReason::Residual);
+    const FORCED: GuardDecision = GuardDecision::Qp(FallbackReason::Forced);
+
+    #[test]
+    fn a_window_trips_only_past_the_fraction_and_only_at_its_end() {
+        // 10 ticks a window at 10 Hz; half may fall back.
+        let mut w = FallbackWindow::new(10.0, 0.5);
+        // Exactly half: no trip.
+        for k in 0..10 {
+            assert_eq!(w.tick(if k % 2 == 0 { QP } else { NET }), None, "tick {k}");
+        }
+        // Six of ten: trips at the tenth tick, not before.
+        for k in 0..9 {
+            assert_eq!(w.tick(if k < 6 { QP } else { NET }), None, "tick {k}");
+        }
+        assert_eq!(w.tick(NET), Some((6, 10)));
+        // The next window starts empty; forced fallbacks never count.
+        for _ in 0..9 {
+            assert_eq!(w.tick(FORCED), None);
+        }
+        assert_eq!(w.tick(FORCED), None);
+        // A reset drops a half-counted window.
+        for _ in 0..8 {
+            w.tick(QP);
+        }
+        w.reset();
+        for k in 0..10 {
+            assert_eq!(w.tick(if k < 5 { QP } else { NET }), None, "tick {k}");
+        }
+    }
+
+    #[test]
+    fn the_window_is_a_second_of_ticks_rounded_up() {
+        // 250 Hz (the daemon's rate): 250 ticks; 100 Hz (eval's): 100.
+        for (rate, ticks) in [(250.0, 250u32), (100.0, 100), (2.5, 3)] {
+            let mut w = FallbackWindow::new(rate, 0.0);
+            for k in 1..ticks {
+                assert_eq!(w.tick(QP), None, "{rate} Hz, tick {k}");
+            }
+            assert_eq!(w.tick(QP), Some((ticks, ticks)), "{rate} Hz");
+        }
     }
 }

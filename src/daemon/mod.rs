@@ -36,7 +36,10 @@ pub use clock::{Clock, ManualClock, MonotonicClock, ScriptedClock};
 pub use config::{ConfigError, DEFAULT_INTEGRAL, DaemonConfig, Engage};
 pub use envelope::{Breach, Envelope};
 pub use feedforward::{FeedForward, MAP_HALF_WIDTH_M};
-pub use guard::{BOUND_TOLERANCE, FallbackReason, Guard, GuardCounts, GuardDecision};
+pub use guard::{
+    BOUND_TOLERANCE, FALLBACK_WINDOW_S, FallbackReason, FallbackWindow, Guard, GuardCounts,
+    GuardDecision,
+};
 pub use latency::{LatencyCompensation, MAX_LATENCY_S};
 pub use mavlink_link::{MavlinkSink, MavlinkSource, open_mavlink};
 pub use mcap_lengths::first_bad_record;
@@ -73,9 +76,9 @@ pub use step::{
     StepBuildError, StepFault, StepSettings,
 };
 pub use supervisor::{
-    Action, ActionRecord, ESC_INTERVAL_US, FALLBACK_WINDOW_S, Input, InputRecord, JournalEntry,
-    MAX_STAMP_STEP_US, MOTOR_CHECK_FROM, MOTOR_LOW_FRACTION, MOTOR_LOW_REPORTS, Request,
-    RequestKind, Severity, Stream, Supervisor,
+    Action, ActionRecord, ESC_INTERVAL_US, Input, InputRecord, JournalEntry, MAX_STAMP_STEP_US,
+    MOTOR_CHECK_FROM, MOTOR_LOW_FRACTION, MOTOR_LOW_REPORTS, Request, RequestKind, Severity,
+    Stream, Supervisor,
 };
 pub use tick::{NoSink, Phase, StateRecord, TickRecord, TickSink};
 pub use validate::{

@@ -205,6 +205,9 @@ pub struct ControlStep {
     guard: Guard,
     box_raw: [f32; 6],
     thrusts: Vec<f64>,
+    /// The net's thrusts for its own collective when the height
+    /// decoupling's would make the guard replace them.
+    thrusts_own: Vec<f64>,
     /// Rotors declared failed: allocated around through the QP, commanded
     /// at their lower bound.
     failed: Vec<usize>,
@@ -249,6 +252,7 @@ impl ControlStep {
             allocation: bundle.allocation,
             box_raw: [0.0; 6],
             thrusts: vec![0.0; n],
+            thrusts_own: vec![0.0; n],
             failed: Vec::new(),
             thrust_coeff: airframe.rotors.iter().map(|r| r.thrust_coeff).collect(),
             guard_bound: bundle.meta.guard_residual_bound,
@@ -625,6 +629,7 @@ impl ControlStep {
         let mut wrench = self
             .wrench_box
             .to_wrench_with(&self.box_inverse, &box_command);
+        let own = wrench;
         if self.height_decoupling
             && let Some(law) = &self.vertical
         {
@@ -651,10 +656,26 @@ impl ControlStep {
                 }
             }
         }
-        let net_ok = self
+        let mut net_ok = self
             .allocation
             .allocate_into(&wrench, &mut self.thrusts)
             .is_ok();
+        // The decoupling yields where the net cannot allocate its
+        // collective (with the lateral force and torques the net asks, it
+        // can leave the admissible set: a fully actuated airframe braking
+        // hard) but can allocate its own: it never makes the guard replace
+        // the net.
+        if wrench.0[2] != own.0[2] && !self.guard.accepts(&wrench, &self.thrusts, net_ok) {
+            let own_ok = self
+                .allocation
+                .allocate_into(&own, &mut self.thrusts_own)
+                .is_ok();
+            if self.guard.accepts(&own, &self.thrusts_own, own_ok) {
+                wrench = own;
+                net_ok = own_ok;
+                std::mem::swap(&mut self.thrusts, &mut self.thrusts_own);
+            }
+        }
         let decision = self.guard.check(&wrench, &mut self.thrusts, net_ok);
         for &i in &self.failed {
             self.thrusts[i] = self.problem.thrust_min()[i];

@@ -56,7 +56,7 @@ use crate::link::{Px4Mode, VehicleEstimate, VehicleStatus};
 use super::clock::{Clock, ns_since};
 use super::config::{DaemonConfig, Engage};
 use super::envelope::Envelope;
-use super::guard::GuardCounts;
+use super::guard::{FallbackWindow, GuardCounts};
 use super::receive::LinkCounters;
 use super::reference::Trajectory;
 use super::report::{EndReason, FailsafeReason, Percentiles, RunReport, SwapCounts, Window};
@@ -80,9 +80,6 @@ pub const MOTOR_LOW_FRACTION: f64 = 0.25;
 pub const MOTOR_CHECK_FROM: f64 = 0.15;
 /// … in this many ESC reports in a row (60 ms at 50 Hz, past the motor lag).
 pub const MOTOR_LOW_REPORTS: u32 = 3;
-
-/// Window over which guard fallbacks are counted, s.
-pub const FALLBACK_WINDOW_S: f64 = 1.0;
 
 /// A request sent and not yet acknowledged.
 struct Pending {
@@ -157,8 +154,7 @@ pub struct Supervisor<'c> {
     last_position: Option<Vector3<f64>>,
     /// When control was taken (monotonic; the duration's backstop).
     offboard_since: Option<Instant>,
-    window_ticks: u32,
-    window_fallbacks: u32,
+    fallback_window: FallbackWindow,
     engagements: u64,
     clock_faults: u64,
     out_of_order: u64,
@@ -252,8 +248,7 @@ impl<'c> Supervisor<'c> {
             last_stamp: None,
             last_position: None,
             offboard_since: None,
-            window_ticks: 0,
-            window_fallbacks: 0,
+            fallback_window: FallbackWindow::new(config.rate_hz, config.max_fallback_fraction),
             engagements: 0,
             clock_faults: 0,
             out_of_order: 0,
@@ -526,8 +521,7 @@ impl<'c> Supervisor<'c> {
         self.t0_usec = None;
         self.offboard_since = Some(self.now());
         self.engagements += 1;
-        self.window_ticks = 0;
-        self.window_fallbacks = 0;
+        self.fallback_window.reset();
     }
 
     /// The vehicle left offboard (or was disarmed) while the daemon flew.
@@ -855,18 +849,9 @@ impl<'c> Supervisor<'c> {
         } else {
             self.misses_in_row = 0;
         }
-        self.window_ticks += 1;
-        if command.decision.is_unforced_fallback() {
-            self.window_fallbacks += 1;
-        }
-        if self.window_ticks as f64 >= FALLBACK_WINDOW_S * self.config.rate_hz {
-            let (fallbacks, ticks) = (self.window_fallbacks, self.window_ticks);
-            self.window_ticks = 0;
-            self.window_fallbacks = 0;
-            if fallbacks as f64 > self.config.max_fallback_fraction * ticks as f64 {
-                self.failsafe(FailsafeReason::GuardFallbacks { fallbacks, ticks });
-                return;
-            }
+        if let Some((fallbacks, ticks)) = self.fallback_window.tick(command.decision) {
+            self.failsafe(FailsafeReason::GuardFallbacks { fallbacks, ticks });
+            return;
         }
         if let Some(d) = self.config.duration_s {
             // The vehicle clock, checked step by step; the companion's

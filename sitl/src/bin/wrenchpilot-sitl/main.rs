@@ -877,18 +877,17 @@ fn eval_bundle(args: &EvalArgs, shipped: &Shipped) -> Result<()> {
             args.seed,
         )
     } else {
-        let settings = match &args.config {
+        let mut config = match &args.config {
             Some(p) => wrenchpilot::daemon::DaemonConfig::load(p)?,
             None => wrenchpilot::daemon::DaemonConfig::default(),
         };
-        let mut step_settings = settings.step_settings();
         if args.no_integral {
-            step_settings.integral = wrenchpilot::daemon::IntegralAction::OFF;
+            config.integral_gain = 0.0;
         }
         wrenchpilot_sitl::eval::evaluate(
             &airframe,
             bundle,
-            &step_settings,
+            &config,
             args.fidelity,
             args.episodes,
             args.duration,
@@ -908,12 +907,14 @@ fn eval_bundle(args: &EvalArgs, shipped: &Shipped) -> Result<()> {
         wrenchpilot::outln!("{}", serde_json::to_string_pretty(&report)?);
     } else {
         wrenchpilot::outln!(
-            "{} episodes of {} s, {} fidelity: success {:.1}% ({} crashes), final error mean {:.3} m, p95 {:.3} m, settling time {:.2} s, mean final offset [{:.3}, {:.3}, {:.3}] m",
+            "{} episodes of {} s, {} fidelity: success {:.1}% ({} crashes, {} guard failsafes; the guard replaced the net on {:.1}% of ticks), final error mean {:.3} m, p95 {:.3} m, settling time {:.2} s, mean final offset [{:.3}, {:.3}, {:.3}] m",
             report.episodes,
             report.duration_s,
             report.fidelity,
             100.0 * report.success_rate,
             report.crashes,
+            report.failsafes,
+            100.0 * report.guard_fallback_fraction,
             report.final_error_mean,
             report.final_error_p95,
             report.settling_time_mean,

@@ -13,12 +13,12 @@
 //! plus a constant), and `eval` starts at seed 0.
 
 use wrenchpilot::Airframe;
-use wrenchpilot::allocation::WrenchBox;
-use wrenchpilot::daemon::IntegralAction;
+use wrenchpilot::allocation::{AllocationProblem, WrenchBox};
+use wrenchpilot::daemon::{DaemonConfig, IntegralAction};
 use wrenchpilot::policy::{NetAllocator, OBSERVATION_WIDTH, ObservationFrame};
 
 use super::trainer::Learner;
-use crate::eval::{EvalReport, PolicyController, fly_episodes};
+use crate::eval::{EvalReport, PolicyController, fly_episodes, guard_failsafe_of};
 use crate::plant::Fidelity;
 
 /// Episodes of the deterministic measure (a success resolution of 1 %).
@@ -43,6 +43,11 @@ pub struct PolicyEvaluator {
 }
 
 impl PolicyEvaluator {
+    /// The allocation net the learners fly through.
+    pub fn allocation_mut(&mut self) -> &mut NetAllocator {
+        &mut self.allocation
+    }
+
     /// For learners of `airframe` whose commands go through `allocation`.
     pub fn new(
         airframe: Airframe,
@@ -62,11 +67,15 @@ impl PolicyEvaluator {
 
     /// The learner's mean action `tanh μ(normalize(o))` flown for
     /// `episodes` episodes of `duration_s` from `seed`, with `integral`
-    /// ([`IntegralAction::OFF`]: the net alone).
+    /// ([`IntegralAction::OFF`]: the net alone) and, given the bundle's
+    /// residual bound `guard` (N and N·m), through the daemon's guard with
+    /// its default failsafe rule (`None`: the net's thrusts clamped, as in
+    /// training).
     pub fn evaluate(
         &mut self,
         learner: &Learner,
         integral: IntegralAction,
+        guard: Option<f64>,
         episodes: usize,
         duration_s: f64,
         seed: u64,
@@ -85,6 +94,13 @@ impl PolicyEvaluator {
             &mut policy,
             integral,
         );
+        if let Some(bound) = guard {
+            controller = controller.with_guard(
+                AllocationProblem::from_airframe(&self.airframe),
+                bound,
+                guard_failsafe_of(&DaemonConfig::default()),
+            )?;
+        }
         fly_episodes(
             &self.airframe,
             &mut controller,
@@ -102,6 +118,7 @@ impl PolicyEvaluator {
         self.evaluate(
             learner,
             IntegralAction::OFF,
+            None,
             DETERMINISTIC_EPISODES,
             DETERMINISTIC_DURATION_S,
             DETERMINISTIC_SEED,

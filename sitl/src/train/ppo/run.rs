@@ -153,7 +153,9 @@ pub const DET_CANDIDATES: usize = 3;
 /// Episodes each candidate flies in validation (8 s each).
 pub const VALIDATION_EPISODES: usize = 1000;
 
-/// The integral action the candidates are validated with: the daemon's
+/// The integral action the candidates are validated with (through the
+/// daemon's guard and its failsafe rule, so that an iterate whose wrenches
+/// the guard keeps replacing does not win): the daemon's
 /// default. A net's own steady offset can sit at the 0.1 m success radius
 /// (hex_random's is about 9 cm), which the net alone would count as
 /// failure although the daemon flies it to the set-point; the training's
@@ -193,6 +195,8 @@ pub struct Validation {
     pub final_error_mean: f64,
     /// Crashed episodes.
     pub crashes: usize,
+    /// Episodes the daemon's guard failsafe would have ended.
+    pub failsafes: usize,
     /// Why the learner was flown: `return`, `deterministic` or `last`.
     pub kept_for: &'static str,
 }
@@ -689,7 +693,15 @@ fn validate_candidates<'o>(
     opts: &TrainOptions,
     outcome: &'o TrainOutcome,
 ) -> Result<(Option<&'o Candidate>, Vec<Validation>), TrainError> {
-    let Setup { ppo, evaluator, .. } = setup;
+    let Setup {
+        ppo,
+        evaluator,
+        airframe,
+        ..
+    } = setup;
+    // As the daemon flies the bundle: its guard, with the residual bound
+    // the export writes (the same net and seed), and the failsafe rule.
+    let bound = guard_residual_bound(airframe, evaluator.allocation_mut(), opts.seed)?;
     let last = &ppo.learner;
     let mut learners: Vec<(Option<&Candidate>, &Learner, f64)> = outcome
         .candidates
@@ -711,6 +723,7 @@ fn validate_candidates<'o>(
             .evaluate(
                 learner,
                 VALIDATION_INTEGRAL,
+                Some(bound),
                 VALIDATION_EPISODES,
                 8.0,
                 opts.seed.wrapping_add(VALIDATION_SEED),
@@ -739,6 +752,7 @@ fn validate_candidates<'o>(
             success_rate: report.success_rate,
             final_error_mean: report.final_error_mean,
             crashes: report.crashes,
+            failsafes: report.failsafes,
             kept_for: candidate.map_or("last", |c| c.kept_for),
         });
     }
@@ -747,12 +761,19 @@ fn validate_candidates<'o>(
 }
 
 fn write_validation(path: &std::path::Path, rows: &[Validation]) -> std::io::Result<()> {
-    let mut text =
-        String::from("iteration,window_return,success_rate,final_error_mean,crashes,kept_for\n");
+    let mut text = String::from(
+        "iteration,window_return,success_rate,final_error_mean,crashes,kept_for,failsafes\n",
+    );
     for r in rows {
         text.push_str(&format!(
-            "{},{},{},{},{},{}\n",
-            r.iteration, r.window_return, r.success_rate, r.final_error_mean, r.crashes, r.kept_for
+            "{},{},{},{},{},{},{}\n",
+            r.iteration,
+            r.window_return,
+            r.success_rate,
+            r.final_error_mean,
+            r.crashes,
+            r.kept_for,
+            r.failsafes
         ));
     }
     std::fs::write(path, text)
