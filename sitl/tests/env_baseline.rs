@@ -129,3 +129,62 @@ fn a_command_delay_keeps_the_initial_states_and_reaches_the_motors_late() {
         }
     }
 }
+
+#[test]
+fn the_saturation_penalty_prices_the_thrusts_beyond_their_bounds() {
+    // Two environments alike but for `saturation_penalty` (0 and 2), the
+    // same seeded actions: their rewards differ by 2 · Σ_i |y_i − clamp(y_i)|
+    // per environment, y_i the allocation net's normalized thrusts computed
+    // here by the runtime's own net (f64 ONNX path, against the env's f32
+    // MLP: 1e-4).
+    use rand::rngs::StdRng;
+    use rand::{Rng, SeedableRng};
+    use wrenchpilot::allocation::Allocator;
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let af = Airframe::load(&root.join("params/airframes/quad_x.toml")).unwrap();
+    let mut net = NetAllocator::load(
+        &root.join("models/quad_x"),
+        AllocationKind::Unconstrained,
+        &af,
+    )
+    .unwrap();
+    let n_envs = 16;
+    let make = |penalty: f64| {
+        let mut reward = RewardTable::shipped().unwrap().paper;
+        reward.saturation_penalty = penalty;
+        let mut cfg = EnvConfig::new(n_envs, Fidelity::Low, reward, 5);
+        cfg.stagger = false;
+        VecEnv::new(&af, FrozenAllocation::from_onnx(net.net()).unwrap(), cfg).unwrap()
+    };
+    let (mut off, mut on) = (make(0.0), make(2.0));
+    let mut rng = StdRng::seed_from_u64(8);
+    let actions: Vec<f32> = (0..n_envs * 6)
+        .map(|_| rng.random_range(-1.0..1.0))
+        .collect();
+    let r_off = off.step(&actions).unwrap().reward.clone();
+    let r_on = on.step(&actions).unwrap().reward.clone();
+    let b = net.meta().wrench_box.clone();
+    let (lo, hi) = (af.rotors[0].thrust_min, af.rotors[0].thrust_max);
+    let mut u = vec![0.0; af.rotor_count()];
+    let mut saturated = 0;
+    for e in 0..n_envs {
+        let c: [f64; 6] = std::array::from_fn(|j| actions[e * 6 + j] as f64);
+        net.allocate_into(&b.to_wrench(&c), &mut u).unwrap();
+        let beyond: f64 = u
+            .iter()
+            .map(|t| {
+                let y = (t - lo) / (hi - lo);
+                (y - y.clamp(0.0, 1.0)).abs()
+            })
+            .sum();
+        saturated += usize::from(beyond > 0.0);
+        let diff = (r_off[e] - r_on[e]) as f64;
+        assert!(
+            (diff - 2.0 * beyond).abs() < 1e-4,
+            "env {e}: {diff} against {}",
+            2.0 * beyond
+        );
+    }
+    // Random box commands leave the set often: the test sees both cases.
+    assert!(saturated > 0 && saturated < n_envs, "{saturated}");
+}

@@ -72,6 +72,14 @@ pub struct RewardWeights {
     /// Subtracted on the step an episode crashes (≥ 0).
     #[serde(default)]
     pub crash_penalty: f64,
+    /// Subtracted each step times `Σ_i |y_i − clamp(y_i, 0, 1)|`, the
+    /// allocation net's thrusts beyond their bounds as fractions of each
+    /// rotor's range (≥ 0; 0, the default, is off). Training clamps those
+    /// thrusts where the daemon's guard replaces them by the QP's: this is
+    /// the price of asking a wrench outside the admissible set. Not in the
+    /// paper.
+    #[serde(default)]
+    pub saturation_penalty: f64,
 }
 
 /// The quantities the reward is computed from, for one vehicle.
@@ -174,6 +182,12 @@ impl RewardWeights {
             return Err(format!(
                 "[{setting}] crash_penalty = {} must be ≥ 0",
                 self.crash_penalty
+            ));
+        }
+        if !(self.saturation_penalty.is_finite() && self.saturation_penalty >= 0.0) {
+            return Err(format!(
+                "[{setting}] saturation_penalty = {} must be ≥ 0",
+                self.saturation_penalty
             ));
         }
         if self.position.is_empty() {
@@ -291,6 +305,7 @@ mod tests {
             forward: vec![k(0.2, 1.0)],
             thrust: vec![k(0.1, 10.0)],
             crash_penalty: 0.0,
+            saturation_penalty: 0.0,
         };
         // Hovering exactly at the target, level, at hover thrust: every
         // kernel at its peak. r_p = 3, r_v = 1.5, r_Ω = 0.75, r_up = 0.3,
@@ -335,6 +350,7 @@ mod tests {
             forward: vec![],
             thrust: vec![],
             crash_penalty: 0.0,
+            saturation_penalty: 0.0,
         };
         assert!((p.reward(&inputs) - rp).abs() < 1e-12);
     }

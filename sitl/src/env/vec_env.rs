@@ -425,6 +425,9 @@ pub struct VecEnv {
     delay_rng: StdRng,
     result: StepResult,
     deviation: Vec<f64>,
+    /// Per environment, the allocation net's thrusts beyond their bounds
+    /// on the last step, summed over rotors (fractions of the range).
+    saturation: Vec<f64>,
 }
 
 impl VecEnv {
@@ -524,6 +527,7 @@ impl VecEnv {
                 finished_successes: 0,
             },
             deviation: vec![0.0; n],
+            saturation: vec![0.0; n_envs],
             shards,
             config,
         };
@@ -706,10 +710,14 @@ impl VecEnv {
         }
         let y = self.alloc.mlp.forward(actions, &mut self.alloc_ws);
         for e in 0..n_envs {
+            let mut beyond = 0.0;
             for i in 0..n {
-                let yn = (y[e * n + i] as f64).clamp(0.0, 1.0);
+                let raw = y[e * n + i] as f64;
+                let yn = raw.clamp(0.0, 1.0);
+                beyond += (raw - yn).abs();
                 self.thrusts[e * n + i] = self.thrust_min[i] + self.thrust_range[i] * yn;
             }
+            self.saturation[e] = beyond;
         }
         for (shard, cmds) in self.shards.iter_mut().zip(&mut self.shard_cmds) {
             let start = shard.start * n;
@@ -749,6 +757,7 @@ impl VecEnv {
             if crashed {
                 r -= self.config.reward.crash_penalty;
             }
+            r -= self.config.reward.saturation_penalty * self.saturation[e];
             self.steps[e] += 1;
             self.episode_return[e] += r;
             self.result.reward[e] = r as f32;
