@@ -159,8 +159,8 @@ pub trait EpisodeController {
     fn guard_decision(&self) -> Option<GuardDecision> {
         None
     }
-    /// The daemon's failsafe rule over the guard's decisions, fresh, for a
-    /// new episode (`None`: not applied).
+    /// The daemon's failsafe rule over the guard's decisions, for each
+    /// episode (started with an empty window; `None`: not applied).
     fn guard_failsafe(&self) -> Option<FallbackWindow> {
         None
     }
@@ -222,9 +222,7 @@ impl EpisodeController for StepController {
     }
 
     fn guard_failsafe(&self) -> Option<FallbackWindow> {
-        let mut w = self.failsafe;
-        w.reset();
-        Some(w)
+        Some(self.failsafe)
     }
 }
 
@@ -338,11 +336,7 @@ impl EpisodeController for PolicyController<'_, '_> {
     }
 
     fn guard_failsafe(&self) -> Option<FallbackWindow> {
-        self.guard.as_ref().map(|(_, w)| {
-            let mut w = *w;
-            w.reset();
-            w
-        })
+        self.guard.as_ref().map(|&(_, w)| w)
     }
 }
 
@@ -474,7 +468,10 @@ pub fn fly_episodes(
             .reset_with_thrusts(start, &hover)
             .map_err(|e| e.to_string())?;
         controller.reset(heading);
-        let mut failsafe = controller.guard_failsafe();
+        let mut failsafe = controller.guard_failsafe().map(|mut w| {
+            w.reset();
+            w
+        });
         let mut outcome = EpisodeOutcome {
             episode: ep,
             heading_deg: heading.to_degrees(),

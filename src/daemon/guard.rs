@@ -196,10 +196,22 @@ impl Guard {
     /// for the request `wrench` and fixes them in place. On return they are
     /// finite and within the rotor bounds.
     pub fn check(&mut self, wrench: &Wrench, thrusts: &mut [f64], net_ok: bool) -> GuardDecision {
+        let reason = self.judge(wrench, thrusts, net_ok);
+        self.decide(wrench, thrusts, reason)
+    }
+
+    /// [`check`](Self::check) for thrusts already [judged](Self::judge):
+    /// `reason` is the judgement (`None`: they passed, and are clipped).
+    pub fn decide(
+        &mut self,
+        wrench: &Wrench,
+        thrusts: &mut [f64],
+        reason: Option<FallbackReason>,
+    ) -> GuardDecision {
         let reason = if self.force {
             Some(FallbackReason::Forced)
         } else {
-            self.judge(wrench, thrusts, net_ok)
+            reason
         };
         let decision = match reason {
             None => GuardDecision::Net,
@@ -225,8 +237,15 @@ impl Guard {
         self.judge(wrench, clipped, net_ok).is_none()
     }
 
-    /// `None` when the net's thrusts pass; they are clipped to the bounds.
-    fn judge(&self, wrench: &Wrench, thrusts: &mut [f64], net_ok: bool) -> Option<FallbackReason> {
+    /// Why the net's `thrusts` for `wrench` would be replaced, whether or
+    /// not a fallback is forced (`None`: they pass, and are clipped to the
+    /// bounds in place).
+    pub fn judge(
+        &self,
+        wrench: &Wrench,
+        thrusts: &mut [f64],
+        net_ok: bool,
+    ) -> Option<FallbackReason> {
         if !net_ok || thrusts.iter().any(|t| !t.is_finite()) {
             return Some(FallbackReason::NonFinite);
         }

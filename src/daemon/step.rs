@@ -656,27 +656,32 @@ impl ControlStep {
                 }
             }
         }
-        let mut net_ok = self
+        let net_ok = self
             .allocation
             .allocate_into(&wrench, &mut self.thrusts)
             .is_ok();
+        let mut judged = self.guard.judge(&wrench, &mut self.thrusts, net_ok);
         // The decoupling yields where the net cannot allocate its
         // collective (with the lateral force and torques the net asks, it
         // can leave the admissible set: a fully actuated airframe braking
         // hard) but can allocate its own: it never makes the guard replace
         // the net.
-        if wrench.0[2] != own.0[2] && !self.guard.accepts(&wrench, &self.thrusts, net_ok) {
+        if judged.is_some() && wrench.0[2] != own.0[2] {
             let own_ok = self
                 .allocation
                 .allocate_into(&own, &mut self.thrusts_own)
                 .is_ok();
-            if self.guard.accepts(&own, &self.thrusts_own, own_ok) {
+            if self
+                .guard
+                .judge(&own, &mut self.thrusts_own, own_ok)
+                .is_none()
+            {
                 wrench = own;
-                net_ok = own_ok;
+                judged = None;
                 std::mem::swap(&mut self.thrusts, &mut self.thrusts_own);
             }
         }
-        let decision = self.guard.check(&wrench, &mut self.thrusts, net_ok);
+        let decision = self.guard.decide(&wrench, &mut self.thrusts, judged);
         for &i in &self.failed {
             self.thrusts[i] = self.problem.thrust_min()[i];
         }

@@ -319,8 +319,7 @@ pub struct SampleArgs {
     out: PathBuf,
     /// Name the one airframe written NAME (with `--count 1 --neighbours
     /// 0`) instead of FAMILY_sSEED_000: how Table II's `quad_random` was
-    /// made. The draws do not depend
-    /// on the name. Only the airframe file is written (no samples.csv or
+    /// made. The draws do not depend on the name. Only the airframe file is written (no samples.csv or
     /// sampling-report.toml beside it; the rejections are printed), so OUT
     /// can be params/airframes.
     #[arg(long)]
@@ -650,6 +649,11 @@ fn sample_cmd(args: &SampleArgs, repo: &Path) -> Result<()> {
             .as_ref()
             .map_or(String::new(), |n| format!(" --name {n}"))
     );
+    let purpose = if args.name.is_some() {
+        "from the policy library's distribution"
+    } else {
+        "for the policy library"
+    };
     let bar = ProgressBar::new(args.count as u64);
     bar.set_style(
         ProgressStyle::with_template(
@@ -678,11 +682,6 @@ fn sample_cmd(args: &SampleArgs, repo: &Path) -> Result<()> {
             let which = match s.neighbour {
                 None => format!("base {}", s.base),
                 Some(j) => format!("neighbour {j} of base {}", s.base),
-            };
-            let purpose = if args.name.is_some() {
-                "from the policy library's distribution"
-            } else {
-                "for the policy library"
             };
             let header = format!(
                 "# Sampled {purpose} (sitl/src/library/sampling.rs):\n# {command}\n# {which}, accepted at draw {}. Inertia omitted: the point-mass model.\n",

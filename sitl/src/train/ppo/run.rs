@@ -688,20 +688,15 @@ pub const BEST_CHECKPOINT: &str = "best_checkpoint";
 /// Flies each candidate and the last iterate ([`ExportIterate::Best`]);
 /// returns the chosen candidate (`None`: the last iterate won, or there
 /// were no candidates) and one row per learner flown.
+/// They fly as the daemon flies the bundle: through its guard with the
+/// residual `bound` the bundle records, and its failsafe rule.
 fn validate_candidates<'o>(
     setup: &mut Setup,
     opts: &TrainOptions,
     outcome: &'o TrainOutcome,
+    bound: f64,
 ) -> Result<(Option<&'o Candidate>, Vec<Validation>), TrainError> {
-    let Setup {
-        ppo,
-        evaluator,
-        airframe,
-        ..
-    } = setup;
-    // As the daemon flies the bundle: its guard, with the residual bound
-    // the export writes (the same net and seed), and the failsafe rule.
-    let bound = guard_residual_bound(airframe, evaluator.allocation_mut(), opts.seed)?;
+    let Setup { ppo, evaluator, .. } = setup;
     let last = &ppo.learner;
     let mut learners: Vec<(Option<&Candidate>, &Learner, f64)> = outcome
         .candidates
@@ -845,10 +840,13 @@ pub fn write_outputs(
     };
     std::fs::create_dir_all(out).map_err(io("output directory"))?;
     let mut written = Vec::new();
+    // The guard's residual bound for the run's allocation net (the one the
+    // bundle gets a copy of): validation flies the guard with it.
+    let bound = guard_residual_bound(&setup.airframe, setup.evaluator.allocation_mut(), opts.seed)?;
     // Validation of the candidate iterates (before anything borrows the
     // learner: the evaluator flies them).
     let validated = if opts.export == ExportIterate::Best {
-        Some(validate_candidates(setup, opts, outcome)?)
+        Some(validate_candidates(setup, opts, outcome, bound)?)
     } else {
         None
     };
@@ -876,7 +874,8 @@ pub fn write_outputs(
         written.push(meta_dst.clone());
         written.push(out.join(&meta.onnx));
     }
-    let mut net = step(
+    // The copy loads for the airframe (names, checksums, shapes).
+    step(
         "allocation net",
         NetAllocator::load(out, setup.alloc_kind, &setup.airframe),
     )?;
@@ -923,7 +922,6 @@ pub fn write_outputs(
     let controller = out.join(CONTROLLER_FILE);
     step("controller export", crate::onnx::write(&spec, &controller))?;
     written.push(controller.clone());
-    let bound = guard_residual_bound(&setup.airframe, &mut net, opts.seed)?;
     let airframe_sha = match &setup.airframe.source {
         Some(p) => step("airframe", sha256_file(p))?,
         None => String::new(),
